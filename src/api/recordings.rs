@@ -1,0 +1,575 @@
+//! `/v1/recordings`: create, upload frames (one, many as multipart or tar, Photron), seal,
+//! read, list, delete.
+
+use axum::Json;
+use axum::body::Body;
+use axum::extract::{FromRequest, Request, State};
+use axum::http::{HeaderMap, StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use serde::{Deserialize, Serialize};
+use utoipa::{IntoParams, ToSchema};
+
+use super::AppState;
+use super::error::{ApiError, ApiResult, Problem};
+use super::extract::{ApiJson, ApiPath, ApiQuery};
+use crate::ingest::{self, IngestError, Label, decode, photron, spool::spool, tar_archive};
+use crate::store::{FrameRow, NewFrame, NewRecording, PutOutcome, RecordingRow, TempFile};
+
+/// What a lab station says about a new recording.
+#[derive(Debug, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct CreateRecording {
+    /// A person's name for the recording.
+    pub name: String,
+    /// Frames per second of the stored frames (> 0).
+    pub fps: f64,
+    /// Size of one pixel on the structure, for reports in millimetres.
+    #[serde(default)]
+    pub pixel_size_mm: Option<f64>,
+    #[serde(default)]
+    pub notes: Option<String>,
+}
+
+#[derive(Debug, Clone, Copy, Serialize, ToSchema, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum RecordingState {
+    Open,
+    Sealed,
+}
+
+/// An uploaded image sequence.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct Recording {
+    pub id: String,
+    pub name: String,
+    pub fps: f64,
+    pub pixel_size_mm: Option<f64>,
+    pub notes: Option<String>,
+    /// Set by the first frame; every frame shares it.
+    pub width: Option<u32>,
+    pub height: Option<u32>,
+    /// 1 (gray) or 3 (RGB); set by the first frame.
+    pub channels: Option<u8>,
+    pub frame_count: u64,
+    pub state: RecordingState,
+    /// Total bytes of the stored frame files.
+    pub bytes: u64,
+    pub created_at: String,
+    pub sealed_at: Option<String>,
+}
+
+impl From<RecordingRow> for Recording {
+    fn from(r: RecordingRow) -> Self {
+        Self {
+            state: match r.state() {
+                crate::store::RecordingState::Open => RecordingState::Open,
+                crate::store::RecordingState::Sealed => RecordingState::Sealed,
+            },
+            id: r.id,
+            name: r.name,
+            fps: r.fps,
+            pixel_size_mm: r.pixel_size_mm,
+            notes: r.notes,
+            width: r.width.map(|v| v as u32),
+            height: r.height.map(|v| v as u32),
+            channels: r.channels.map(|v| v as u8),
+            frame_count: r.frame_count as u64,
+            bytes: r.bytes as u64,
+            created_at: r.created_at,
+            sealed_at: r.sealed_at,
+        }
+    }
+}
+
+/// One page of recordings, newest first.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct RecordingPage {
+    pub items: Vec<Recording>,
+    pub total: u64,
+    pub limit: u32,
+    pub offset: u64,
+}
+
+#[derive(Debug, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
+pub struct PageQuery {
+    /// Items per page, 1 to 500 (default 50).
+    pub limit: Option<u32>,
+    /// Items to skip (default 0).
+    pub offset: Option<u64>,
+}
+
+/// A stored frame's index entry.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct Frame {
+    pub index: u64,
+    pub sha256: String,
+    pub size: u64,
+    pub width: u32,
+    pub height: u32,
+    pub bit_depth: u8,
+    pub channels: u8,
+    /// `png`, `tiff`, `bmp` or `jpeg`, as sniffed from the bytes.
+    pub format: String,
+}
+
+impl From<FrameRow> for Frame {
+    fn from(f: FrameRow) -> Self {
+        Self {
+            index: f.idx as u64,
+            sha256: f.sha256,
+            size: f.size as u64,
+            width: f.width as u32,
+            height: f.height as u32,
+            bit_depth: f.bit_depth as u8,
+            channels: f.channels as u8,
+            format: f.format,
+        }
+    }
+}
+
+/// The result of a many-frames upload.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct FramesAdded {
+    pub added: u64,
+    pub frame_count: u64,
+}
+
+/// Raw image bytes.
+#[derive(ToSchema)]
+#[schema(value_type = String, format = Binary)]
+pub struct ImageBytes(#[allow(dead_code)] Vec<u8>);
+
+fn validate_new(body: CreateRecording) -> ApiResult<NewRecording> {
+    let invalid = |detail: &str| {
+        ApiError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "invalid_recording",
+            detail,
+        )
+    };
+    let name = body.name.trim().to_owned();
+    if name.is_empty() || name.chars().count() > 200 {
+        return Err(invalid("name: must be 1 to 200 characters"));
+    }
+    if !(body.fps.is_finite() && body.fps > 0.0) {
+        return Err(invalid("fps: must be a number greater than 0"));
+    }
+    if let Some(p) = body.pixel_size_mm
+        && !(p.is_finite() && p > 0.0)
+    {
+        return Err(invalid("pixel_size_mm: must be a number greater than 0"));
+    }
+    Ok(NewRecording {
+        name,
+        fps: body.fps,
+        pixel_size_mm: body.pixel_size_mm,
+        notes: body.notes,
+    })
+}
+
+#[utoipa::path(
+    post, path = "/v1/recordings", tag = "recordings",
+    request_body = CreateRecording,
+    responses(
+        (status = 201, description = "Created", body = Recording),
+        (status = 422, description = "Invalid field", body = Problem, content_type = "application/problem+json"),
+    ),
+    security(("api_key" = []))
+)]
+pub async fn create(
+    State(state): State<AppState>,
+    ApiJson(body): ApiJson<CreateRecording>,
+) -> ApiResult<Response> {
+    let row = state.store.create_recording(validate_new(body)?).await?;
+    let location = format!("/v1/recordings/{}", row.id);
+    Ok((
+        StatusCode::CREATED,
+        [(header::LOCATION, location)],
+        Json(Recording::from(row)),
+    )
+        .into_response())
+}
+
+#[utoipa::path(
+    get, path = "/v1/recordings/{id}", tag = "recordings",
+    params(("id" = String, Path, description = "Recording id")),
+    responses(
+        (status = 200, body = Recording),
+        (status = 404, body = Problem, content_type = "application/problem+json"),
+    ),
+    security(("api_key" = []))
+)]
+pub async fn get(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<String>,
+) -> ApiResult<Json<Recording>> {
+    Ok(Json(state.store.recording(&id).await?.into()))
+}
+
+#[utoipa::path(
+    get, path = "/v1/recordings", tag = "recordings",
+    params(PageQuery),
+    responses((status = 200, body = RecordingPage)),
+    security(("api_key" = []))
+)]
+pub async fn list(
+    State(state): State<AppState>,
+    ApiQuery(q): ApiQuery<PageQuery>,
+) -> ApiResult<Json<RecordingPage>> {
+    let limit = q.limit.unwrap_or(50);
+    if !(1..=500).contains(&limit) {
+        return Err(ApiError::new(
+            StatusCode::BAD_REQUEST,
+            "invalid_query",
+            "limit: must be 1 to 500",
+        ));
+    }
+    let offset = q.offset.unwrap_or(0);
+    let (rows, total) = state.store.list_recordings(limit, offset).await?;
+    Ok(Json(RecordingPage {
+        items: rows.into_iter().map(Into::into).collect(),
+        total,
+        limit,
+        offset,
+    }))
+}
+
+#[utoipa::path(
+    delete, path = "/v1/recordings/{id}", tag = "recordings",
+    params(("id" = String, Path, description = "Recording id")),
+    responses(
+        (status = 204, description = "Deleted with its frames"),
+        (status = 404, body = Problem, content_type = "application/problem+json"),
+    ),
+    security(("api_key" = []))
+)]
+pub async fn delete(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<String>,
+) -> ApiResult<StatusCode> {
+    state.store.delete_recording(&id).await?;
+    Ok(StatusCode::NO_CONTENT)
+}
+
+#[utoipa::path(
+    post, path = "/v1/recordings/{id}/seal", tag = "recordings",
+    params(("id" = String, Path, description = "Recording id")),
+    responses(
+        (status = 200, body = Recording),
+        (status = 404, body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "Frames missing or none", body = Problem, content_type = "application/problem+json"),
+    ),
+    security(("api_key" = []))
+)]
+pub async fn seal(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<String>,
+) -> ApiResult<Json<Recording>> {
+    Ok(Json(state.store.seal(&id).await?.into()))
+}
+
+/// Rejects a declared body over the limit before a byte of it is read.
+fn check_declared_length(headers: &HeaderMap, limit: u64) -> ApiResult<()> {
+    let declared = headers
+        .get(header::CONTENT_LENGTH)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.parse::<u64>().ok());
+    match declared {
+        Some(len) if len > limit => Err(ApiError::payload_too_large(limit)),
+        _ => Ok(()),
+    }
+}
+
+async fn open_recording(state: &AppState, id: &str) -> ApiResult<RecordingRow> {
+    let rec = state.store.recording(id).await?;
+    if rec.state() == crate::store::RecordingState::Sealed {
+        return Err(crate::store::StoreError::Sealed(id.to_owned()).into());
+    }
+    Ok(rec)
+}
+
+async fn blocking<T: Send + 'static>(
+    f: impl FnOnce() -> Result<T, IngestError> + Send + 'static,
+) -> ApiResult<T> {
+    tokio::task::spawn_blocking(f)
+        .await
+        .map_err(ApiError::internal)?
+        .map_err(Into::into)
+}
+
+#[utoipa::path(
+    put, path = "/v1/recordings/{id}/frames/{index}", tag = "recordings",
+    params(
+        ("id" = String, Path, description = "Recording id"),
+        ("index" = u64, Path, description = "Frame index, from 0"),
+    ),
+    request_body(description = "One image; the format is sniffed from the bytes",
+        content(
+            (ImageBytes = "image/png"), (ImageBytes = "image/tiff"),
+            (ImageBytes = "image/bmp"), (ImageBytes = "image/jpeg"),
+            (ImageBytes = "application/octet-stream"),
+        )),
+    responses(
+        (status = 201, description = "Stored", body = Frame),
+        (status = 200, description = "The same bytes were already stored here", body = Frame),
+        (status = 404, body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "`frame_conflict` or `recording_sealed`", body = Problem, content_type = "application/problem+json"),
+        (status = 413, description = "Body or pixel count over the limit", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "`frame_undecodable` or `frame_size_mismatch`", body = Problem, content_type = "application/problem+json"),
+    ),
+    security(("api_key" = []))
+)]
+pub async fn put_frame(
+    State(state): State<AppState>,
+    ApiPath((id, index)): ApiPath<(String, u64)>,
+    headers: HeaderMap,
+    body: Body,
+) -> ApiResult<Response> {
+    let limits = state.config.limits;
+    check_declared_length(&headers, limits.max_body_bytes)?;
+    open_recording(&state, &id).await?;
+    let temp = spool(
+        body.into_data_stream(),
+        state.store.files(),
+        limits.max_body_bytes,
+    )
+    .await?;
+    let (temp, sha) = blocking(move || {
+        let mut temp = temp;
+        let sha = temp.finish()?;
+        Ok((temp, sha))
+    })
+    .await?;
+    // A retry of a stored frame needs no decoding.
+    if let Some(existing) = state.store.existing_sha(&id, index).await? {
+        if existing == sha {
+            let frame = state.store.frame(&id, index).await?;
+            return Ok((StatusCode::OK, Json(Frame::from(frame))).into_response());
+        }
+        return Err(crate::store::StoreError::FrameConflict { index, existing }.into());
+    }
+    let frame = blocking(move || ingest::frame_from_temp(temp, Label::default(), &limits)).await?;
+    let status = match state
+        .store
+        .put_frame(&id, index, frame, limits.max_frames_per_recording)
+        .await?
+    {
+        PutOutcome::Created => StatusCode::CREATED,
+        PutOutcome::Unchanged => StatusCode::OK,
+    };
+    let frame = state.store.frame(&id, index).await?;
+    Ok((status, Json(Frame::from(frame))).into_response())
+}
+
+#[utoipa::path(
+    post, path = "/v1/recordings/{id}/frames", tag = "recordings",
+    params(("id" = String, Path, description = "Recording id")),
+    request_body(description = "Many frames, appended after the last one: multipart (one part per frame, in part order; or a Photron `.cih`/`.cihx` header plus its `.mraw`) or a tar archive (entries in natural file-name order). All or nothing.",
+        content(
+            ("multipart/form-data"),
+            (ImageBytes = "application/x-tar"),
+        )),
+    responses(
+        (status = 201, body = FramesAdded),
+        (status = 404, body = Problem, content_type = "application/problem+json"),
+        (status = 409, body = Problem, content_type = "application/problem+json"),
+        (status = 413, body = Problem, content_type = "application/problem+json"),
+        (status = 415, description = "Neither multipart nor tar", body = Problem, content_type = "application/problem+json"),
+        (status = 422, body = Problem, content_type = "application/problem+json"),
+    ),
+    security(("api_key" = []))
+)]
+pub async fn post_frames(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<String>,
+    request: Request,
+) -> ApiResult<(StatusCode, Json<FramesAdded>)> {
+    let limits = state.config.limits;
+    check_declared_length(request.headers(), limits.max_body_bytes)?;
+    let rec = open_recording(&state, &id).await?;
+    let content_type = request
+        .headers()
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .unwrap_or("")
+        .to_ascii_lowercase();
+    let files = state.store.files().clone();
+    let frames: Vec<NewFrame> = if content_type.starts_with("multipart/form-data") {
+        let multipart = axum::extract::Multipart::from_request(request, &state)
+            .await
+            .map_err(|e| ApiError::from(IngestError::Multipart(e.body_text())))?;
+        let parts = spool_parts(multipart, &state).await?;
+        frames_from_parts(parts, rec.fps, files, limits).await?
+    } else if content_type.starts_with("application/x-tar")
+        || content_type.starts_with("application/tar")
+    {
+        let tar = spool(
+            request.into_body().into_data_stream(),
+            &files,
+            limits.max_body_bytes,
+        )
+        .await?;
+        blocking(move || {
+            let mut tar = tar;
+            tar.finish()?;
+            tar_archive::read_frames(tar.path(), &files, &limits)
+        })
+        .await?
+    } else {
+        return Err(ApiError::new(
+            StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            "unsupported_media_type",
+            "send multipart/form-data (one part per frame, or a Photron .cih/.cihx with its .mraw) or application/x-tar",
+        ));
+    };
+    let (added, frame_count) = state
+        .store
+        .append_frames(&id, frames, limits.max_frames_per_recording)
+        .await?;
+    Ok((
+        StatusCode::CREATED,
+        Json(FramesAdded { added, frame_count }),
+    ))
+}
+
+/// One multipart part on disk, with the file name (or field name) it came with.
+struct Part {
+    name: String,
+    temp: TempFile,
+}
+
+async fn spool_parts(
+    mut multipart: axum::extract::Multipart,
+    state: &AppState,
+) -> ApiResult<Vec<Part>> {
+    let limits = state.config.limits;
+    let mut parts = Vec::new();
+    loop {
+        let field = match multipart.next_field().await {
+            Ok(Some(field)) => field,
+            Ok(None) => break,
+            Err(e) => return Err(multipart_error(e, limits.max_body_bytes)),
+        };
+        if parts.len() as u64 >= limits.max_tar_entries {
+            return Err(IngestError::TooManyEntries {
+                limit: limits.max_tar_entries,
+            }
+            .into());
+        }
+        let name = field
+            .file_name()
+            .or(field.name())
+            .map(str::to_owned)
+            .unwrap_or_else(|| format!("part {}", parts.len()));
+        let temp = spool(field, state.store.files(), limits.max_body_bytes).await?;
+        parts.push(Part { name, temp });
+    }
+    Ok(parts)
+}
+
+fn multipart_error(e: axum::extract::multipart::MultipartError, limit: u64) -> ApiError {
+    if e.status() == StatusCode::PAYLOAD_TOO_LARGE {
+        ApiError::payload_too_large(limit)
+    } else {
+        IngestError::Multipart(e.body_text()).into()
+    }
+}
+
+fn has_extension(name: &str, ext: &str) -> bool {
+    std::path::Path::new(name)
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case(ext))
+}
+
+async fn frames_from_parts(
+    parts: Vec<Part>,
+    fps: f64,
+    files: crate::store::FrameFiles,
+    limits: crate::config::Limits,
+) -> ApiResult<Vec<NewFrame>> {
+    let is_header = |p: &Part| has_extension(&p.name, "cih") || has_extension(&p.name, "cihx");
+    let is_mraw = |p: &Part| has_extension(&p.name, "mraw");
+    let headers = parts.iter().filter(|p| is_header(p)).count();
+    let mraws = parts.iter().filter(|p| is_mraw(p)).count();
+    if headers > 0 || mraws > 0 {
+        if headers != 1 || mraws != 1 || parts.len() != 2 {
+            return Err(IngestError::Photron(format!(
+                "a Photron upload is exactly one .cih or .cihx header and one .mraw; got {} part(s), {headers} header(s), {mraws} .mraw",
+                parts.len()
+            ))
+            .into());
+        }
+        let mut parts = parts;
+        let (header, mraw) = if is_header(&parts[0]) {
+            let mraw = parts.pop().expect("two parts");
+            (parts.pop().expect("two parts"), mraw)
+        } else {
+            let header = parts.pop().expect("two parts");
+            (header, parts.pop().expect("two parts"))
+        };
+        return blocking(move || {
+            let (mut h, mut m) = (header.temp, mraw.temp);
+            h.finish()?;
+            m.finish()?;
+            photron::read_frames(h.path(), m.path(), fps, &files, &limits)
+        })
+        .await;
+    }
+    if parts.is_empty() {
+        return Err(IngestError::NoFrames.into());
+    }
+    blocking(move || {
+        parts
+            .into_iter()
+            .map(|p| ingest::frame_from_temp(p.temp, Label(Some(p.name)), &limits))
+            .collect()
+    })
+    .await
+}
+
+#[utoipa::path(
+    get, path = "/v1/recordings/{id}/frames/{index}", tag = "recordings",
+    params(
+        ("id" = String, Path, description = "Recording id"),
+        ("index" = u64, Path, description = "Frame index, from 0"),
+    ),
+    responses(
+        (status = 200, description = "The frame as PNG (8- or 16-bit, gray or RGB)", body = ImageBytes, content_type = "image/png"),
+        (status = 404, body = Problem, content_type = "application/problem+json"),
+    ),
+    security(("api_key" = []))
+)]
+pub async fn get_frame(
+    State(state): State<AppState>,
+    ApiPath((id, index)): ApiPath<(String, u64)>,
+) -> ApiResult<Response> {
+    let frame = state.store.frame(&id, index).await?;
+    let path = state.store.files().absolute(&frame.file);
+    let limits = state.config.limits;
+    let png = blocking(move || {
+        let bytes = std::fs::read(&path)?;
+        if frame.format == "png" {
+            return Ok(bytes);
+        }
+        let (info, pixels) = decode::decode(&bytes, Label::default(), &limits)?;
+        Ok(decode::encode_png(
+            info.width,
+            info.height,
+            info.channels,
+            &pixels,
+        ))
+    })
+    .await?;
+    Ok((
+        [
+            (header::CONTENT_TYPE, "image/png".to_owned()),
+            (
+                header::CACHE_CONTROL,
+                "private, max-age=31536000, immutable".to_owned(),
+            ),
+        ],
+        png,
+    )
+        .into_response())
+}

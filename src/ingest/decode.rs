@@ -1,0 +1,237 @@
+//! Format sniffing (from the bytes, never the name) and decoding under pixel limits.
+//! The header is read first; a frame over the pixel limit is rejected before any pixel
+//! buffer is allocated.
+
+use std::io::Cursor;
+
+use image::{ColorType, ImageDecoder, ImageFormat, ImageReader};
+
+use super::{IngestError, Label};
+use crate::config::Limits;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FrameFormat {
+    Png,
+    Tiff,
+    Bmp,
+    Jpeg,
+}
+
+impl FrameFormat {
+    pub fn extension(self) -> &'static str {
+        match self {
+            Self::Png => "png",
+            Self::Tiff => "tiff",
+            Self::Bmp => "bmp",
+            Self::Jpeg => "jpeg",
+        }
+    }
+
+    pub fn from_extension(ext: &str) -> Option<Self> {
+        Some(match ext {
+            "png" => Self::Png,
+            "tiff" => Self::Tiff,
+            "bmp" => Self::Bmp,
+            "jpeg" => Self::Jpeg,
+            _ => return None,
+        })
+    }
+
+    fn image_format(self) -> ImageFormat {
+        match self {
+            Self::Png => ImageFormat::Png,
+            Self::Tiff => ImageFormat::Tiff,
+            Self::Bmp => ImageFormat::Bmp,
+            Self::Jpeg => ImageFormat::Jpeg,
+        }
+    }
+}
+
+/// What the store records about one frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FrameInfo {
+    pub width: u32,
+    pub height: u32,
+    pub channels: u8,
+    pub bit_depth: u8,
+    pub format: FrameFormat,
+}
+
+/// The accepted formats, recognised by their magic bytes.
+pub fn sniff(bytes: &[u8]) -> Option<FrameFormat> {
+    match image::guess_format(bytes).ok()? {
+        ImageFormat::Png => Some(FrameFormat::Png),
+        ImageFormat::Tiff => Some(FrameFormat::Tiff),
+        ImageFormat::Bmp => Some(FrameFormat::Bmp),
+        ImageFormat::Jpeg => Some(FrameFormat::Jpeg),
+        _ => None,
+    }
+}
+
+/// Decoded samples of one frame, row-major, channels interleaved.
+pub enum Pixels {
+    U8(Vec<u8>),
+    U16(Vec<u16>),
+}
+
+/// Checks and fully decodes a frame (a truncated or corrupt file fails here).
+pub fn inspect(bytes: &[u8], name: Label, limits: &Limits) -> Result<FrameInfo, IngestError> {
+    decode(bytes, name, limits).map(|(info, _)| info)
+}
+
+/// Decodes a frame under `limits`, returning its description and samples.
+pub fn decode(
+    bytes: &[u8],
+    name: Label,
+    limits: &Limits,
+) -> Result<(FrameInfo, Pixels), IngestError> {
+    let format = sniff(bytes).ok_or_else(|| IngestError::Undecodable {
+        name: name.clone(),
+        reason: "not a PNG, TIFF, BMP or JPEG image".into(),
+    })?;
+    let undecodable = |e: image::ImageError| IngestError::Undecodable {
+        name: name.clone(),
+        reason: e.to_string(),
+    };
+    let mut reader = ImageReader::with_format(Cursor::new(bytes), format.image_format());
+    let mut image_limits = image::Limits::default();
+    // Bounds the decoder's own allocations as well; the pixel check below gives the
+    // clear error, this keeps a lying header from allocating before we see it.
+    image_limits.max_alloc = Some(limits.max_frame_pixels.saturating_mul(8).max(1 << 20));
+    reader.limits(image_limits);
+    let mut decoder = reader.into_decoder().map_err(|e| match e {
+        image::ImageError::Limits(_) => IngestError::FrameTooLarge {
+            name: name.clone(),
+            width: 0,
+            height: 0,
+            pixels: u64::MAX,
+            limit: limits.max_frame_pixels,
+        },
+        e => undecodable(e),
+    })?;
+    let (width, height) = decoder.dimensions();
+    let pixels = width as u64 * height as u64;
+    if pixels > limits.max_frame_pixels {
+        return Err(IngestError::FrameTooLarge {
+            name,
+            width,
+            height,
+            pixels,
+            limit: limits.max_frame_pixels,
+        });
+    }
+    if pixels == 0 {
+        return Err(IngestError::Undecodable {
+            name,
+            reason: "the image has no pixels".into(),
+        });
+    }
+    let color = decoder.color_type();
+    let (channels, bit_depth) = match color {
+        ColorType::L8 => (1, 8),
+        ColorType::L16 => (1, 16),
+        ColorType::Rgb8 => (3, 8),
+        ColorType::Rgb16 => (3, 16),
+        other => {
+            return Err(IngestError::UnsupportedPixels {
+                name,
+                color: format!("{other:?}"),
+            });
+        }
+    };
+    let mut image_limits = image::Limits::default();
+    image_limits.max_alloc = Some(decoder.total_bytes().saturating_add(1 << 20));
+    decoder.set_limits(image_limits).map_err(undecodable)?;
+    let samples = width as usize * height as usize * channels as usize;
+    let samples = if bit_depth == 8 {
+        let mut buf = vec![0u8; samples];
+        decoder.read_image(&mut buf).map_err(undecodable)?;
+        Pixels::U8(buf)
+    } else {
+        let mut buf = vec![0u16; samples];
+        decoder
+            .read_image(bytemuck_u16(&mut buf))
+            .map_err(undecodable)?;
+        Pixels::U16(buf)
+    };
+    Ok((
+        FrameInfo {
+            width,
+            height,
+            channels,
+            bit_depth,
+            format,
+        },
+        samples,
+    ))
+}
+
+/// `image` writes 16-bit samples in native byte order into a byte buffer.
+fn bytemuck_u16(buf: &mut [u16]) -> &mut [u8] {
+    // SAFETY: u16 has no invalid bit patterns and u8 has alignment 1; the length covers
+    // exactly the same bytes.
+    unsafe { std::slice::from_raw_parts_mut(buf.as_mut_ptr().cast::<u8>(), buf.len() * 2) }
+}
+
+/// Encodes samples as PNG (8- or 16-bit, gray or RGB), quickly rather than small.
+pub fn encode_png(width: u32, height: u32, channels: u8, pixels: &Pixels) -> Vec<u8> {
+    use image::ImageEncoder;
+    use image::codecs::png::{CompressionType, FilterType, PngEncoder};
+    let mut out = Vec::new();
+    let encoder = PngEncoder::new_with_quality(&mut out, CompressionType::Fast, FilterType::Sub);
+    let result = match (pixels, channels) {
+        (Pixels::U8(p), 1) => encoder.write_image(p, width, height, image::ExtendedColorType::L8),
+        (Pixels::U8(p), _) => encoder.write_image(p, width, height, image::ExtendedColorType::Rgb8),
+        (Pixels::U16(p), c) => {
+            let native: Vec<u8> = p.iter().flat_map(|v| v.to_ne_bytes()).collect();
+            let color = if c == 1 {
+                image::ExtendedColorType::L16
+            } else {
+                image::ExtendedColorType::Rgb16
+            };
+            encoder.write_image(&native, width, height, color)
+        }
+    };
+    // Encoding in-memory samples whose size matches their dimensions cannot fail.
+    result.expect("PNG encoding of a well-formed buffer");
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn limits() -> Limits {
+        Limits::default()
+    }
+
+    #[test]
+    fn sixteen_bit_gray_png_round_trips() {
+        let pixels: Vec<u16> = (0..12 * 5).map(|i| (i * 1000) as u16).collect();
+        let png = encode_png(12, 5, 1, &Pixels::U16(pixels.clone()));
+        let (info, back) = decode(&png, Label::default(), &limits()).unwrap();
+        assert_eq!(
+            (info.width, info.height, info.channels, info.bit_depth),
+            (12, 5, 1, 16)
+        );
+        match back {
+            Pixels::U16(p) => assert_eq!(p, pixels),
+            Pixels::U8(_) => panic!("expected 16-bit samples"),
+        }
+    }
+
+    #[test]
+    fn the_format_comes_from_the_bytes_not_the_name() {
+        let png = encode_png(2, 2, 1, &Pixels::U8(vec![0, 1, 2, 3]));
+        assert_eq!(sniff(&png), Some(FrameFormat::Png));
+        assert_eq!(sniff(b"GIF89a......"), None);
+    }
+
+    #[test]
+    fn a_truncated_frame_is_undecodable() {
+        let pixels: Vec<u8> = (0..64 * 64).map(|i| (i * 7 % 251) as u8).collect();
+        let png = encode_png(64, 64, 1, &Pixels::U8(pixels));
+        let err = inspect(&png[..png.len() / 2], Label::default(), &limits()).unwrap_err();
+        assert!(matches!(err, IngestError::Undecodable { .. }), "{err}");
+    }
+}

@@ -1,0 +1,63 @@
+//! Streams a request body to a temporary file, hashing as it goes, so that no upload is
+//! ever held in memory whole. The writing happens on the blocking pool; the async side
+//! only moves chunks.
+
+use bytes::Bytes;
+use futures_util::{Stream, StreamExt};
+
+use super::IngestError;
+use crate::store::{FrameFiles, TempFile};
+
+/// Writes `body` to a new temporary file; fails with `PayloadTooLarge` past `limit` bytes.
+pub async fn spool<S, E>(body: S, files: &FrameFiles, limit: u64) -> Result<TempFile, IngestError>
+where
+    S: Stream<Item = Result<Bytes, E>>,
+    E: std::fmt::Display,
+{
+    let mut temp = files.temp_file()?;
+    let (tx, mut rx) = tokio::sync::mpsc::channel::<Bytes>(32);
+    let writer = tokio::task::spawn_blocking(move || -> std::io::Result<TempFile> {
+        while let Some(chunk) = rx.blocking_recv() {
+            temp.write_all(&chunk)?;
+        }
+        Ok(temp)
+    });
+
+    let mut received = 0u64;
+    let mut body = std::pin::pin!(body);
+    let mut failure = None;
+    while let Some(chunk) = body.next().await {
+        let chunk = match chunk {
+            Ok(chunk) => chunk,
+            Err(e) => {
+                failure = Some(body_error(&e.to_string(), limit));
+                break;
+            }
+        };
+        received += chunk.len() as u64;
+        if received > limit {
+            failure = Some(IngestError::PayloadTooLarge { limit });
+            break;
+        }
+        if tx.send(chunk).await.is_err() {
+            break; // the writer failed; its error is reported below
+        }
+    }
+    drop(tx);
+    let temp = writer.await.map_err(std::io::Error::other)??;
+    match failure {
+        Some(e) => Err(e),
+        None => Ok(temp),
+    }
+}
+
+/// A body stream error: a length limit hit inside axum's extractors, or a broken connection.
+fn body_error(message: &str, limit: u64) -> IngestError {
+    if message.contains("length limit") || message.contains("too large") {
+        IngestError::PayloadTooLarge { limit }
+    } else {
+        IngestError::Io(std::io::Error::other(format!(
+            "the request body broke off: {message}"
+        )))
+    }
+}

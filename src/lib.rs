@@ -1,0 +1,18 @@
+//! hedpf: vibration measurement from high-speed camera image sequences.
+//!
+//! The service shell (`api`, `store`, `ingest`, `app`) takes recordings in and keeps them;
+//! `onnxruntime` provides the runtime that executes edge models.
+
+pub mod api;
+pub mod app;
+pub mod config;
+pub mod ingest;
+pub mod onnxruntime;
+pub mod store;
+
+/// The current time as RFC 3339 UTC, as stored and served.
+pub fn time_now() -> String {
+    time::OffsetDateTime::now_utc()
+        .format(&time::format_description::well_known::Rfc3339)
+        .expect("the current time formats as RFC 3339")
+}

@@ -1,0 +1,122 @@
+//! Frame bytes on disk. Every file is first written under `tmp/`, fsynced, and renamed
+//! into `frames/` only when the database is about to reference it.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use sha2::{Digest, Sha256};
+
+/// The file side of a data dir.
+#[derive(Clone, Debug)]
+pub struct FrameFiles {
+    frames: PathBuf,
+    tmp: PathBuf,
+}
+
+impl FrameFiles {
+    /// Creates `frames/` and `tmp/`, removing what a crashed process left in `tmp/`.
+    pub fn open(data_dir: &Path) -> std::io::Result<Self> {
+        let frames = data_dir.join("frames");
+        let tmp = data_dir.join("tmp");
+        std::fs::create_dir_all(&frames)?;
+        if tmp.exists() {
+            std::fs::remove_dir_all(&tmp)?;
+        }
+        std::fs::create_dir_all(&tmp)?;
+        Ok(Self { frames, tmp })
+    }
+
+    /// A new empty temporary file, removed on drop unless persisted.
+    pub fn temp_file(&self) -> std::io::Result<TempFile> {
+        let path = self
+            .tmp
+            .join(format!("{}.part", uuid::Uuid::now_v7().simple()));
+        let file = std::fs::File::create_new(&path)?;
+        Ok(TempFile {
+            path,
+            file: Some(file),
+            hasher: Sha256::new(),
+            size: 0,
+        })
+    }
+
+    /// Where frame `index` of `recording` with extension `ext` lives, relative to `frames/`.
+    pub fn relative_path(recording: &str, index: u64, ext: &str) -> String {
+        format!("{recording}/{index:08}.{ext}")
+    }
+
+    pub fn absolute(&self, relative: &str) -> PathBuf {
+        self.frames.join(relative)
+    }
+
+    /// Moves a finished temporary file to its place in `frames/`.
+    pub fn persist(&self, temp: TempFile, relative: &str) -> std::io::Result<PathBuf> {
+        let target = self.absolute(relative);
+        if let Some(parent) = target.parent() {
+            std::fs::create_dir_all(parent)?;
+        }
+        temp.persist(&target)?;
+        Ok(target)
+    }
+
+    /// Removes every frame file of a recording.
+    pub fn remove_recording(&self, recording: &str) -> std::io::Result<()> {
+        let dir = self.frames.join(recording);
+        match std::fs::remove_dir_all(&dir) {
+            Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(e),
+            _ => Ok(()),
+        }
+    }
+}
+
+/// A file being written under `tmp/`, hashed as it is written.
+pub struct TempFile {
+    path: PathBuf,
+    file: Option<std::fs::File>,
+    hasher: Sha256,
+    size: u64,
+}
+
+impl TempFile {
+    pub fn write_all(&mut self, bytes: &[u8]) -> std::io::Result<()> {
+        let file = self
+            .file
+            .as_mut()
+            .ok_or_else(|| std::io::Error::other("temporary file already finished"))?;
+        file.write_all(bytes)?;
+        self.hasher.update(bytes);
+        self.size += bytes.len() as u64;
+        Ok(())
+    }
+
+    pub fn size(&self) -> u64 {
+        self.size
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Flushes to stable storage and returns the hex sha256 of everything written.
+    pub fn finish(&mut self) -> std::io::Result<String> {
+        if let Some(file) = self.file.take() {
+            file.sync_all()?;
+        }
+        Ok(hex::encode(self.hasher.clone().finalize()))
+    }
+
+    fn persist(mut self, target: &Path) -> std::io::Result<()> {
+        self.finish()?;
+        std::fs::rename(&self.path, target)?;
+        self.path = PathBuf::new();
+        Ok(())
+    }
+}
+
+impl Drop for TempFile {
+    fn drop(&mut self) {
+        if !self.path.as_os_str().is_empty() {
+            let _ = std::fs::remove_file(&self.path);
+        }
+    }
+}

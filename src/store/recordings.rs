@@ -1,0 +1,463 @@
+//! Recordings and their frame index.
+
+use sqlx::FromRow;
+
+use super::{FrameFiles, Store, TempFile};
+
+#[derive(Debug, thiserror::Error)]
+pub enum StoreError {
+    #[error("recording {0} not found")]
+    RecordingNotFound(String),
+    #[error("frame {index} of recording {recording} not found")]
+    FrameNotFound { recording: String, index: u64 },
+    #[error("recording {0} is sealed; no frames can be added")]
+    Sealed(String),
+    #[error("frame {index} already holds different bytes (sha256 {existing})")]
+    FrameConflict { index: u64, existing: String },
+    #[error("frame {index} is {got}, but the recording's frames are {expected}")]
+    SizeMismatch {
+        index: u64,
+        expected: String,
+        got: String,
+    },
+    #[error("a recording holds at most {limit} frames; frame index {index} is past that")]
+    TooManyFrames { limit: u64, index: u64 },
+    #[error("recording has no frames")]
+    Empty,
+    #[error(
+        "frames are missing: {count} stored, but indices run to {max_index} (first missing: {first_missing})"
+    )]
+    FramesMissing {
+        count: u64,
+        max_index: u64,
+        first_missing: u64,
+    },
+    #[error(transparent)]
+    Db(#[from] sqlx::Error),
+    #[error(transparent)]
+    Io(#[from] std::io::Error),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RecordingState {
+    Open,
+    Sealed,
+}
+
+impl RecordingState {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Open => "open",
+            Self::Sealed => "sealed",
+        }
+    }
+}
+
+#[derive(Debug, Clone, FromRow)]
+pub struct RecordingRow {
+    pub id: String,
+    pub name: String,
+    pub fps: f64,
+    pub pixel_size_mm: Option<f64>,
+    pub notes: Option<String>,
+    pub state: String,
+    pub width: Option<i64>,
+    pub height: Option<i64>,
+    pub channels: Option<i64>,
+    pub frame_count: i64,
+    pub bytes: i64,
+    pub created_at: String,
+    pub sealed_at: Option<String>,
+}
+
+impl RecordingRow {
+    pub fn state(&self) -> RecordingState {
+        if self.state == "sealed" {
+            RecordingState::Sealed
+        } else {
+            RecordingState::Open
+        }
+    }
+}
+
+#[derive(Debug, Clone, FromRow)]
+pub struct FrameRow {
+    pub recording_id: String,
+    pub idx: i64,
+    pub sha256: String,
+    pub size: i64,
+    pub width: i64,
+    pub height: i64,
+    pub bit_depth: i64,
+    pub channels: i64,
+    pub format: String,
+    pub file: String,
+}
+
+pub struct NewRecording {
+    pub name: String,
+    pub fps: f64,
+    pub pixel_size_mm: Option<f64>,
+    pub notes: Option<String>,
+}
+
+/// A frame written to a temporary file and decoded once, ready to be committed.
+pub struct NewFrame {
+    pub temp: TempFile,
+    pub sha256: String,
+    pub size: u64,
+    pub width: u32,
+    pub height: u32,
+    pub bit_depth: u8,
+    pub channels: u8,
+    /// `png`, `tiff`, `bmp` or `jpeg`; also the file extension.
+    pub format: &'static str,
+}
+
+impl NewFrame {
+    fn shape(&self) -> String {
+        shape(self.width as i64, self.height as i64, self.channels as i64)
+    }
+}
+
+fn shape(width: i64, height: i64, channels: i64) -> String {
+    format!("{width}×{height}, {channels} channel(s)")
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PutOutcome {
+    Created,
+    /// The same bytes were already stored at that index.
+    Unchanged,
+}
+
+/// `SELECT <every recording column> FROM recordings <tail>`, as a static string.
+macro_rules! select_recordings {
+    ($tail:literal) => {
+        concat!(
+            "SELECT id, name, fps, pixel_size_mm, notes, state, width, height, channels, \
+             frame_count, bytes, created_at, sealed_at FROM recordings ",
+            $tail
+        )
+    };
+}
+
+impl Store {
+    pub async fn create_recording(&self, new: NewRecording) -> Result<RecordingRow, StoreError> {
+        let id = uuid::Uuid::now_v7().to_string();
+        let now = crate::time_now();
+        sqlx::query(
+            "INSERT INTO recordings (id, name, fps, pixel_size_mm, notes, created_at) VALUES (?, ?, ?, ?, ?, ?)",
+        )
+        .bind(&id)
+        .bind(&new.name)
+        .bind(new.fps)
+        .bind(new.pixel_size_mm)
+        .bind(&new.notes)
+        .bind(&now)
+        .execute(&self.pool)
+        .await?;
+        self.recording(&id).await
+    }
+
+    pub async fn recording(&self, id: &str) -> Result<RecordingRow, StoreError> {
+        sqlx::query_as(select_recordings!("WHERE id = ?"))
+            .bind(id)
+            .fetch_optional(&self.pool)
+            .await?
+            .ok_or_else(|| StoreError::RecordingNotFound(id.to_owned()))
+    }
+
+    /// Newest first. Returns the page and the total count.
+    pub async fn list_recordings(
+        &self,
+        limit: u32,
+        offset: u64,
+    ) -> Result<(Vec<RecordingRow>, u64), StoreError> {
+        let rows = sqlx::query_as(select_recordings!(
+            "ORDER BY created_at DESC, id DESC LIMIT ? OFFSET ?"
+        ))
+        .bind(limit as i64)
+        .bind(offset as i64)
+        .fetch_all(&self.pool)
+        .await?;
+        let (total,): (i64,) = sqlx::query_as("SELECT COUNT(*) FROM recordings")
+            .fetch_one(&self.pool)
+            .await?;
+        Ok((rows, total as u64))
+    }
+
+    pub async fn frame(&self, recording: &str, index: u64) -> Result<FrameRow, StoreError> {
+        self.recording(recording).await?;
+        sqlx::query_as(
+            "SELECT recording_id, idx, sha256, size, width, height, bit_depth, channels, format, file FROM frames WHERE recording_id = ? AND idx = ?",
+        )
+        .bind(recording)
+        .bind(index as i64)
+        .fetch_optional(&self.pool)
+        .await?
+        .ok_or_else(|| StoreError::FrameNotFound {
+            recording: recording.to_owned(),
+            index,
+        })
+    }
+
+    /// The frame rows of a recording in index order.
+    pub async fn frames(&self, recording: &str) -> Result<Vec<FrameRow>, StoreError> {
+        Ok(sqlx::query_as(
+            "SELECT recording_id, idx, sha256, size, width, height, bit_depth, channels, format, file FROM frames WHERE recording_id = ? ORDER BY idx",
+        )
+        .bind(recording)
+        .fetch_all(&self.pool)
+        .await?)
+    }
+
+    /// Stores one frame at `index`. Same bytes again is a no-op; different bytes conflict.
+    pub async fn put_frame(
+        &self,
+        recording: &str,
+        index: u64,
+        frame: NewFrame,
+        max_frames: u64,
+    ) -> Result<PutOutcome, StoreError> {
+        let _guard = self.commit_lock.lock().await;
+        let rec = self.writable_recording(recording).await?;
+        if let Some(existing) = self.existing_sha(recording, index).await? {
+            return if existing == frame.sha256 {
+                Ok(PutOutcome::Unchanged)
+            } else {
+                Err(StoreError::FrameConflict { index, existing })
+            };
+        }
+        if index >= max_frames {
+            return Err(StoreError::TooManyFrames {
+                limit: max_frames,
+                index,
+            });
+        }
+        self.commit_frames(&rec, vec![(index, frame)]).await?;
+        Ok(PutOutcome::Created)
+    }
+
+    /// The sha256 of frame `index` if one is stored (for retries that need no decoding).
+    pub async fn existing_sha(
+        &self,
+        recording: &str,
+        index: u64,
+    ) -> Result<Option<String>, StoreError> {
+        let row: Option<(String,)> =
+            sqlx::query_as("SELECT sha256 FROM frames WHERE recording_id = ? AND idx = ?")
+                .bind(recording)
+                .bind(index as i64)
+                .fetch_optional(&self.pool)
+                .await?;
+        Ok(row.map(|(sha,)| sha))
+    }
+
+    /// Appends frames after the highest stored index, all or nothing.
+    /// Returns (added, frame_count).
+    pub async fn append_frames(
+        &self,
+        recording: &str,
+        frames: Vec<NewFrame>,
+        max_frames: u64,
+    ) -> Result<(u64, u64), StoreError> {
+        let _guard = self.commit_lock.lock().await;
+        let rec = self.writable_recording(recording).await?;
+        let (next,): (i64,) =
+            sqlx::query_as("SELECT COALESCE(MAX(idx) + 1, 0) FROM frames WHERE recording_id = ?")
+                .bind(recording)
+                .fetch_one(&self.pool)
+                .await?;
+        let next = next as u64;
+        let added = frames.len() as u64;
+        if added > 0 && next + added > max_frames {
+            return Err(StoreError::TooManyFrames {
+                limit: max_frames,
+                index: next + added - 1,
+            });
+        }
+        let numbered = frames
+            .into_iter()
+            .enumerate()
+            .map(|(i, f)| (next + i as u64, f))
+            .collect();
+        let count = self.commit_frames(&rec, numbered).await?;
+        Ok((added, count))
+    }
+
+    async fn writable_recording(&self, id: &str) -> Result<RecordingRow, StoreError> {
+        let rec = self.recording(id).await?;
+        if rec.state() == RecordingState::Sealed {
+            return Err(StoreError::Sealed(id.to_owned()));
+        }
+        Ok(rec)
+    }
+
+    /// Checks shapes, moves the files into place and indexes them in one transaction.
+    /// Called with the commit lock held. Returns the recording's new frame count.
+    async fn commit_frames(
+        &self,
+        rec: &RecordingRow,
+        frames: Vec<(u64, NewFrame)>,
+    ) -> Result<u64, StoreError> {
+        let Some((_, first)) = frames.first() else {
+            return Ok(rec.frame_count as u64);
+        };
+        let (width, height, channels) = match (rec.width, rec.height, rec.channels) {
+            (Some(w), Some(h), Some(c)) => (w, h, c),
+            _ => (
+                first.width as i64,
+                first.height as i64,
+                first.channels as i64,
+            ),
+        };
+        for (index, f) in &frames {
+            if (f.width as i64, f.height as i64, f.channels as i64) != (width, height, channels) {
+                return Err(StoreError::SizeMismatch {
+                    index: *index,
+                    expected: shape(width, height, channels),
+                    got: f.shape(),
+                });
+            }
+        }
+
+        let mut placed = Vec::with_capacity(frames.len());
+        let result = self
+            .place_and_index(rec, frames, (width, height, channels), &mut placed)
+            .await;
+        if result.is_err() {
+            for path in placed {
+                let _ = std::fs::remove_file(path);
+            }
+        }
+        result
+    }
+
+    async fn place_and_index(
+        &self,
+        rec: &RecordingRow,
+        frames: Vec<(u64, NewFrame)>,
+        (width, height, channels): (i64, i64, i64),
+        placed: &mut Vec<std::path::PathBuf>,
+    ) -> Result<u64, StoreError> {
+        let mut rows = Vec::with_capacity(frames.len());
+        let mut added_bytes = 0i64;
+        for (index, f) in frames {
+            let relative = FrameFiles::relative_path(&rec.id, index, f.format);
+            let NewFrame {
+                temp,
+                sha256,
+                size,
+                bit_depth,
+                format,
+                ..
+            } = f;
+            let files = self.files.clone();
+            let rel = relative.clone();
+            let path = tokio::task::spawn_blocking(move || files.persist(temp, &rel))
+                .await
+                .map_err(std::io::Error::other)??;
+            placed.push(path);
+            added_bytes += size as i64;
+            rows.push((index, sha256, size, bit_depth, format, relative));
+        }
+
+        let mut tx = self.pool.begin().await?;
+        for (index, sha256, size, bit_depth, format, relative) in &rows {
+            sqlx::query(
+                "INSERT INTO frames (recording_id, idx, sha256, size, width, height, bit_depth, channels, format, file) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            )
+            .bind(&rec.id)
+            .bind(*index as i64)
+            .bind(sha256)
+            .bind(*size as i64)
+            .bind(width)
+            .bind(height)
+            .bind(*bit_depth as i64)
+            .bind(channels)
+            .bind(*format)
+            .bind(relative)
+            .execute(&mut *tx)
+            .await?;
+        }
+        let (count,): (i64,) = sqlx::query_as(
+            "UPDATE recordings SET width = ?, height = ?, channels = ?, bytes = bytes + ?, \
+             frame_count = (SELECT COUNT(*) FROM frames WHERE recording_id = recordings.id) \
+             WHERE id = ? RETURNING frame_count",
+        )
+        .bind(width)
+        .bind(height)
+        .bind(channels)
+        .bind(added_bytes)
+        .bind(&rec.id)
+        .fetch_one(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        Ok(count as u64)
+    }
+
+    /// Seals a recording whose frames are exactly 0..n-1. Sealing twice is a no-op.
+    pub async fn seal(&self, id: &str) -> Result<RecordingRow, StoreError> {
+        let _guard = self.commit_lock.lock().await;
+        let rec = self.recording(id).await?;
+        if rec.state() == RecordingState::Sealed {
+            return Ok(rec);
+        }
+        let (count, max): (i64, Option<i64>) =
+            sqlx::query_as("SELECT COUNT(*), MAX(idx) FROM frames WHERE recording_id = ?")
+                .bind(id)
+                .fetch_one(&self.pool)
+                .await?;
+        let Some(max) = max else {
+            return Err(StoreError::Empty);
+        };
+        if max + 1 != count {
+            let (first_missing,): (i64,) = sqlx::query_as(
+                "SELECT COALESCE(MIN(idx + 1), 0) FROM frames f WHERE recording_id = ?1 \
+                 AND NOT EXISTS (SELECT 1 FROM frames g WHERE g.recording_id = ?1 AND g.idx = f.idx + 1)",
+            )
+            .bind(id)
+            .fetch_one(&self.pool)
+            .await?;
+            let (has_zero,): (i64,) =
+                sqlx::query_as("SELECT COUNT(*) FROM frames WHERE recording_id = ? AND idx = 0")
+                    .bind(id)
+                    .fetch_one(&self.pool)
+                    .await?;
+            return Err(StoreError::FramesMissing {
+                count: count as u64,
+                max_index: max as u64,
+                first_missing: if has_zero == 0 {
+                    0
+                } else {
+                    first_missing as u64
+                },
+            });
+        }
+        sqlx::query("UPDATE recordings SET state = 'sealed', sealed_at = ? WHERE id = ?")
+            .bind(crate::time_now())
+            .bind(id)
+            .execute(&self.pool)
+            .await?;
+        self.recording(id).await
+    }
+
+    /// Deletes a recording, its frame index and its files.
+    pub async fn delete_recording(&self, id: &str) -> Result<(), StoreError> {
+        let _guard = self.commit_lock.lock().await;
+        let done = sqlx::query("DELETE FROM recordings WHERE id = ?")
+            .bind(id)
+            .execute(&self.pool)
+            .await?;
+        if done.rows_affected() == 0 {
+            return Err(StoreError::RecordingNotFound(id.to_owned()));
+        }
+        let files = self.files.clone();
+        let id = id.to_owned();
+        tokio::task::spawn_blocking(move || files.remove_recording(&id))
+            .await
+            .map_err(std::io::Error::other)??;
+        Ok(())
+    }
+}
