@@ -1,0 +1,235 @@
+use std::io::Cursor;
+use std::path::{Path, PathBuf};
+
+use hedpf::app::Application;
+use hedpf::config::Config;
+use image::{DynamicImage, ImageBuffer, ImageFormat, Luma, Rgb};
+use reqwest::StatusCode;
+use serde_json::Value;
+use tempfile::TempDir;
+
+pub struct TestApp {
+    pub base: String,
+    pub client: reqwest::Client,
+    pub data_dir: TempDir,
+    stop: Option<tokio::sync::oneshot::Sender<()>>,
+    server: Option<tokio::task::JoinHandle<std::io::Result<()>>>,
+}
+
+/// A server on 127.0.0.1:0 with a fresh data dir and default limits.
+pub async fn spawn_app() -> TestApp {
+    spawn_app_with(|_| {}).await
+}
+
+pub async fn spawn_app_with(configure: impl FnOnce(&mut Config)) -> TestApp {
+    spawn_on(tempfile::tempdir().expect("temp dir"), configure).await
+}
+
+/// A server on an existing data dir (for restarts).
+pub async fn spawn_on(data_dir: TempDir, configure: impl FnOnce(&mut Config)) -> TestApp {
+    let mut config = Config {
+        bind: "127.0.0.1:0".parse().unwrap(),
+        data_dir: data_dir.path().to_path_buf(),
+        ..Config::default()
+    };
+    configure(&mut config);
+    let app = Application::build(config).await.expect("app builds");
+    let base = format!("http://127.0.0.1:{}", app.port());
+    let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+    let server = tokio::spawn(app.run_until_stopped(async {
+        let _ = rx.await;
+    }));
+    TestApp {
+        base,
+        client: reqwest::Client::new(),
+        data_dir,
+
+        stop: Some(tx),
+        server: Some(server),
+    }
+}
+
+impl TestApp {
+    pub fn url(&self, path: &str) -> String {
+        format!("{}{}", self.base, path)
+    }
+
+    /// Stops the server gracefully and hands back its data dir.
+    pub async fn stop(mut self) -> TempDir {
+        if let Some(tx) = self.stop.take() {
+            let _ = tx.send(());
+        }
+        if let Some(server) = self.server.take() {
+            server.await.expect("server task").expect("server ran");
+        }
+        let dir = tempfile::tempdir().unwrap();
+        std::mem::replace(&mut self.data_dir, dir)
+    }
+
+    pub async fn create_recording(&self, fps: f64) -> String {
+        let response = self
+            .client
+            .post(self.url("/v1/recordings"))
+            .json(&serde_json::json!({ "name": "test beam", "fps": fps }))
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(response.status(), StatusCode::CREATED);
+        response.json::<Value>().await.unwrap()["id"]
+            .as_str()
+            .unwrap()
+            .to_owned()
+    }
+
+    pub async fn recording(&self, id: &str) -> Value {
+        let response = self
+            .client
+            .get(self.url(&format!("/v1/recordings/{id}")))
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(response.status(), StatusCode::OK);
+        response.json().await.unwrap()
+    }
+
+    pub async fn put_frame(&self, id: &str, index: u64, bytes: Vec<u8>) -> reqwest::Response {
+        self.client
+            .put(self.url(&format!("/v1/recordings/{id}/frames/{index}")))
+            .body(bytes)
+            .send()
+            .await
+            .unwrap()
+    }
+
+    pub async fn post_tar(&self, id: &str, tar: Vec<u8>) -> reqwest::Response {
+        self.client
+            .post(self.url(&format!("/v1/recordings/{id}/frames")))
+            .header("content-type", "application/x-tar")
+            .body(tar)
+            .send()
+            .await
+            .unwrap()
+    }
+
+    pub async fn seal(&self, id: &str) -> reqwest::Response {
+        self.client
+            .post(self.url(&format!("/v1/recordings/{id}/seal")))
+            .send()
+            .await
+            .unwrap()
+    }
+
+    pub async fn frame_png(&self, id: &str, index: u64) -> Vec<u8> {
+        let response = self
+            .client
+            .get(self.url(&format!("/v1/recordings/{id}/frames/{index}")))
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(response.status(), StatusCode::OK);
+        assert_eq!(response.headers()["content-type"], "image/png");
+        response.bytes().await.unwrap().to_vec()
+    }
+
+    /// Every file under the data dir's `frames/<id>` folder.
+    pub fn frame_files(&self, id: &str) -> Vec<PathBuf> {
+        files_under(&self.data_dir.path().join("frames").join(id))
+    }
+
+    /// Files left in the upload scratch folder.
+    pub fn temp_files(&self) -> Vec<PathBuf> {
+        files_under(&self.data_dir.path().join("tmp"))
+    }
+}
+
+fn files_under(dir: &Path) -> Vec<PathBuf> {
+    match std::fs::read_dir(dir) {
+        Ok(entries) => entries.map(|e| e.unwrap().path()).collect(),
+        Err(_) => Vec::new(),
+    }
+}
+
+/// Asserts a problem+json answer with `status` and `code`; returns the document.
+pub async fn assert_problem(response: reqwest::Response, status: StatusCode, code: &str) -> Value {
+    assert_eq!(response.status(), status, "status");
+    assert_eq!(
+        response.headers()["content-type"],
+        "application/problem+json",
+        "content type"
+    );
+    let body: Value = response.json().await.unwrap();
+    assert_eq!(body["code"], code, "code in {body}");
+    assert_eq!(body["status"], status.as_u16());
+    assert!(body["detail"].as_str().is_some_and(|d| !d.is_empty()));
+    body
+}
+
+/// A deterministic gray gradient with a per-frame offset, as 8-bit samples.
+pub fn gray8(width: u32, height: u32, seed: u32) -> ImageBuffer<Luma<u8>, Vec<u8>> {
+    ImageBuffer::from_fn(width, height, |x, y| {
+        Luma([((x * 7 + y * 13 + seed * 31) % 256) as u8])
+    })
+}
+
+pub fn encode(image: DynamicImage, format: ImageFormat) -> Vec<u8> {
+    let mut out = Cursor::new(Vec::new());
+    image.write_to(&mut out, format).unwrap();
+    out.into_inner()
+}
+
+pub fn png8(width: u32, height: u32, seed: u32) -> Vec<u8> {
+    encode(
+        DynamicImage::ImageLuma8(gray8(width, height, seed)),
+        ImageFormat::Png,
+    )
+}
+
+pub fn rgb8(width: u32, height: u32) -> ImageBuffer<Rgb<u8>, Vec<u8>> {
+    ImageBuffer::from_fn(width, height, |x, y| {
+        Rgb([
+            (x * 5 % 256) as u8,
+            (y * 9 % 256) as u8,
+            ((x + y) % 256) as u8,
+        ])
+    })
+}
+
+/// A tar archive of `(name, bytes)` entries, as `tar` writes them.
+pub fn tar_of(entries: &[(&str, Vec<u8>)]) -> Vec<u8> {
+    let mut builder = tar::Builder::new(Vec::new());
+    for (name, bytes) in entries {
+        let mut header = tar::Header::new_gnu();
+        header.set_size(bytes.len() as u64);
+        header.set_mode(0o644);
+        header.set_cksum();
+        builder
+            .append_data(&mut header, name, bytes.as_slice())
+            .unwrap();
+    }
+    builder.into_inner().unwrap()
+}
+
+/// A tar whose single entry has exactly `name`, bypassing the writer's own path checks.
+pub fn tar_with_raw_name(name: &str, bytes: &[u8]) -> Vec<u8> {
+    let mut header = tar::Header::new_old();
+    header.as_old_mut().name[..name.len()].copy_from_slice(name.as_bytes());
+    header.set_size(bytes.len() as u64);
+    header.set_mode(0o644);
+    header.set_entry_type(tar::EntryType::Regular);
+    header.set_cksum();
+    let mut builder = tar::Builder::new(Vec::new());
+    builder.append(&header, bytes).unwrap();
+    builder.into_inner().unwrap()
+}
+
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    use sha2::Digest;
+    hex::encode(sha2::Sha256::digest(bytes))
+}
+
+/// The fixtures shared beside the repository.
+pub fn fixture(path: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/fixtures")
+        .join(path)
+}

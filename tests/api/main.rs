@@ -1,0 +1,11 @@
+//! Integration tests over real HTTP on loopback, against a real SQLite file in a temp dir.
+
+mod helpers;
+
+mod auth;
+mod frames;
+mod limits;
+mod openapi;
+mod photron;
+mod recordings;
+mod tar_uploads;

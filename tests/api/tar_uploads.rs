@@ -1,0 +1,138 @@
+use reqwest::StatusCode;
+use serde_json::Value;
+
+use crate::helpers::*;
+
+#[tokio::test]
+async fn tar_entries_become_frames_in_natural_name_order() {
+    let app = spawn_app().await;
+    let id = app.create_recording(100.0).await;
+    // Written out of order, with a directory entry, and numbered without padding.
+    let names = [
+        "take/frame10.png",
+        "take/frame2.png",
+        "take/frame1.png",
+        "take/frame9.png",
+    ];
+    let mut builder = tar::Builder::new(Vec::new());
+    let mut dir = tar::Header::new_gnu();
+    dir.set_entry_type(tar::EntryType::Directory);
+    dir.set_size(0);
+    dir.set_mode(0o755);
+    dir.set_cksum();
+    builder
+        .append_data(&mut dir, "take/", std::io::empty())
+        .unwrap();
+    let seed_of = |name: &str| {
+        name.trim_start_matches("take/frame")
+            .trim_end_matches(".png")
+            .parse::<u32>()
+            .unwrap()
+    };
+    for name in names {
+        let bytes = png8(20, 10, seed_of(name));
+        let mut header = tar::Header::new_gnu();
+        header.set_size(bytes.len() as u64);
+        header.set_mode(0o644);
+        header.set_cksum();
+        builder
+            .append_data(&mut header, name, bytes.as_slice())
+            .unwrap();
+    }
+    let response = app.post_tar(&id, builder.into_inner().unwrap()).await;
+    assert_eq!(response.status(), StatusCode::CREATED);
+    assert_eq!(response.json::<Value>().await.unwrap()["added"], 4);
+    for (index, seed) in [1, 2, 9, 10].into_iter().enumerate() {
+        assert_eq!(
+            app.frame_png(&id, index as u64).await,
+            png8(20, 10, seed),
+            "index {index}"
+        );
+    }
+}
+
+#[tokio::test]
+async fn a_tar_with_one_broken_frame_stores_nothing() {
+    let app = spawn_app().await;
+    let id = app.create_recording(100.0).await;
+    app.put_frame(&id, 0, png8(20, 10, 0)).await;
+    let before = app.recording(&id).await;
+    let mut broken = png8(20, 10, 5);
+    broken.truncate(broken.len() / 2);
+    let tar = tar_of(&[
+        ("01.png", png8(20, 10, 1)),
+        ("02.png", png8(20, 10, 2)),
+        ("03.png", broken),
+        ("04.png", png8(20, 10, 4)),
+    ]);
+    let response = app.post_tar(&id, tar).await;
+    let problem = assert_problem(
+        response,
+        StatusCode::UNPROCESSABLE_ENTITY,
+        "frame_undecodable",
+    )
+    .await;
+    assert!(
+        problem["detail"].as_str().unwrap().contains("03.png"),
+        "{problem}"
+    );
+    assert_eq!(app.recording(&id).await, before);
+    assert_eq!(app.frame_files(&id).len(), 1);
+    assert!(app.temp_files().is_empty());
+}
+
+#[tokio::test]
+async fn tar_entries_that_climb_out_or_are_absolute_are_rejected() {
+    let app = spawn_app().await;
+    let id = app.create_recording(100.0).await;
+    for name in [
+        "../escape.png",
+        "frames/../../escape.png",
+        "/etc/escape.png",
+    ] {
+        let response = app
+            .post_tar(&id, tar_with_raw_name(name, &png8(8, 8, 0)))
+            .await;
+        let problem = assert_problem(
+            response,
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "tar_entry_rejected",
+        )
+        .await;
+        assert!(
+            problem["detail"].as_str().unwrap().contains("escape.png"),
+            "{problem}"
+        );
+    }
+    let mut builder = tar::Builder::new(Vec::new());
+    let mut link = tar::Header::new_gnu();
+    link.set_entry_type(tar::EntryType::Symlink);
+    link.set_size(0);
+    link.set_cksum();
+    builder
+        .append_link(&mut link, "0.png", "/etc/passwd")
+        .unwrap();
+    let response = app.post_tar(&id, builder.into_inner().unwrap()).await;
+    assert_problem(
+        response,
+        StatusCode::UNPROCESSABLE_ENTITY,
+        "tar_entry_rejected",
+    )
+    .await;
+    assert_eq!(app.recording(&id).await["frame_count"], 0);
+    assert!(!app.data_dir.path().join("escape.png").exists());
+}
+
+#[tokio::test]
+async fn garbage_that_is_no_tar_is_a_422() {
+    let app = spawn_app().await;
+    let id = app.create_recording(100.0).await;
+    let response = app.post_tar(&id, vec![0x55; 1000]).await;
+    let status = response.status();
+    let body: Value = response.json().await.unwrap();
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{body}");
+    assert!(
+        ["tar_invalid", "no_frames"].contains(&body["code"].as_str().unwrap()),
+        "{body}"
+    );
+}
