@@ -140,6 +140,15 @@ pub struct FramesAdded {
 #[schema(value_type = String, format = Binary)]
 pub struct ImageBytes(#[allow(dead_code)] Vec<u8>);
 
+/// A multipart upload: one file per part, taken in part order (part names are free), or
+/// exactly two parts, a Photron `.cih`/`.cihx` header and its `.mraw`, told apart by the
+/// parts' file names.
+#[derive(ToSchema)]
+#[allow(dead_code)]
+pub struct MultipartFrames {
+    files: Vec<ImageBytes>,
+}
+
 fn validate_new(body: CreateRecording) -> ApiResult<NewRecording> {
     let invalid = |detail: &str| {
         ApiError::new(
@@ -195,8 +204,8 @@ pub async fn create(
     get, path = "/v1/recordings/{id}", tag = "recordings",
     params(("id" = String, Path, description = "Recording id")),
     responses(
-        (status = 200, body = Recording),
-        (status = 404, body = Problem, content_type = "application/problem+json"),
+        (status = 200, description = "OK", body = Recording),
+        (status = 404, description = "Not found", body = Problem, content_type = "application/problem+json"),
     ),
     security(("api_key" = []))
 )]
@@ -210,7 +219,7 @@ pub async fn get(
 #[utoipa::path(
     get, path = "/v1/recordings", tag = "recordings",
     params(PageQuery),
-    responses((status = 200, body = RecordingPage)),
+    responses((status = 200, description = "OK", body = RecordingPage)),
     security(("api_key" = []))
 )]
 pub async fn list(
@@ -240,7 +249,7 @@ pub async fn list(
     params(("id" = String, Path, description = "Recording id")),
     responses(
         (status = 204, description = "Deleted with its frames"),
-        (status = 404, body = Problem, content_type = "application/problem+json"),
+        (status = 404, description = "Not found", body = Problem, content_type = "application/problem+json"),
     ),
     security(("api_key" = []))
 )]
@@ -256,8 +265,8 @@ pub async fn delete(
     post, path = "/v1/recordings/{id}/seal", tag = "recordings",
     params(("id" = String, Path, description = "Recording id")),
     responses(
-        (status = 200, body = Recording),
-        (status = 404, body = Problem, content_type = "application/problem+json"),
+        (status = 200, description = "OK", body = Recording),
+        (status = 404, description = "Not found", body = Problem, content_type = "application/problem+json"),
         (status = 409, description = "Frames missing or none", body = Problem, content_type = "application/problem+json"),
     ),
     security(("api_key" = []))
@@ -304,16 +313,12 @@ async fn blocking<T: Send + 'static>(
         ("id" = String, Path, description = "Recording id"),
         ("index" = u64, Path, description = "Frame index, from 0"),
     ),
-    request_body(description = "One image; the format is sniffed from the bytes",
-        content(
-            (ImageBytes = "image/png"), (ImageBytes = "image/tiff"),
-            (ImageBytes = "image/bmp"), (ImageBytes = "image/jpeg"),
-            (ImageBytes = "application/octet-stream"),
-        )),
+    request_body(description = "One image: PNG, TIFF, BMP or JPEG, 8- or 16-bit, gray or RGB; the format is sniffed from the bytes, whatever the Content-Type says",
+        content((ImageBytes = "image/*"))),
     responses(
         (status = 201, description = "Stored", body = Frame),
         (status = 200, description = "The same bytes were already stored here", body = Frame),
-        (status = 404, body = Problem, content_type = "application/problem+json"),
+        (status = 404, description = "Not found", body = Problem, content_type = "application/problem+json"),
         (status = 409, description = "`frame_conflict` or `recording_sealed`", body = Problem, content_type = "application/problem+json"),
         (status = 413, description = "Body or pixel count over the limit", body = Problem, content_type = "application/problem+json"),
         (status = 422, description = "`frame_undecodable` or `frame_size_mismatch`", body = Problem, content_type = "application/problem+json"),
@@ -367,16 +372,16 @@ pub async fn put_frame(
     params(("id" = String, Path, description = "Recording id")),
     request_body(description = "Many frames, appended after the last one: multipart (one part per frame, in part order; or a Photron `.cih`/`.cihx` header plus its `.mraw`) or a tar archive (entries in natural file-name order). All or nothing.",
         content(
-            ("multipart/form-data"),
+            (MultipartFrames = "multipart/form-data"),
             (ImageBytes = "application/x-tar"),
         )),
     responses(
-        (status = 201, body = FramesAdded),
-        (status = 404, body = Problem, content_type = "application/problem+json"),
-        (status = 409, body = Problem, content_type = "application/problem+json"),
-        (status = 413, body = Problem, content_type = "application/problem+json"),
+        (status = 201, description = "Created", body = FramesAdded),
+        (status = 404, description = "Not found", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "Conflict with the recording's state", body = Problem, content_type = "application/problem+json"),
+        (status = 413, description = "Over a configured limit", body = Problem, content_type = "application/problem+json"),
         (status = 415, description = "Neither multipart nor tar", body = Problem, content_type = "application/problem+json"),
-        (status = 422, body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "Unprocessable content", body = Problem, content_type = "application/problem+json"),
     ),
     security(("api_key" = []))
 )]
@@ -536,7 +541,7 @@ async fn frames_from_parts(
     ),
     responses(
         (status = 200, description = "The frame as PNG (8- or 16-bit, gray or RGB)", body = ImageBytes, content_type = "image/png"),
-        (status = 404, body = Problem, content_type = "application/problem+json"),
+        (status = 404, description = "Not found", body = Problem, content_type = "application/problem+json"),
     ),
     security(("api_key" = []))
 )]
