@@ -12,7 +12,8 @@ use utoipa::{IntoParams, ToSchema};
 use super::AppState;
 use super::error::{ApiError, ApiResult, Problem};
 use super::extract::{ApiJson, ApiPath, ApiQuery};
-use crate::ingest::{self, IngestError, Label, decode, photron, spool::spool, tar_archive};
+use crate::ingest::spool::{limited_reader, spool};
+use crate::ingest::{self, IngestError, Label, decode, photron, tar_archive};
 use crate::store::{FrameRow, NewFrame, NewRecording, PutOutcome, RecordingRow, TempFile};
 
 /// What a lab station says about a new recording.
@@ -409,18 +410,15 @@ pub async fn post_frames(
     } else if content_type.starts_with("application/x-tar")
         || content_type.starts_with("application/tar")
     {
-        let tar = spool(
+        let (reader, exceeded) = limited_reader(
             request.into_body().into_data_stream(),
-            &files,
             limits.max_body_bytes,
-        )
-        .await?;
-        blocking(move || {
-            let mut tar = tar;
-            tar.finish()?;
-            tar_archive::read_frames(tar.path(), &files, &limits)
-        })
-        .await?
+        );
+        let frames = blocking(move || tar_archive::read_frames(reader, &files, &limits)).await;
+        if exceeded.load(std::sync::atomic::Ordering::SeqCst) {
+            return Err(ApiError::payload_too_large(limits.max_body_bytes));
+        }
+        frames?
     } else {
         return Err(ApiError::new(
             StatusCode::UNSUPPORTED_MEDIA_TYPE,

@@ -61,3 +61,34 @@ fn body_error(message: &str, limit: u64) -> IngestError {
         )))
     }
 }
+
+/// A blocking reader over `body` for parsing while it arrives (call from async context,
+/// read on the blocking pool). Past `limit` bytes the read fails and the returned flag is
+/// set, so the caller can answer 413 rather than "truncated".
+pub fn limited_reader<S, E>(
+    body: S,
+    limit: u64,
+) -> (
+    impl std::io::Read + Send + 'static,
+    std::sync::Arc<std::sync::atomic::AtomicBool>,
+)
+where
+    S: Stream<Item = Result<Bytes, E>> + Send + 'static,
+    E: std::fmt::Display,
+{
+    use std::sync::atomic::{AtomicBool, Ordering};
+    let exceeded = std::sync::Arc::new(AtomicBool::new(false));
+    let flag = exceeded.clone();
+    let mut received = 0u64;
+    let stream = Box::pin(body).map(move |chunk| {
+        let chunk = chunk.map_err(|e| std::io::Error::other(e.to_string()))?;
+        received += chunk.len() as u64;
+        if received > limit {
+            flag.store(true, Ordering::SeqCst);
+            return Err(std::io::Error::other("request body over the limit"));
+        }
+        Ok(chunk)
+    });
+    let reader = tokio_util::io::SyncIoBridge::new(tokio_util::io::StreamReader::new(stream));
+    (reader, exceeded)
+}

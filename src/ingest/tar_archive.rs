@@ -1,6 +1,6 @@
-//! Frames from a tar archive that was spooled to disk: entries checked (names, count,
-//! unpacked size) as they are met, decoded on a few threads, ordered by natural file
-//! name. All or nothing: the first bad entry fails the whole archive.
+//! Frames from a tar archive read as it arrives: entries checked (names, count, unpacked
+//! size) as they are met, decoded on a few threads while the rest is still being received,
+//! ordered by natural file name. All or nothing: the first bad entry fails the archive.
 
 use std::io::Read;
 use std::path::{Component, Path};
@@ -10,15 +10,13 @@ use super::{IngestError, Label, decode, frame_from_bytes, natural_order};
 use crate::config::Limits;
 use crate::store::{FrameFiles, NewFrame};
 
-/// Reads every regular file in the archive at `tar_path` as a frame, in natural name order.
-pub fn read_frames(
-    tar_path: &Path,
+/// Reads every regular file in the archive as a frame, in natural name order.
+pub fn read_frames<R: Read>(
+    reader: R,
     files: &FrameFiles,
     limits: &Limits,
 ) -> Result<Vec<NewFrame>, IngestError> {
-    let file = std::fs::File::open(tar_path)?;
-    let archive_len = file.metadata()?.len();
-    let mut archive = tar::Archive::new(std::io::BufReader::with_capacity(1 << 20, file));
+    let mut archive = tar::Archive::new(std::io::BufReader::with_capacity(1 << 20, reader));
     let entries = archive
         .entries()
         .map_err(|e| IngestError::TarInvalid(e.to_string()))?;
@@ -47,7 +45,7 @@ pub fn read_frames(
             });
         }
         drop(done_tx);
-        let result = feed_entries(entries, archive_len, limits, &work_tx);
+        let result = feed_entries(entries, limits, &work_tx);
         drop(work_tx);
         result
     });
@@ -81,7 +79,6 @@ pub fn read_frames(
 /// Walks the entries, enforcing the limits, and hands each regular file to the workers.
 fn feed_entries<R: Read>(
     entries: tar::Entries<'_, R>,
-    archive_len: u64,
     limits: &Limits,
     work_tx: &mpsc::SyncSender<(String, Vec<u8>)>,
 ) -> Result<(), IngestError> {
@@ -115,7 +112,8 @@ fn feed_entries<R: Read>(
                 limit: limits.max_unpacked_bytes,
             });
         }
-        let mut bytes = Vec::with_capacity(size.min(archive_len) as usize);
+        // The header's size is a claim; reading proves it, so reserve only a bounded part.
+        let mut bytes = Vec::with_capacity(size.min(64 << 20) as usize);
         entry
             .read_to_end(&mut bytes)
             .map_err(|e| IngestError::TarInvalid(format!("entry {name:?}: {e}")))?;

@@ -151,13 +151,15 @@ fn files_under(dir: &Path) -> Vec<PathBuf> {
 
 /// Asserts a problem+json answer with `status` and `code`; returns the document.
 pub async fn assert_problem(response: reqwest::Response, status: StatusCode, code: &str) -> Value {
-    assert_eq!(response.status(), status, "status");
-    assert_eq!(
-        response.headers()["content-type"],
-        "application/problem+json",
-        "content type"
-    );
-    let body: Value = response.json().await.unwrap();
+    let actual = response.status();
+    let content_type = response.headers()["content-type"]
+        .to_str()
+        .unwrap()
+        .to_owned();
+    let text = response.text().await.unwrap();
+    assert_eq!(actual, status, "status; body {text}");
+    assert_eq!(content_type, "application/problem+json", "content type");
+    let body: Value = serde_json::from_str(&text).unwrap();
     assert_eq!(body["code"], code, "code in {body}");
     assert_eq!(body["status"], status.as_u16());
     assert!(body["detail"].as_str().is_some_and(|d| !d.is_empty()));

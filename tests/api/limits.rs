@@ -85,8 +85,10 @@ async fn a_body_over_the_limit_is_413_and_the_server_stays_healthy() {
     let response = app.put_frame(&id, 0, big.clone()).await;
     assert_problem(response, StatusCode::PAYLOAD_TOO_LARGE, "payload_too_large").await;
     // No declared length (chunked): refused once the limit is passed while streaming.
+    // A well-formed archive, so that only its size is wrong.
+    let tar = tar_of(&[("big.png", vec![7u8; 256 * 1024])]);
     let chunks: Vec<Result<Vec<u8>, std::io::Error>> =
-        (0..16).map(|_| Ok(vec![7u8; 16 * 1024])).collect();
+        tar.chunks(16 * 1024).map(|c| Ok(c.to_vec())).collect();
     let response = app
         .client
         .post(app.url(&format!("/v1/recordings/{id}/frames")))
