@@ -1,5 +1,7 @@
-//! Frame bytes on disk. Every file is first written under `tmp/`, fsynced, and renamed
-//! into `frames/` only when the database is about to reference it.
+//! Frame bytes on disk. Every file is first written under `tmp/` and renamed into
+//! `frames/` only when the database is about to reference it; [`FrameFiles::make_durable`]
+//! puts the renamed files on stable storage (one `syncfs` for a whole batch on Linux)
+//! before the transaction that indexes them commits.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -59,6 +61,31 @@ impl FrameFiles {
         Ok(target)
     }
 
+    /// Flushes `paths` (and their directory entries) to stable storage.
+    pub fn make_durable(&self, paths: &[PathBuf]) -> std::io::Result<()> {
+        if paths.is_empty() {
+            return Ok(());
+        }
+        #[cfg(target_os = "linux")]
+        {
+            use std::os::fd::AsRawFd;
+            let dir = std::fs::File::open(&self.frames)?;
+            // SAFETY: syncfs takes any open descriptor on the filesystem and touches no memory.
+            if unsafe { libc::syncfs(dir.as_raw_fd()) } == 0 {
+                return Ok(());
+            }
+        }
+        for path in paths {
+            std::fs::File::open(path)?.sync_all()?;
+        }
+        let mut dirs: Vec<&Path> = paths.iter().filter_map(|p| p.parent()).collect();
+        dirs.dedup();
+        for dir in dirs {
+            std::fs::File::open(dir)?.sync_all()?;
+        }
+        Ok(())
+    }
+
     /// Removes every frame file of a recording.
     pub fn remove_recording(&self, recording: &str) -> std::io::Result<()> {
         let dir = self.frames.join(recording);
@@ -97,10 +124,11 @@ impl TempFile {
         &self.path
     }
 
-    /// Flushes to stable storage and returns the hex sha256 of everything written.
+    /// Closes the file and returns the hex sha256 of everything written. Durability comes
+    /// later, from [`FrameFiles::make_durable`], once per batch.
     pub fn finish(&mut self) -> std::io::Result<String> {
-        if let Some(file) = self.file.take() {
-            file.sync_all()?;
+        if let Some(mut file) = self.file.take() {
+            file.flush()?;
         }
         Ok(hex::encode(self.hasher.clone().finalize()))
     }

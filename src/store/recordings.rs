@@ -341,27 +341,28 @@ impl Store {
         (width, height, channels): (i64, i64, i64),
         placed: &mut Vec<std::path::PathBuf>,
     ) -> Result<u64, StoreError> {
-        let mut rows = Vec::with_capacity(frames.len());
-        let mut added_bytes = 0i64;
-        for (index, f) in frames {
-            let relative = FrameFiles::relative_path(&rec.id, index, f.format);
-            let NewFrame {
-                temp,
-                sha256,
-                size,
-                bit_depth,
-                format,
-                ..
-            } = f;
-            let files = self.files.clone();
-            let rel = relative.clone();
-            let path = tokio::task::spawn_blocking(move || files.persist(temp, &rel))
-                .await
-                .map_err(std::io::Error::other)??;
-            placed.push(path);
-            added_bytes += size as i64;
-            rows.push((index, sha256, size, bit_depth, format, relative));
-        }
+        let added_bytes: i64 = frames.iter().map(|(_, f)| f.size as i64).sum();
+        let files = self.files.clone();
+        let id = rec.id.clone();
+        // Renames and the flush to stable storage, in one trip to the blocking pool.
+        let (rows, moved, result) = tokio::task::spawn_blocking(move || {
+            let mut rows = Vec::with_capacity(frames.len());
+            let mut moved = Vec::with_capacity(frames.len());
+            for (index, f) in frames {
+                let relative = FrameFiles::relative_path(&id, index, f.format);
+                match files.persist(f.temp, &relative) {
+                    Ok(path) => moved.push(path),
+                    Err(e) => return (rows, moved, Err(e)),
+                }
+                rows.push((index, f.sha256, f.size, f.bit_depth, f.format, relative));
+            }
+            let result = files.make_durable(&moved);
+            (rows, moved, result)
+        })
+        .await
+        .map_err(std::io::Error::other)?;
+        placed.extend(moved);
+        result?;
 
         let mut tx = self.pool.begin().await?;
         for (index, sha256, size, bit_depth, format, relative) in &rows {
