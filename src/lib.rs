@@ -16,3 +16,5 @@ pub fn time_now() -> String {
         .format(&time::format_description::well_known::Rfc3339)
         .expect("the current time formats as RFC 3339")
 }
+pub mod rng;
+pub mod synth;

@@ -1,0 +1,185 @@
+//! Counter-based random numbers: every draw is a pure function of (key, counter), so a
+//! job's numbers depend on its seed alone — not on thread count, chunking or order of
+//! evaluation. The mixer is SplitMix64's finaliser, which passes BigCrush as a counter
+//! generator.
+
+/// A stream of draws identified by a key (derived from a seed and a purpose).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Stream {
+    key: u64,
+}
+
+#[inline]
+fn mix(mut z: u64) -> u64 {
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
+
+impl Stream {
+    /// A stream for `seed` and a purpose tag (e.g. ROI index, "noise" vs "resample").
+    pub fn new(seed: u64, purpose: u64) -> Self {
+        Self {
+            key: mix(mix(seed ^ 0x9e37_79b9_7f4a_7c15)
+                .wrapping_add(purpose.wrapping_mul(0xd1b5_4a32_d192_ed03))),
+        }
+    }
+
+    /// A sub-stream, e.g. one per frame.
+    pub fn child(self, index: u64) -> Self {
+        Self {
+            key: mix(self.key ^ mix(index.wrapping_add(0x632b_e59b_d9b4_e019))),
+        }
+    }
+
+    /// 64 random bits for `counter`.
+    #[inline]
+    pub fn bits(self, counter: u64) -> u64 {
+        mix(self
+            .key
+            .wrapping_add(counter.wrapping_mul(0x9e37_79b9_7f4a_7c15)))
+    }
+
+    /// Uniform in [0, 1).
+    #[inline]
+    pub fn uniform(self, counter: u64) -> f64 {
+        (self.bits(counter) >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+    }
+
+    /// A standard normal draw (Box–Muller on two 32-bit halves).
+    #[inline]
+    pub fn normal(self, counter: u64) -> f64 {
+        let b = self.bits(counter);
+        let u1 = ((b >> 32) as f64 + 0.5) * (1.0 / 4_294_967_296.0);
+        let u2 = ((b & 0xffff_ffff) as f64) * (1.0 / 4_294_967_296.0);
+        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    }
+}
+
+/// A fast, table-driven standard normal for hot loops: 16 bits pick a quantile from a
+/// 65 536-entry inverse-CDF table. Exact to the table's resolution (tails clipped at
+/// ±4.3 σ), which is ample for process noise.
+pub struct NormalTable {
+    table: Box<[f32; 1 << 16]>,
+}
+
+impl NormalTable {
+    pub fn new() -> Self {
+        let mut table = Box::new([0f32; 1 << 16]);
+        for (i, v) in table.iter_mut().enumerate() {
+            *v = inverse_normal_cdf((i as f64 + 0.5) / 65_536.0) as f32;
+        }
+        Self { table }
+    }
+
+    /// Four normals from one 64-bit draw.
+    #[inline]
+    pub fn four(&self, bits: u64) -> [f32; 4] {
+        [
+            self.table[(bits & 0xffff) as usize],
+            self.table[((bits >> 16) & 0xffff) as usize],
+            self.table[((bits >> 32) & 0xffff) as usize],
+            self.table[(bits >> 48) as usize],
+        ]
+    }
+}
+
+impl Default for NormalTable {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// Acklam's rational approximation (relative error < 1.2e-9).
+pub fn inverse_normal_cdf(p: f64) -> f64 {
+    const A: [f64; 6] = [
+        -3.969683028665376e1,
+        2.209460984245205e2,
+        -2.759285104469687e2,
+        1.383577518672690e2,
+        -3.066479806614716e1,
+        2.506628277459239,
+    ];
+    const B: [f64; 5] = [
+        -5.447609879822406e1,
+        1.615858368580409e2,
+        -1.556989798598866e2,
+        6.680131188771972e1,
+        -1.328068155288572e1,
+    ];
+    const C: [f64; 6] = [
+        -7.784894002430293e-3,
+        -3.223964580411365e-1,
+        -2.400758277161838,
+        -2.549732539343734,
+        4.374664141464968,
+        2.938163982698783,
+    ];
+    const D: [f64; 4] = [
+        7.784695709041462e-3,
+        3.224671290700398e-1,
+        2.445134137142996,
+        3.754408661907416,
+    ];
+    let low = 0.02425;
+    let x = if p < low {
+        let q = (-2.0 * p.ln()).sqrt();
+        (((((C[0] * q + C[1]) * q + C[2]) * q + C[3]) * q + C[4]) * q + C[5])
+            / ((((D[0] * q + D[1]) * q + D[2]) * q + D[3]) * q + 1.0)
+    } else if p <= 1.0 - low {
+        let q = p - 0.5;
+        let r = q * q;
+        (((((A[0] * r + A[1]) * r + A[2]) * r + A[3]) * r + A[4]) * r + A[5]) * q
+            / (((((B[0] * r + B[1]) * r + B[2]) * r + B[3]) * r + B[4]) * r + 1.0)
+    } else {
+        let q = (-2.0 * (1.0 - p).ln()).sqrt();
+        -(((((C[0] * q + C[1]) * q + C[2]) * q + C[3]) * q + C[4]) * q + C[5])
+            / ((((D[0] * q + D[1]) * q + D[2]) * q + D[3]) * q + 1.0)
+    };
+    x
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn normal_draws_have_unit_variance() {
+        let s = Stream::new(7, 1);
+        let n = 200_000;
+        let (mut sum, mut sq) = (0.0, 0.0);
+        for i in 0..n {
+            let v = s.normal(i);
+            sum += v;
+            sq += v * v;
+        }
+        let mean = sum / n as f64;
+        let var = sq / n as f64 - mean * mean;
+        // Standard errors: 1/sqrt(n) = 0.0022 for the mean, sqrt(2/n) = 0.0032 for the variance.
+        assert!(mean.abs() < 0.01, "{mean}");
+        assert!((var - 1.0).abs() < 0.015, "{var}");
+    }
+
+    #[test]
+    fn the_table_matches_the_inverse_cdf() {
+        let t = NormalTable::new();
+        assert!((t.table[32768] - 0.0000191).abs() < 1e-5);
+        assert!((inverse_normal_cdf(0.975) - 1.959964).abs() < 1e-6);
+        assert!(inverse_normal_cdf(0.5).abs() < 1e-9);
+        let (mut sq, n) = (0.0f64, 1 << 16);
+        for v in t.table.iter() {
+            sq += (*v as f64).powi(2);
+        }
+        assert!((sq / n as f64 - 1.0).abs() < 2e-3, "{}", sq / n as f64);
+    }
+
+    #[test]
+    fn streams_differ_by_seed_and_purpose() {
+        assert_ne!(Stream::new(1, 0).bits(0), Stream::new(2, 0).bits(0));
+        assert_ne!(Stream::new(1, 0).bits(0), Stream::new(1, 1).bits(0));
+        assert_eq!(
+            Stream::new(1, 0).child(5).bits(3),
+            Stream::new(1, 0).child(5).bits(3)
+        );
+    }
+}

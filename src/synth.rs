@@ -1,0 +1,611 @@
+//! Synthetic videos with known motion, for tests, benchmarks and demos: the paper's
+//! square (§3.3, Fig. 5) and a cantilever beam vibrating in Euler–Bernoulli modes in
+//! front of a cluttered, unevenly lit background.
+//!
+//! Sub-pixel motion is rendered exactly: a pixel's value is the area of it that the
+//! moving object covers (the object's edges are straight lines), never an integer shift
+//! or a resampled image. Noise is Gaussian, drawn from the video's seed per frame.
+
+use serde::{Deserialize, Serialize};
+
+use crate::rng::Stream;
+
+/// One 8-bit gray frame, row-major.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GrayFrame {
+    pub width: u32,
+    pub height: u32,
+    pub pixels: Vec<u8>,
+}
+
+/// Something that renders frame `i` of a video whose motion it knows.
+pub trait Scene: Send + Sync {
+    fn width(&self) -> u32;
+    fn height(&self) -> u32;
+    fn fps(&self) -> f64;
+    fn frame_count(&self) -> usize;
+    fn render(&self, index: usize) -> GrayFrame;
+    /// The truth document written beside the frames.
+    fn truth(&self) -> Truth;
+}
+
+/// What `truth.json` holds: the scene's parameters and the true displacement of each
+/// suggested ROI, per frame, relative to frame 0 (the same convention as the results).
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct Truth {
+    pub kind: String,
+    pub width: u32,
+    pub height: u32,
+    pub fps: f64,
+    pub frame_count: usize,
+    pub noise_sigma: f64,
+    pub seed: u64,
+    pub parameters: serde_json::Value,
+    pub rois: Vec<TruthRoi>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct TruthRoi {
+    pub name: String,
+    pub x: u32,
+    pub y: u32,
+    pub width: u32,
+    pub height: u32,
+    /// The direction in which this ROI's edge measures motion ("x" or "y").
+    pub direction: String,
+    pub dx: Vec<f64>,
+    pub dy: Vec<f64>,
+}
+
+/// Length of the overlap of [a0, a1) and [b0, b1).
+#[inline]
+fn overlap(a0: f64, a1: f64, b0: f64, b1: f64) -> f64 {
+    (a1.min(b1) - a0.max(b0)).max(0.0)
+}
+
+fn quantise(value: f64) -> u8 {
+    value.round().clamp(0.0, 255.0) as u8
+}
+
+/// The paper's synthetic square: a bright square moving diagonally, x and y alike,
+/// d(t) = amplitude · sin(2π f t + phase).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(default)]
+pub struct Square {
+    pub width: u32,
+    pub height: u32,
+    pub side: f64,
+    pub amplitude_px: f64,
+    pub frequency_hz: f64,
+    pub phase_rad: f64,
+    pub fps: f64,
+    pub frames: usize,
+    pub background: f64,
+    pub foreground: f64,
+    pub noise_sigma: f64,
+    pub seed: u64,
+}
+
+impl Default for Square {
+    fn default() -> Self {
+        Self {
+            width: 400,
+            height: 400,
+            side: 220.0,
+            amplitude_px: 1.0,
+            frequency_hz: 5.0,
+            phase_rad: 0.0,
+            fps: 250.0,
+            frames: 250,
+            background: 40.0,
+            foreground: 200.0,
+            noise_sigma: 2.0,
+            seed: 0,
+        }
+    }
+}
+
+impl Square {
+    /// Offset of the square from its rest position at frame `i`, both axes.
+    pub fn offset(&self, i: usize) -> f64 {
+        let t = i as f64 / self.fps;
+        self.amplitude_px * (std::f64::consts::TAU * self.frequency_hz * t + self.phase_rad).sin()
+    }
+
+    /// Left/top edge of the square at rest.
+    fn rest_min(&self) -> (f64, f64) {
+        (
+            (self.width as f64 - self.side) / 2.0,
+            (self.height as f64 - self.side) / 2.0,
+        )
+    }
+}
+
+impl Scene for Square {
+    fn width(&self) -> u32 {
+        self.width
+    }
+    fn height(&self) -> u32 {
+        self.height
+    }
+    fn fps(&self) -> f64 {
+        self.fps
+    }
+    fn frame_count(&self) -> usize {
+        self.frames
+    }
+
+    fn render(&self, index: usize) -> GrayFrame {
+        let d = self.offset(index);
+        let (x0, y0) = self.rest_min();
+        let (x0, y0) = (x0 + d, y0 + d);
+        let (x1, y1) = (x0 + self.side, y0 + self.side);
+        let noise = Stream::new(self.seed, 0x5155).child(index as u64);
+        let cover_x: Vec<f64> = (0..self.width)
+            .map(|x| overlap(x as f64, x as f64 + 1.0, x0, x1))
+            .collect();
+        let mut pixels = Vec::with_capacity((self.width * self.height) as usize);
+        for y in 0..self.height {
+            let cy = overlap(y as f64, y as f64 + 1.0, y0, y1);
+            for (x, cx) in cover_x.iter().enumerate() {
+                let v = self.background + (self.foreground - self.background) * cx * cy;
+                let n = (y as u64) * self.width as u64 + x as u64;
+                pixels.push(quantise(v + self.noise_sigma * noise.normal(n)));
+            }
+        }
+        GrayFrame {
+            width: self.width,
+            height: self.height,
+            pixels,
+        }
+    }
+
+    fn truth(&self) -> Truth {
+        let (x0, y0) = self.rest_min();
+        let d0 = self.offset(0);
+        let series: Vec<f64> = (0..self.frames).map(|i| self.offset(i) - d0).collect();
+        let (right, bottom) = (x0 + self.side, y0 + self.side);
+        let half = 20u32;
+        let span = (self.side * 0.45) as u32;
+        let cx = (self.width / 2).saturating_sub(span / 2);
+        let cy = (self.height / 2).saturating_sub(span / 2);
+        Truth {
+            kind: "square".into(),
+            width: self.width,
+            height: self.height,
+            fps: self.fps,
+            frame_count: self.frames,
+            noise_sigma: self.noise_sigma,
+            seed: self.seed,
+            parameters: serde_json::to_value(self).expect("serialisable"),
+            rois: vec![
+                TruthRoi {
+                    name: "right_edge".into(),
+                    x: right as u32 - half,
+                    y: cy,
+                    width: 2 * half,
+                    height: span,
+                    direction: "x".into(),
+                    dx: series.clone(),
+                    dy: series.clone(),
+                },
+                TruthRoi {
+                    name: "bottom_edge".into(),
+                    x: cx,
+                    y: bottom as u32 - half,
+                    width: span,
+                    height: 2 * half,
+                    direction: "y".into(),
+                    dx: series.clone(),
+                    dy: series,
+                },
+            ],
+        }
+    }
+}
+
+/// One bending mode of the cantilever.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct Mode {
+    pub frequency_hz: f64,
+    /// Deflection of the tip, pixels (positive down).
+    pub tip_amplitude_px: f64,
+    pub phase_rad: f64,
+}
+
+/// A horizontal cantilever clamped on the left, vibrating vertically.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(default)]
+pub struct Cantilever {
+    pub width: u32,
+    pub height: u32,
+    /// Clamp position and beam length along x, pixels.
+    pub clamp_x: f64,
+    pub length_px: f64,
+    /// Beam centreline at rest and thickness, pixels.
+    pub center_y: f64,
+    pub thickness_px: f64,
+    pub modes: Vec<Mode>,
+    pub fps: f64,
+    pub frames: usize,
+    pub beam_level: f64,
+    /// Lighting falls from 1 + gradient/2 on the right to 1 − gradient/2 on the left.
+    pub lighting_gradient: f64,
+    /// Number of static clutter shapes behind the beam.
+    pub clutter: usize,
+    pub noise_sigma: f64,
+    pub seed: u64,
+    /// ROIs suggested in the truth file, spread along the beam's top edge.
+    pub rois: usize,
+}
+
+impl Default for Cantilever {
+    fn default() -> Self {
+        Self {
+            width: 1024,
+            height: 192,
+            clamp_x: 64.0,
+            length_px: 896.0,
+            center_y: 96.0,
+            thickness_px: 24.0,
+            modes: vec![
+                Mode {
+                    frequency_hz: 14.95,
+                    tip_amplitude_px: 0.5,
+                    phase_rad: 0.0,
+                },
+                Mode {
+                    frequency_hz: 93.10,
+                    tip_amplitude_px: 0.15,
+                    phase_rad: 0.7,
+                },
+                Mode {
+                    frequency_hz: 261.70,
+                    tip_amplitude_px: 0.05,
+                    phase_rad: 1.9,
+                },
+                Mode {
+                    frequency_hz: 498.50,
+                    tip_amplitude_px: 0.02,
+                    phase_rad: 2.8,
+                },
+            ],
+            fps: 1500.0,
+            frames: 1500,
+            beam_level: 215.0,
+            lighting_gradient: 0.4,
+            clutter: 40,
+            noise_sigma: 1.0,
+            seed: 0,
+            rois: 16,
+        }
+    }
+}
+
+/// βL of the first clamped-free bending modes (roots of 1 + cos βL cosh βL = 0).
+pub const CANTILEVER_BETA_L: [f64; 6] = [
+    1.875_104_07,
+    4.694_091_13,
+    7.854_757_44,
+    10.995_540_73,
+    14.137_168_39,
+    17.278_759_53,
+];
+
+/// The k-th clamped-free mode shape at ξ = x/L ∈ [0, 1], normalised to 1 at the tip.
+pub fn cantilever_mode_shape(k: usize, xi: f64) -> f64 {
+    let b = CANTILEVER_BETA_L[k];
+    let sigma = (b.cosh() + b.cos()) / (b.sinh() + b.sin());
+    let raw = |z: f64| (b * z).cosh() - (b * z).cos() - sigma * ((b * z).sinh() - (b * z).sin());
+    raw(xi) / raw(1.0)
+}
+
+impl Cantilever {
+    /// Deflection (pixels, down positive) of the beam at `x` (pixels) and time `t`.
+    pub fn deflection(&self, x: f64, t: f64) -> f64 {
+        let xi = ((x - self.clamp_x) / self.length_px).clamp(0.0, 1.0);
+        self.modes
+            .iter()
+            .enumerate()
+            .map(|(k, m)| {
+                m.tip_amplitude_px
+                    * cantilever_mode_shape(k, xi)
+                    * (std::f64::consts::TAU * m.frequency_hz * t + m.phase_rad).sin()
+            })
+            .sum()
+    }
+
+    /// The static background (clutter and flat field), before lighting and noise.
+    fn background(&self) -> Vec<f64> {
+        let (w, h) = (self.width as usize, self.height as usize);
+        let mut bg = vec![0.0; w * h];
+        let s = Stream::new(self.seed, 0xb6);
+        for (i, v) in bg.iter_mut().enumerate() {
+            let (x, y) = ((i % w) as f64, (i / w) as f64);
+            *v = 70.0 + 12.0 * (x / 37.0).sin() * (y / 23.0).cos();
+        }
+        for c in 0..self.clutter as u64 {
+            let cx = s.uniform(4 * c) * w as f64;
+            let cy = s.uniform(4 * c + 1) * h as f64;
+            let r = 6.0 + 20.0 * s.uniform(4 * c + 2);
+            let level = 30.0 + 120.0 * s.uniform(4 * c + 3);
+            let (x0, x1) = ((cx - r).max(0.0) as usize, ((cx + r) as usize).min(w - 1));
+            let (y0, y1) = ((cy - r).max(0.0) as usize, ((cy + r) as usize).min(h - 1));
+            for y in y0..=y1 {
+                for x in x0..=x1 {
+                    if (x as f64 - cx).hypot(y as f64 - cy) <= r {
+                        bg[y * w + x] = level;
+                    }
+                }
+            }
+        }
+        // The clamp: a dark block holding the beam's left end.
+        let half = self.thickness_px * 1.5;
+        for y in 0..h {
+            for x in 0..w {
+                if (x as f64) < self.clamp_x && ((y as f64 + 0.5) - self.center_y).abs() < half {
+                    bg[y * w + x] = 25.0;
+                }
+            }
+        }
+        bg
+    }
+
+    fn lighting(&self, x: u32) -> f64 {
+        1.0 + self.lighting_gradient * (x as f64 / self.width as f64 - 0.5)
+    }
+}
+
+impl Scene for Cantilever {
+    fn width(&self) -> u32 {
+        self.width
+    }
+    fn height(&self) -> u32 {
+        self.height
+    }
+    fn fps(&self) -> f64 {
+        self.fps
+    }
+    fn frame_count(&self) -> usize {
+        self.frames
+    }
+
+    fn render(&self, index: usize) -> GrayFrame {
+        const SUB: usize = 8;
+        let t = index as f64 / self.fps;
+        let (w, h) = (self.width as usize, self.height as usize);
+        let bg = self.background();
+        let noise = Stream::new(self.seed, 0xca).child(index as u64);
+        let (beam_x0, beam_x1) = (self.clamp_x, self.clamp_x + self.length_px);
+        let mut pixels = Vec::with_capacity(w * h);
+        // Per column: the beam's top and bottom at each of SUB sub-columns, and how much of
+        // the column's width the beam spans.
+        let columns: Vec<(f64, [(f64, f64); SUB])> = (0..w)
+            .map(|x| {
+                let along = overlap(x as f64, x as f64 + 1.0, beam_x0, beam_x1);
+                let mut spans = [(0.0, 0.0); SUB];
+                for (s, span) in spans.iter_mut().enumerate() {
+                    let xs = x as f64 + (s as f64 + 0.5) / SUB as f64;
+                    let c = self.center_y + self.deflection(xs, t);
+                    *span = (c - self.thickness_px / 2.0, c + self.thickness_px / 2.0);
+                }
+                (along, spans)
+            })
+            .collect();
+        for y in 0..h {
+            for (x, (along, spans)) in columns.iter().enumerate() {
+                let cover = if *along > 0.0 {
+                    let vertical: f64 = spans
+                        .iter()
+                        .map(|(top, bottom)| overlap(y as f64, y as f64 + 1.0, *top, *bottom))
+                        .sum::<f64>()
+                        / SUB as f64;
+                    vertical * along
+                } else {
+                    0.0
+                };
+                let v = (bg[y * w + x] * (1.0 - cover) + self.beam_level * cover)
+                    * self.lighting(x as u32);
+                let n = (y * w + x) as u64;
+                pixels.push(quantise(v + self.noise_sigma * noise.normal(n)));
+            }
+        }
+        GrayFrame {
+            width: self.width,
+            height: self.height,
+            pixels,
+        }
+    }
+
+    fn truth(&self) -> Truth {
+        let n = self.rois.max(1);
+        let roi_w = 32u32;
+        let roi_h = 32u32;
+        let usable = self.length_px - 2.0 * roi_w as f64;
+        let top = self.center_y - self.thickness_px / 2.0;
+        let rois = (0..n)
+            .map(|r| {
+                let x = (self.clamp_x + roi_w as f64 + usable * (r as f64 + 0.5) / n as f64
+                    - roi_w as f64 / 2.0)
+                    .round() as u32;
+                // The edge's true motion: the mean deflection over the ROI's columns.
+                let centres: Vec<f64> = (0..roi_w).map(|c| x as f64 + c as f64 + 0.5).collect();
+                let at = |i: usize| {
+                    let t = i as f64 / self.fps;
+                    centres
+                        .iter()
+                        .map(|&cx| self.deflection(cx, t))
+                        .sum::<f64>()
+                        / centres.len() as f64
+                };
+                let d0 = at(0);
+                let dy: Vec<f64> = (0..self.frames).map(|i| at(i) - d0).collect();
+                TruthRoi {
+                    name: format!("top_{r:02}"),
+                    x,
+                    y: (top - roi_h as f64 / 2.0).round() as u32,
+                    width: roi_w,
+                    height: roi_h,
+                    direction: "y".into(),
+                    dx: vec![0.0; self.frames],
+                    dy,
+                }
+            })
+            .collect();
+        Truth {
+            kind: "cantilever".into(),
+            width: self.width,
+            height: self.height,
+            fps: self.fps,
+            frame_count: self.frames,
+            noise_sigma: self.noise_sigma,
+            seed: self.seed,
+            parameters: serde_json::to_value(self).expect("serialisable"),
+            rois,
+        }
+    }
+}
+
+/// Writes `frame_000000.png`… and `truth.json` into `dir`, rendering frames in parallel.
+pub fn write_video(scene: &dyn Scene, dir: &std::path::Path) -> std::io::Result<Truth> {
+    std::fs::create_dir_all(dir)?;
+    let count = scene.frame_count();
+    let threads = std::thread::available_parallelism().map_or(2, |n| n.get());
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    std::thread::scope(|s| -> std::io::Result<()> {
+        let workers: Vec<_> = (0..threads)
+            .map(|_| {
+                s.spawn(|| -> std::io::Result<()> {
+                    loop {
+                        let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        if i >= count {
+                            return Ok(());
+                        }
+                        let f = scene.render(i);
+                        let png = crate::ingest::decode::encode_png(
+                            f.width,
+                            f.height,
+                            1,
+                            &crate::ingest::decode::Pixels::U8(f.pixels),
+                        );
+                        std::fs::write(dir.join(format!("frame_{i:06}.png")), png)?;
+                    }
+                })
+            })
+            .collect();
+        for w in workers {
+            w.join()
+                .map_err(|_| std::io::Error::other("a render thread panicked"))??;
+        }
+        Ok(())
+    })?;
+    let truth = scene.truth();
+    let text = serde_json::to_string_pretty(&truth).map_err(std::io::Error::other)?;
+    std::fs::write(dir.join("truth.json"), text)?;
+    Ok(truth)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn square_pixels_are_its_covered_area() {
+        let sq = Square {
+            width: 20,
+            height: 20,
+            side: 10.0,
+            amplitude_px: 0.25,
+            fps: 4.0,
+            frequency_hz: 1.0,
+            noise_sigma: 0.0,
+            background: 0.0,
+            foreground: 200.0,
+            frames: 2,
+            ..Square::default()
+        };
+        // Frame 1 is a quarter period in: offset 0.25 px, so the square spans [5.25, 15.25).
+        let f = sq.render(1);
+        let at = |x: usize, y: usize| f.pixels[y * 20 + x];
+        assert_eq!(at(5, 10), 150); // 0.75 of the column covered
+        assert_eq!(at(15, 10), 50); // 0.25
+        assert_eq!(at(5, 5), quantise(200.0 * 0.75 * 0.75));
+        assert_eq!(at(10, 10), 200);
+        assert_eq!(at(4, 10), 0);
+    }
+
+    #[test]
+    fn the_square_moves_by_its_truth() {
+        let sq = Square {
+            noise_sigma: 0.0,
+            ..Square::default()
+        };
+        let truth = sq.truth();
+        // Intensity-weighted centroid shift of a noise-free frame equals the true offset.
+        let centroid = |f: &GrayFrame| {
+            let (mut sx, mut s) = (0.0, 0.0);
+            for (i, &p) in f.pixels.iter().enumerate() {
+                let v = p as f64 - 40.0;
+                sx += v * ((i % 400) as f64 + 0.5);
+                s += v;
+            }
+            sx / s
+        };
+        let c0 = centroid(&sq.render(0));
+        for i in [3, 12, 37] {
+            let shift = centroid(&sq.render(i)) - c0;
+            assert!(
+                (shift - truth.rois[0].dx[i]).abs() < 0.01,
+                "frame {i}: {shift} vs {}",
+                truth.rois[0].dx[i]
+            );
+        }
+    }
+
+    #[test]
+    fn mode_shapes_are_zero_at_the_clamp_and_one_at_the_tip() {
+        for k in 0..4 {
+            assert!(cantilever_mode_shape(k, 0.0).abs() < 1e-12);
+            assert!((cantilever_mode_shape(k, 1.0) - 1.0).abs() < 1e-12);
+        }
+        // Mode 2 has its node at ξ ≈ 0.783 (a textbook value).
+        assert!(cantilever_mode_shape(1, 0.7834).abs() < 2e-3);
+    }
+
+    #[test]
+    fn the_beam_column_sums_follow_the_deflection() {
+        let beam = Cantilever {
+            noise_sigma: 0.0,
+            clutter: 0,
+            lighting_gradient: 0.0,
+            frames: 40,
+            ..Cantilever::default()
+        };
+        let truth = beam.truth();
+        let bg = beam.background();
+        // Coverage recovered from the pixel values; its centroid down a column is the
+        // centreline plus the deflection there.
+        let centroid = |f: &GrayFrame, x: usize| {
+            let (mut sy, mut s) = (0.0, 0.0);
+            for y in 80..112 {
+                let b = bg[y * 1024 + x];
+                let cover = (f.pixels[y * 1024 + x] as f64 - b) / (beam.beam_level - b);
+                sy += cover * (y as f64 + 0.5);
+                s += cover;
+            }
+            sy / s
+        };
+        let roi = &truth.rois[15];
+        let x = (roi.x + roi.width / 2) as usize;
+        for i in [3, 5, 17] {
+            let t = i as f64 / beam.fps;
+            let expected = beam.center_y + beam.deflection(x as f64 + 0.5, t);
+            let got = centroid(&beam.render(i), x);
+            // u8 quantisation: ±0.5 gray level over a 145-level step, across ~26 rows.
+            assert!(
+                (got - expected).abs() < 0.01,
+                "frame {i}: {got} vs {expected}"
+            );
+        }
+    }
+}
