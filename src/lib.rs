@@ -18,3 +18,4 @@ pub fn time_now() -> String {
 }
 pub mod rng;
 pub mod synth;
+pub mod vision;

@@ -30,6 +30,20 @@ enum Command {
     Openapi,
     /// Fetch and check the ONNX Runtime library (done automatically when missing).
     Setup,
+    /// Edge models.
+    EdgeModel {
+        #[command(subcommand)]
+        command: EdgeModelCommand,
+    },
+}
+
+#[derive(Subcommand)]
+enum EdgeModelCommand {
+    /// Write the built-in model's ONNX file (committed as models/builtin-edges.onnx).
+    WriteBuiltin {
+        #[arg(long, default_value = "models/builtin-edges.onnx")]
+        out: PathBuf,
+    },
 }
 
 #[tokio::main]
@@ -63,6 +77,12 @@ async fn main() -> anyhow::Result<()> {
             app.run_until_stopped(shutdown_signal()).await?;
         }
         Command::Openapi => print!("{}", hedpf::api::openapi_json()),
+        Command::EdgeModel {
+            command: EdgeModelCommand::WriteBuiltin { out },
+        } => {
+            std::fs::write(&out, hedpf::vision::edges::builtin::onnx_bytes())?;
+            eprintln!("wrote {}", out.display());
+        }
         Command::Setup => {
             let runtime = tokio::task::spawn_blocking(hedpf::onnxruntime::init)
                 .await?

@@ -155,7 +155,7 @@ fn sha256_file(path: &Path) -> std::io::Result<String> {
 /// The loaded runtime, shared by every session of the process.
 pub struct Runtime {
     pub path: PathBuf,
-    _environment: ort::environment::Environment,
+    pub environment: ort::environment::Environment,
 }
 
 static RUNTIME: OnceLock<Result<Runtime, String>> = OnceLock::new();
@@ -189,10 +189,7 @@ fn load() -> Result<Runtime, RuntimeError> {
         .with_name("hedpf")
         .build()
         .map_err(|e| load_error(e.to_string()))?;
-    Ok(Runtime {
-        path,
-        _environment: environment,
-    })
+    Ok(Runtime { path, environment })
 }
 
 /// ONNX Runtime's own build description, once loaded.

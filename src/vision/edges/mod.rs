@@ -1,0 +1,177 @@
+//! Edge maps from ROI crops (paper §2.1, eq. 1–4). An [`EdgeModel`] turns a batch of
+//! equally sized gray crops into edge maps in [0, 1]. Models are ONNX files described by
+//! a small manifest (input layout, channel order, scale, per-channel mean, which output
+//! is the fused map, crop padding), so the original HED converted to ONNX — or any
+//! HED-like model — is registered by path and chosen by name, without code changes.
+
+pub mod builtin;
+pub mod onnx_model;
+pub mod onnx_writer;
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+
+use serde::{Deserialize, Serialize};
+
+pub use onnx_model::OnnxEdgeModel;
+
+#[derive(Debug, thiserror::Error)]
+pub enum EdgeError {
+    #[error("unknown edge model {0:?} (registered: {1})")]
+    Unknown(String, String),
+    #[error("edge model manifest {path}: {reason}")]
+    Manifest { path: PathBuf, reason: String },
+    #[error("ONNX Runtime: {0}")]
+    Runtime(String),
+    #[error("edge model {model}: {reason}")]
+    Model { model: String, reason: String },
+}
+
+/// Gray crops of one size, values 0..255, stored crop after crop, row-major.
+#[derive(Debug, Clone)]
+pub struct CropBatch {
+    pub count: usize,
+    pub height: usize,
+    pub width: usize,
+    pub pixels: Vec<f32>,
+}
+
+impl CropBatch {
+    pub fn crop(&self, i: usize) -> &[f32] {
+        let n = self.height * self.width;
+        &self.pixels[i * n..(i + 1) * n]
+    }
+}
+
+/// Edge maps in [0, 1], laid out like the batch they came from.
+pub type EdgeBatch = CropBatch;
+
+pub trait EdgeModel: Send + Sync {
+    fn name(&self) -> &str;
+    /// Pixels of context each crop needs beyond the ROI on every side.
+    fn crop_padding(&self) -> u32;
+    fn edges(&self, batch: &CropBatch) -> Result<EdgeBatch, EdgeError>;
+}
+
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum ChannelOrder {
+    Gray,
+    Rgb,
+    Bgr,
+}
+
+/// How to feed a model and read its answer.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Manifest {
+    pub name: String,
+    /// The ONNX file, relative to the manifest.
+    pub file: PathBuf,
+    pub input: String,
+    /// Only NCHW is supported.
+    pub layout: String,
+    /// Gray frames are replicated into each channel of an RGB/BGR model.
+    pub channels: ChannelOrder,
+    /// Applied as (pixel · scale − mean[c]) with pixels in 0..255.
+    pub scale: f32,
+    pub mean: Vec<f32>,
+    /// The output holding the fused edge map.
+    pub output: String,
+    /// Whether the output is already a probability; otherwise a sigmoid is applied.
+    #[serde(default = "yes")]
+    pub output_is_probability: bool,
+    pub crop_padding: u32,
+    #[serde(default)]
+    pub description: String,
+}
+
+fn yes() -> bool {
+    true
+}
+
+impl Manifest {
+    pub fn load(path: &Path) -> Result<(Self, PathBuf), EdgeError> {
+        let err = |reason: String| EdgeError::Manifest {
+            path: path.to_owned(),
+            reason,
+        };
+        let text = std::fs::read_to_string(path).map_err(|e| err(e.to_string()))?;
+        let manifest: Manifest = serde_json::from_str(&text).map_err(|e| err(e.to_string()))?;
+        if manifest.layout != "NCHW" {
+            return Err(err(format!(
+                "layout {:?} is not supported (NCHW)",
+                manifest.layout
+            )));
+        }
+        let channels = if manifest.channels == ChannelOrder::Gray {
+            1
+        } else {
+            3
+        };
+        if manifest.mean.len() != channels {
+            return Err(err(format!(
+                "mean has {} values for {channels} channel(s)",
+                manifest.mean.len()
+            )));
+        }
+        let model_path = path.parent().unwrap_or(Path::new(".")).join(&manifest.file);
+        Ok((manifest, model_path))
+    }
+}
+
+/// The built-in model's manifest and file, shipped in `models/`.
+pub fn builtin_manifest_path() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("models/builtin-edges.json")
+}
+
+/// Models by name; each ONNX session is built once, on first use, and shared.
+pub struct Registry {
+    manifests: HashMap<String, PathBuf>,
+    loaded: Mutex<HashMap<String, Arc<dyn EdgeModel>>>,
+    threads: usize,
+}
+
+impl Registry {
+    /// The built-in model plus `extra` manifests; `threads` per ONNX session.
+    pub fn new(extra: &[PathBuf], threads: usize) -> Result<Self, EdgeError> {
+        let mut manifests = HashMap::new();
+        for path in std::iter::once(builtin_manifest_path()).chain(extra.iter().cloned()) {
+            let (manifest, _) = Manifest::load(&path)?;
+            manifests.insert(manifest.name.clone(), path);
+        }
+        Ok(Self {
+            manifests,
+            loaded: Mutex::default(),
+            threads,
+        })
+    }
+
+    pub fn names(&self) -> Vec<String> {
+        let mut names: Vec<String> = self.manifests.keys().cloned().collect();
+        names.sort();
+        names
+    }
+
+    pub fn contains(&self, name: &str) -> bool {
+        self.manifests.contains_key(name)
+    }
+
+    pub fn get(&self, name: &str) -> Result<Arc<dyn EdgeModel>, EdgeError> {
+        let path = self
+            .manifests
+            .get(name)
+            .ok_or_else(|| EdgeError::Unknown(name.to_owned(), self.names().join(", ")))?;
+        let mut loaded = self
+            .loaded
+            .lock()
+            .map_err(|_| EdgeError::Runtime("model cache poisoned".into()))?;
+        if let Some(model) = loaded.get(name) {
+            return Ok(model.clone());
+        }
+        let model: Arc<dyn EdgeModel> = Arc::new(OnnxEdgeModel::load(path, self.threads)?);
+        loaded.insert(name.to_owned(), model.clone());
+        Ok(model)
+    }
+}

@@ -1,0 +1,161 @@
+//! An edge model executed by ONNX Runtime. One session per model, built once; a batch of
+//! crops goes through it in one run.
+
+use std::path::Path;
+use std::sync::Mutex;
+
+use ort::session::Session;
+use ort::session::builder::GraphOptimizationLevel;
+use ort::value::TensorRef;
+
+use super::{ChannelOrder, CropBatch, EdgeBatch, EdgeError, EdgeModel, Manifest};
+
+pub struct OnnxEdgeModel {
+    manifest: Manifest,
+    session: Mutex<Session>,
+}
+
+impl OnnxEdgeModel {
+    pub fn load(manifest_path: &Path, threads: usize) -> Result<Self, EdgeError> {
+        let (manifest, model_path) = Manifest::load(manifest_path)?;
+        let runtime = crate::onnxruntime::init().map_err(EdgeError::Runtime)?;
+        let session = Session::builder(&runtime.environment)
+            .map_err(|e| EdgeError::Runtime(e.to_string()))?
+            .with_optimization_level(GraphOptimizationLevel::Level3)
+            .map_err(|e| EdgeError::Runtime(e.to_string()))?
+            .with_intra_threads(threads.max(1))
+            .map_err(|e| EdgeError::Runtime(e.to_string()))?
+            .commit_from_file(&model_path)
+            .map_err(|e| EdgeError::Model {
+                model: manifest.name.clone(),
+                reason: format!("{}: {e}", model_path.display()),
+            })?;
+        Ok(Self {
+            manifest,
+            session: Mutex::new(session),
+        })
+    }
+
+    /// The model's input tensor for a batch: scaled, mean-subtracted, channels replicated.
+    fn input(&self, batch: &CropBatch) -> (Vec<i64>, Vec<f32>) {
+        let m = &self.manifest;
+        let plane = batch.height * batch.width;
+        let channels = if m.channels == ChannelOrder::Gray {
+            1
+        } else {
+            3
+        };
+        let mut data = Vec::with_capacity(batch.count * channels * plane);
+        for i in 0..batch.count {
+            let crop = batch.crop(i);
+            for c in 0..channels {
+                let mean = m.mean[c];
+                data.extend(crop.iter().map(|p| p * m.scale - mean));
+            }
+        }
+        (
+            vec![
+                batch.count as i64,
+                channels as i64,
+                batch.height as i64,
+                batch.width as i64,
+            ],
+            data,
+        )
+    }
+}
+
+impl EdgeModel for OnnxEdgeModel {
+    fn name(&self) -> &str {
+        &self.manifest.name
+    }
+
+    fn crop_padding(&self) -> u32 {
+        self.manifest.crop_padding
+    }
+
+    fn edges(&self, batch: &CropBatch) -> Result<EdgeBatch, EdgeError> {
+        let (shape, data) = self.input(batch);
+        let model_err = |reason: String| EdgeError::Model {
+            model: self.manifest.name.clone(),
+            reason,
+        };
+        let tensor = TensorRef::from_array_view((shape, data.as_slice()))
+            .map_err(|e| model_err(e.to_string()))?;
+        let mut session = self
+            .session
+            .lock()
+            .map_err(|_| model_err("session poisoned".into()))?;
+        let outputs = session
+            .run(ort::inputs![self.manifest.input.as_str() => tensor])
+            .map_err(|e| model_err(e.to_string()))?;
+        let value = outputs
+            .get(self.manifest.output.as_str())
+            .ok_or_else(|| model_err(format!("no output named {:?}", self.manifest.output)))?;
+        let (out_shape, out) = value
+            .try_extract_tensor::<f32>()
+            .map_err(|e| model_err(e.to_string()))?;
+        let dims: Vec<i64> = out_shape.iter().copied().collect();
+        let expected = [
+            batch.count as i64,
+            1,
+            batch.height as i64,
+            batch.width as i64,
+        ];
+        if dims != expected {
+            return Err(model_err(format!(
+                "output shape {dims:?}, expected {expected:?}"
+            )));
+        }
+        let pixels = if self.manifest.output_is_probability {
+            out.to_vec()
+        } else {
+            out.iter().map(|z| 1.0 / (1.0 + (-z).exp())).collect()
+        };
+        Ok(CropBatch {
+            count: batch.count,
+            height: batch.height,
+            width: batch.width,
+            pixels,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::Stream;
+
+    #[test]
+    fn onnx_runtime_computes_what_the_plain_rust_reference_does() {
+        let model = OnnxEdgeModel::load(&super::super::builtin_manifest_path(), 1)
+            .expect("builtin model loads");
+        let (h, w, count) = (37, 53, 3);
+        let s = Stream::new(42, 0);
+        // Seeded random blocks plus noise: edges of every orientation and contrast.
+        let pixels: Vec<f32> = (0..count * h * w)
+            .map(|i| {
+                let (c, y, x) = (i / (h * w), (i / w) % h, i % w);
+                let block = s.uniform(((c * 100 + y / 9) * 100 + x / 11) as u64) * 255.0;
+                (block + 8.0 * s.normal(1_000_000 + i as u64)).clamp(0.0, 255.0) as f32
+            })
+            .collect();
+        let batch = CropBatch {
+            count,
+            height: h,
+            width: w,
+            pixels,
+        };
+        let got = model.edges(&batch).expect("inference runs");
+        let mut worst = 0f32;
+        for c in 0..count {
+            let input: Vec<f32> = batch.crop(c).iter().map(|p| p / 255.0).collect();
+            let want = super::super::builtin::reference(&input, h, w);
+            for (a, b) in got.crop(c).iter().zip(&want) {
+                worst = worst.max((a - b).abs());
+            }
+        }
+        // f32 sums in a different order: a few ulps of values in [0, 1].
+        assert!(worst < 1e-5, "largest difference {worst}");
+    }
+}
