@@ -16,6 +16,10 @@ pub fn time_now() -> String {
         .format(&time::format_description::well_known::Rfc3339)
         .expect("the current time formats as RFC 3339")
 }
+pub mod cli;
+pub mod job;
+pub mod modal;
+pub mod pipeline;
 pub mod rng;
 pub mod synth;
 pub mod vision;

@@ -30,11 +30,57 @@ enum Command {
     Openapi,
     /// Fetch and check the ONNX Runtime library (done automatically when missing).
     Setup,
+    /// Run one job spec on a folder of frames, without a server: the displacements
+    /// document on stdout, progress on stderr.
+    Run {
+        /// The JobSpec (JSON; `recording_id` is not needed).
+        job: PathBuf,
+        /// Folder of frames (PNG, TIFF, BMP, JPEG), taken in natural file-name order.
+        #[arg(long)]
+        frames: PathBuf,
+        /// Frame rate of the frames.
+        #[arg(long)]
+        fps: f64,
+        /// Significant bits of 16-bit frames (12 for a 12-bit camera).
+        #[arg(long, default_value_t = 16)]
+        bit_depth: u8,
+    },
+    /// Write a synthetic video with known motion: PNG frames, truth.json and job.json.
+    Synth {
+        #[arg(long, value_enum)]
+        kind: SynthKind,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long)]
+        frames: Option<usize>,
+        #[arg(long)]
+        fps: Option<f64>,
+        /// Gaussian noise, gray levels.
+        #[arg(long)]
+        noise: Option<f64>,
+        /// Square: amplitude (px) of the diagonal motion.
+        #[arg(long)]
+        amplitude: Option<f64>,
+        /// Square: frequency (Hz) of the motion.
+        #[arg(long)]
+        frequency: Option<f64>,
+        /// Cantilever: modes as FREQ_HZ:TIP_AMPLITUDE_PX[:PHASE_RAD], comma-separated.
+        #[arg(long)]
+        modes: Option<String>,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
     /// Edge models.
     EdgeModel {
         #[command(subcommand)]
         command: EdgeModelCommand,
     },
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum SynthKind {
+    Square,
+    Cantilever,
 }
 
 #[derive(Subcommand)]
@@ -77,6 +123,51 @@ async fn main() -> anyhow::Result<()> {
             app.run_until_stopped(shutdown_signal()).await?;
         }
         Command::Openapi => print!("{}", hedpf::api::openapi_json()),
+        Command::Run {
+            job,
+            frames,
+            fps,
+            bit_depth,
+        } => {
+            let text = std::fs::read_to_string(&job)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", job.display()))?;
+            let out = tokio::task::spawn_blocking(move || {
+                hedpf::cli::run_job(&text, &frames, fps, bit_depth)
+            })
+            .await??;
+            println!("{out}");
+        }
+        Command::Synth {
+            kind,
+            out,
+            frames,
+            fps,
+            noise,
+            amplitude,
+            frequency,
+            modes,
+            seed,
+        } => {
+            let params = hedpf::cli::SynthParams {
+                frames,
+                fps,
+                noise,
+                amplitude,
+                frequency,
+                modes,
+                seed,
+            };
+            let kind = match kind {
+                SynthKind::Square => "square",
+                SynthKind::Cantilever => "cantilever",
+            };
+            let truth = tokio::task::spawn_blocking(move || hedpf::cli::synth(kind, &params, &out))
+                .await??;
+            eprintln!(
+                "wrote {} frames of {}×{} at {} fps",
+                truth.frame_count, truth.width, truth.height, truth.fps
+            );
+        }
         Command::EdgeModel {
             command: EdgeModelCommand::WriteBuiltin { out },
         } => {

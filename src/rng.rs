@@ -56,30 +56,35 @@ impl Stream {
     }
 }
 
-/// A fast, table-driven standard normal for hot loops: 16 bits pick a quantile from a
-/// 65 536-entry inverse-CDF table. Exact to the table's resolution (tails clipped at
-/// ±4.3 σ), which is ample for process noise.
+/// Entries of the normal table: 4096 × 4 bytes stays in L1 cache.
+const TABLE_BITS: u32 = 12;
+const TABLE_LEN: usize = 1 << TABLE_BITS;
+
+/// A fast, table-driven standard normal for hot loops: 12 bits pick one of 4096 equally
+/// likely quantiles of N(0, 1) (the centres of 4096 equal-probability bins; tails clipped
+/// at ±3.7 σ, variance 0.9986). Ample for process noise, where only the spread matters.
 pub struct NormalTable {
-    table: Box<[f32; 1 << 16]>,
+    table: Box<[f32; TABLE_LEN]>,
 }
 
 impl NormalTable {
     pub fn new() -> Self {
-        let mut table = Box::new([0f32; 1 << 16]);
+        let mut table = Box::new([0f32; TABLE_LEN]);
         for (i, v) in table.iter_mut().enumerate() {
-            *v = inverse_normal_cdf((i as f64 + 0.5) / 65_536.0) as f32;
+            *v = inverse_normal_cdf((i as f64 + 0.5) / TABLE_LEN as f64) as f32;
         }
         Self { table }
     }
 
-    /// Four normals from one 64-bit draw.
+    /// Four normals from one 64-bit draw (its four 16-bit lanes, top 12 bits of each).
     #[inline]
     pub fn four(&self, bits: u64) -> [f32; 4] {
+        let lane = |k: u32| ((bits >> (16 * k + 16 - TABLE_BITS)) as usize) & (TABLE_LEN - 1);
         [
-            self.table[(bits & 0xffff) as usize],
-            self.table[((bits >> 16) & 0xffff) as usize],
-            self.table[((bits >> 32) & 0xffff) as usize],
-            self.table[(bits >> 48) as usize],
+            self.table[lane(0)],
+            self.table[lane(1)],
+            self.table[lane(2)],
+            self.table[lane(3)],
         ]
     }
 }
@@ -162,14 +167,19 @@ mod tests {
     #[test]
     fn the_table_matches_the_inverse_cdf() {
         let t = NormalTable::new();
-        assert!((t.table[32768] - 0.0000191).abs() < 1e-5);
+        assert!((t.table[TABLE_LEN / 2] - 0.000306).abs() < 1e-5);
         assert!((inverse_normal_cdf(0.975) - 1.959964).abs() < 1e-6);
         assert!(inverse_normal_cdf(0.5).abs() < 1e-9);
-        let (mut sq, n) = (0.0f64, 1 << 16);
+        let mut sq = 0.0f64;
         for v in t.table.iter() {
             sq += (*v as f64).powi(2);
         }
-        assert!((sq / n as f64 - 1.0).abs() < 2e-3, "{}", sq / n as f64);
+        // Binning at 4096 quantiles loses a little of the tails' variance.
+        assert!(
+            (sq / TABLE_LEN as f64 - 1.0).abs() < 3e-3,
+            "{}",
+            sq / TABLE_LEN as f64
+        );
     }
 
     #[test]

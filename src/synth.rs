@@ -419,7 +419,7 @@ impl Scene for Cantilever {
 
     fn truth(&self) -> Truth {
         let n = self.rois.max(1);
-        let roi_w = 32u32;
+        let roi_w = 48u32;
         let roi_h = 32u32;
         let usable = self.length_px - 2.0 * roi_w as f64;
         let top = self.center_y - self.thickness_px / 2.0;

@@ -1,0 +1,175 @@
+//! The library side of the no-server commands: `hedpf run` and `hedpf synth`.
+
+use std::path::Path;
+
+use anyhow::Context;
+
+use crate::config::Limits;
+use crate::job::{Job, JobLimits, JobSpec, Recording};
+use crate::pipeline::{self, FolderSource, Observer};
+use crate::synth::{Cantilever, Mode, Scene, Square, Truth};
+use crate::vision::edges::Registry;
+
+/// Progress on stderr, one line per stage change or tenth of the work.
+struct StderrProgress {
+    last: std::sync::Mutex<(String, usize)>,
+}
+
+impl Observer for StderrProgress {
+    fn progress(&self, stage: &str, done: usize, total: usize) {
+        let mut last = self.last.lock().unwrap_or_else(|e| e.into_inner());
+        let step = (total / 10).max(1);
+        if last.0.is_empty() || done >= last.1 + step || (done == total && last.1 != total) {
+            eprintln!(
+                "{stage}: {done}/{total} frames ({:.0} %)",
+                100.0 * done as f64 / total.max(1) as f64
+            );
+            *last = (stage.to_owned(), done);
+        }
+    }
+}
+
+/// Parses `spec_json`, runs it over the frames in `frames`, returns the displacements JSON.
+pub fn run_job(spec_json: &str, frames: &Path, fps: f64, bit_depth: u8) -> anyhow::Result<String> {
+    let spec: JobSpec =
+        serde_json::from_str(spec_json).context("the job spec is not valid JSON for a JobSpec")?;
+    let mut source = FolderSource::open(frames, Limits::default())
+        .with_context(|| format!("reading {}", frames.display()))?;
+    source.bit_depth16 = bit_depth;
+    anyhow::ensure!(
+        !pipeline::FrameSource::is_empty(&source),
+        "no frames (PNG, TIFF, BMP, JPEG) in {}",
+        frames.display()
+    );
+    anyhow::ensure!(fps.is_finite() && fps > 0.0, "--fps must be > 0");
+    let (width, height) = source.dimensions()?;
+    let models = Registry::new(&edge_model_paths(), threads())?;
+    let recording = Recording {
+        width,
+        height,
+        fps,
+        frame_count: pipeline::FrameSource::len(&source),
+    };
+    let job = Job::parse(
+        &spec,
+        recording,
+        |m| models.contains(m),
+        &JobLimits::default(),
+    )
+    .map_err(|e| anyhow::anyhow!("invalid job spec: {e}"))?;
+    let model = models.get(&job.edge_model)?;
+    let progress = StderrProgress {
+        last: Default::default(),
+    };
+    let out = pipeline::run(&job, &source, model.as_ref(), &progress)?;
+    Ok(serde_json::to_string(&out)?)
+}
+
+/// Extra edge-model manifests from `HEDPF_EDGE_MODELS` (paths separated by ':').
+pub fn edge_model_paths() -> Vec<std::path::PathBuf> {
+    std::env::var("HEDPF_EDGE_MODELS")
+        .map(|v| {
+            v.split(':')
+                .filter(|p| !p.is_empty())
+                .map(Into::into)
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+fn threads() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
+pub struct SynthParams {
+    pub frames: Option<usize>,
+    pub fps: Option<f64>,
+    pub noise: Option<f64>,
+    pub amplitude: Option<f64>,
+    pub frequency: Option<f64>,
+    pub modes: Option<String>,
+    pub seed: u64,
+}
+
+fn parse_modes(text: &str) -> anyhow::Result<Vec<Mode>> {
+    text.split(',')
+        .map(|m| {
+            let parts: Vec<&str> = m.split(':').collect();
+            anyhow::ensure!(
+                parts.len() == 2 || parts.len() == 3,
+                "mode {m:?}: give FREQ_HZ:TIP_AMPLITUDE_PX[:PHASE_RAD]"
+            );
+            Ok(Mode {
+                frequency_hz: parts[0]
+                    .trim()
+                    .parse()
+                    .with_context(|| format!("mode {m:?}: frequency"))?,
+                tip_amplitude_px: parts[1]
+                    .trim()
+                    .parse()
+                    .with_context(|| format!("mode {m:?}: amplitude"))?,
+                phase_rad: parts
+                    .get(2)
+                    .map(|p| p.trim().parse())
+                    .transpose()
+                    .with_context(|| format!("mode {m:?}: phase"))?
+                    .unwrap_or(0.0),
+            })
+        })
+        .collect()
+}
+
+/// Writes the synthetic video, its truth and a job spec over the truth's ROIs.
+pub fn synth(kind: &str, p: &SynthParams, out: &Path) -> anyhow::Result<Truth> {
+    let scene: Box<dyn Scene> = match kind {
+        "square" => {
+            let mut s = Square {
+                seed: p.seed,
+                ..Square::default()
+            };
+            if let Some(v) = p.frames {
+                s.frames = v;
+            }
+            if let Some(v) = p.fps {
+                s.fps = v;
+            }
+            if let Some(v) = p.noise {
+                s.noise_sigma = v;
+            }
+            if let Some(v) = p.amplitude {
+                s.amplitude_px = v;
+            }
+            if let Some(v) = p.frequency {
+                s.frequency_hz = v;
+            }
+            Box::new(s)
+        }
+        _ => {
+            let mut c = Cantilever {
+                seed: p.seed,
+                ..Cantilever::default()
+            };
+            if let Some(v) = p.frames {
+                c.frames = v;
+            }
+            if let Some(v) = p.fps {
+                c.fps = v;
+            }
+            if let Some(v) = p.noise {
+                c.noise_sigma = v;
+            }
+            if let Some(m) = &p.modes {
+                c.modes = parse_modes(m)?;
+            }
+            Box::new(c)
+        }
+    };
+    let truth = crate::synth::write_video(scene.as_ref(), out)?;
+    let job = serde_json::json!({
+        "rois": truth.rois.iter().map(|r| serde_json::json!({ "name": r.name, "x": r.x, "y": r.y, "width": r.width, "height": r.height })).collect::<Vec<_>>(),
+        "particles": 5000,
+        "seed": 0,
+    });
+    std::fs::write(out.join("job.json"), serde_json::to_string_pretty(&job)?)?;
+    Ok(truth)
+}

@@ -1,0 +1,3 @@
+//! Modal analysis over displacement series: agreement measures so far.
+
+pub mod trac;

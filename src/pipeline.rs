@@ -1,0 +1,395 @@
+//! One job's pipeline, pure over a frame source and an observer: frames are decoded in
+//! parallel a chunk at a time and cropped per ROI with the edge model's margin; all crops
+//! of the chunk go through the edge model in one batched run; each ROI's particle filter
+//! then walks the chunk's frames in order (filters run in parallel across ROIs, and
+//! across particles inside each). `hedpf run` and the service's workers both call [`run`].
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+
+use crate::config::Limits;
+use crate::ingest::decode::{self, Pixels};
+use crate::ingest::{Label, natural_order};
+use crate::job::{Job, Roi};
+use crate::rng::{NormalTable, Stream};
+use crate::vision::edges::{CropBatch, EdgeError, EdgeModel};
+use crate::vision::track::particle_filter::{EdgeView, ParticleFilter};
+
+/// Frames handled per batch: edges for all ROIs of these frames in one model run.
+const CHUNK_FRAMES: usize = 16;
+
+#[derive(Debug, thiserror::Error)]
+pub enum PipelineError {
+    #[error("frame {index}: {reason}")]
+    Frame { index: usize, reason: String },
+    #[error(transparent)]
+    Edges(#[from] EdgeError),
+    #[error("{0}")]
+    Roi(String),
+    #[error("cancelled")]
+    Cancelled,
+}
+
+/// A frame in gray levels 0..255 (16-bit frames scaled by their bit depth).
+#[derive(Debug, Clone)]
+pub struct GrayImage {
+    pub width: usize,
+    pub height: usize,
+    pub pixels: Vec<f32>,
+}
+
+impl GrayImage {
+    /// From decoded samples: RGB becomes luma (Rec. 601), 16-bit is scaled to 0..255.
+    pub fn from_pixels(
+        width: usize,
+        height: usize,
+        channels: usize,
+        bit_depth: u8,
+        pixels: &Pixels,
+    ) -> Self {
+        let full = ((1u32 << bit_depth.min(16)) - 1) as f32;
+        let to_gray = |s: &dyn Fn(usize) -> f32| -> Vec<f32> {
+            (0..width * height)
+                .map(|i| {
+                    if channels == 3 {
+                        0.299 * s(3 * i) + 0.587 * s(3 * i + 1) + 0.114 * s(3 * i + 2)
+                    } else {
+                        s(i)
+                    }
+                })
+                .collect()
+        };
+        let pixels = match pixels {
+            Pixels::U8(p) => to_gray(&|i| p[i] as f32),
+            Pixels::U16(p) => to_gray(&|i| p[i] as f32 * (255.0 / full)),
+        };
+        Self {
+            width,
+            height,
+            pixels,
+        }
+    }
+}
+
+/// Where frames come from.
+pub trait FrameSource: Sync {
+    fn len(&self) -> usize;
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    fn frame(&self, index: usize) -> Result<GrayImage, PipelineError>;
+}
+
+/// Frames in a folder (PNG, TIFF, BMP, JPEG), in natural file-name order.
+pub struct FolderSource {
+    files: Vec<PathBuf>,
+    limits: Limits,
+    /// Significant bits of 16-bit frames (e.g. 12 for a 12-bit camera); default 16.
+    pub bit_depth16: u8,
+}
+
+impl FolderSource {
+    pub fn open(dir: &Path, limits: Limits) -> std::io::Result<Self> {
+        let mut files: Vec<PathBuf> = std::fs::read_dir(dir)?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| {
+                p.extension().and_then(|e| e.to_str()).is_some_and(|e| {
+                    ["png", "tif", "tiff", "bmp", "jpg", "jpeg"]
+                        .contains(&e.to_ascii_lowercase().as_str())
+                })
+            })
+            .collect();
+        files.sort_by(|a, b| natural_order::compare(&a.to_string_lossy(), &b.to_string_lossy()));
+        Ok(Self {
+            files,
+            limits,
+            bit_depth16: 16,
+        })
+    }
+
+    /// Width and height of the first frame.
+    pub fn dimensions(&self) -> Result<(u32, u32), PipelineError> {
+        let f = self.frame(0)?;
+        Ok((f.width as u32, f.height as u32))
+    }
+}
+
+impl FrameSource for FolderSource {
+    fn len(&self) -> usize {
+        self.files.len()
+    }
+
+    fn frame(&self, index: usize) -> Result<GrayImage, PipelineError> {
+        let path = self.files.get(index).ok_or_else(|| PipelineError::Frame {
+            index,
+            reason: "no such frame".into(),
+        })?;
+        let err = |reason: String| PipelineError::Frame { index, reason };
+        let bytes = std::fs::read(path).map_err(|e| err(format!("{}: {e}", path.display())))?;
+        let (info, pixels) = decode::decode(
+            &bytes,
+            Label(Some(path.display().to_string())),
+            &self.limits,
+        )
+        .map_err(|e| err(e.to_string()))?;
+        let depth = if info.bit_depth == 16 {
+            self.bit_depth16
+        } else {
+            info.bit_depth
+        };
+        Ok(GrayImage::from_pixels(
+            info.width as usize,
+            info.height as usize,
+            info.channels as usize,
+            depth,
+            &pixels,
+        ))
+    }
+}
+
+/// Frames rendered straight from a synthetic scene (tests and benchmarks).
+pub struct SceneSource<'a>(pub &'a dyn crate::synth::Scene);
+
+impl FrameSource for SceneSource<'_> {
+    fn len(&self) -> usize {
+        self.0.frame_count()
+    }
+
+    fn frame(&self, index: usize) -> Result<GrayImage, PipelineError> {
+        let f = self.0.render(index);
+        Ok(GrayImage {
+            width: f.width as usize,
+            height: f.height as usize,
+            pixels: f.pixels.iter().map(|&p| p as f32).collect(),
+        })
+    }
+}
+
+/// Told about progress; asked about cancellation between chunks of frames.
+pub trait Observer: Sync {
+    fn progress(&self, _stage: &str, _done: usize, _total: usize) {}
+    fn cancelled(&self) -> bool {
+        false
+    }
+}
+
+/// An observer that ignores everything.
+pub struct Quiet;
+impl Observer for Quiet {}
+
+/// One ROI's series, as served by `GET /v1/jobs/{id}/displacements`.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema, PartialEq)]
+pub struct Series {
+    pub roi: String,
+    /// Index into the job's bands; null when unmagnified.
+    pub band: Option<u32>,
+    /// Displacement from the first frame's estimate, px, one per frame.
+    pub dx: Vec<f64>,
+    pub dy: Vec<f64>,
+    /// Standard error of each estimate: the cloud's weighted standard deviation (eq. 24)
+    /// over √ESS.
+    pub std_x: Vec<f64>,
+    pub std_y: Vec<f64>,
+    /// The cloud's weighted standard deviation itself (eq. 24), px.
+    pub spread_x: Vec<f64>,
+    pub spread_y: Vec<f64>,
+    /// Effective sample size of the cloud, per frame.
+    pub ess: Vec<f64>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema, PartialEq)]
+pub struct Displacements {
+    pub fps: f64,
+    pub units: String,
+    pub series: Vec<Series>,
+}
+
+/// Where one ROI's crop lies in the frame and in the shared batch canvas.
+struct Window {
+    x0: i64,
+    y0: i64,
+}
+
+fn crop_into(frame: &GrayImage, w: &Window, height: usize, width: usize, out: &mut Vec<f32>) {
+    for v in 0..height {
+        let y = (w.y0 + v as i64).clamp(0, frame.height as i64 - 1) as usize;
+        let row = &frame.pixels[y * frame.width..(y + 1) * frame.width];
+        for u in 0..width {
+            let x = (w.x0 + u as i64).clamp(0, frame.width as i64 - 1) as usize;
+            out.push(row[x]);
+        }
+    }
+}
+
+/// Rejects an ROI whose first edge map shows two parallel edges: a filter would wander
+/// between them. Peaks of the row- and column-mean profiles are counted.
+fn check_single_edge(
+    roi: &Roi,
+    map: &[f32],
+    canvas_w: usize,
+    pad: usize,
+) -> Result<(), PipelineError> {
+    let (w, h) = (roi.width as usize, roi.height as usize);
+    let at = |x: usize, y: usize| map[(pad + y) * canvas_w + pad + x];
+    let rows: Vec<f32> = (0..h)
+        .map(|y| (0..w).map(|x| at(x, y)).sum::<f32>() / w as f32)
+        .collect();
+    let cols: Vec<f32> = (0..w)
+        .map(|x| (0..h).map(|y| at(x, y)).sum::<f32>() / h as f32)
+        .collect();
+    for (profile, across) in [(&rows, "rows"), (&cols, "columns")] {
+        let peaks = strong_peaks(profile);
+        if peaks.len() >= 2 {
+            return Err(PipelineError::Roi(format!(
+                "ROI {:?} covers {} parallel edges (at {across} {:?} of the ROI); the filter would wander between them. Make the ROI cover one edge",
+                roi.name,
+                peaks.len(),
+                peaks
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// Local maxima at least half as strong as the strongest and clearly above the floor.
+fn strong_peaks(profile: &[f32]) -> Vec<usize> {
+    let floor = profile.iter().copied().fold(f32::MAX, f32::min);
+    let top = profile.iter().copied().fold(f32::MIN, f32::max);
+    if top - floor < 0.2 {
+        return Vec::new();
+    }
+    let level = floor + 0.5 * (top - floor);
+    let mut peaks: Vec<usize> = Vec::new();
+    for i in 1..profile.len().saturating_sub(1) {
+        if profile[i] >= level && profile[i] >= profile[i - 1] && profile[i] > profile[i + 1] {
+            // Peaks closer than 4 px are one edge.
+            if peaks.last().is_none_or(|&p| i - p >= 4) {
+                peaks.push(i);
+            }
+        }
+    }
+    peaks
+}
+
+/// Runs a validated HED-PF job over `source`.
+pub fn run(
+    job: &Job,
+    source: &dyn FrameSource,
+    model: &dyn EdgeModel,
+    observer: &dyn Observer,
+) -> Result<Displacements, PipelineError> {
+    let n = source.len().min(job.frame_count);
+    let pad = model.crop_padding() as usize;
+    let canvas_w = job.rois.iter().map(|r| r.width as usize).max().unwrap_or(0) + 2 * pad;
+    let canvas_h = job
+        .rois
+        .iter()
+        .map(|r| r.height as usize)
+        .max()
+        .unwrap_or(0)
+        + 2 * pad;
+    let windows: Vec<Window> = job
+        .rois
+        .iter()
+        .map(|r| Window {
+            x0: r.x as i64 - pad as i64,
+            y0: r.y as i64 - pad as i64,
+        })
+        .collect();
+    let normals = Arc::new(NormalTable::new());
+    let mut filters: Vec<ParticleFilter> = job
+        .rois
+        .iter()
+        .enumerate()
+        .map(|(i, r)| {
+            ParticleFilter::new(
+                job.filter,
+                r.width as usize,
+                r.height as usize,
+                Stream::new(job.seed, i as u64),
+                normals.clone(),
+            )
+        })
+        .collect();
+    let mut estimates: Vec<Vec<crate::vision::track::particle_filter::Estimate>> =
+        vec![Vec::with_capacity(n); job.rois.len()];
+    let plane = canvas_w * canvas_h;
+
+    for start in (0..n).step_by(CHUNK_FRAMES) {
+        if observer.cancelled() {
+            return Err(PipelineError::Cancelled);
+        }
+        let end = (start + CHUNK_FRAMES).min(n);
+        observer.progress("decode", start, n);
+        let frames: Vec<GrayImage> = (start..end)
+            .into_par_iter()
+            .map(|i| source.frame(i))
+            .collect::<Result<_, _>>()?;
+        let mut pixels = Vec::with_capacity(frames.len() * windows.len() * plane);
+        for f in &frames {
+            for w in &windows {
+                crop_into(f, w, canvas_h, canvas_w, &mut pixels);
+            }
+        }
+        observer.progress("edges", start, n);
+        let batch = CropBatch {
+            count: frames.len() * windows.len(),
+            height: canvas_h,
+            width: canvas_w,
+            pixels,
+        };
+        let edges = model.edges(&batch)?;
+        if start == 0 {
+            for (r, roi) in job.rois.iter().enumerate() {
+                check_single_edge(roi, edges.crop(r), canvas_w, pad)?;
+            }
+        }
+        observer.progress("track", start, n);
+        filters
+            .par_iter_mut()
+            .zip(estimates.par_iter_mut())
+            .enumerate()
+            .for_each(|(r, (filter, out))| {
+                for f in 0..frames.len() {
+                    let view = EdgeView {
+                        data: edges.crop(f * windows.len() + r),
+                        width: canvas_w,
+                        height: canvas_h,
+                        roi_x: pad,
+                        roi_y: pad,
+                    };
+                    out.push(filter.step(&view));
+                }
+            });
+    }
+    observer.progress("track", n, n);
+
+    let series = job
+        .rois
+        .iter()
+        .zip(estimates)
+        .map(|(roi, est)| {
+            let (x0, y0) = est.first().map_or((0.0, 0.0), |e| (e.x, e.y));
+            Series {
+                roi: roi.name.clone(),
+                band: None,
+                dx: est.iter().map(|e| e.x - x0).collect(),
+                dy: est.iter().map(|e| e.y - y0).collect(),
+                std_x: est.iter().map(|e| e.std_x()).collect(),
+                std_y: est.iter().map(|e| e.std_y()).collect(),
+                spread_x: est.iter().map(|e| e.spread_x).collect(),
+                spread_y: est.iter().map(|e| e.spread_y).collect(),
+                ess: est.iter().map(|e| e.ess).collect(),
+            }
+        })
+        .collect();
+    Ok(Displacements {
+        fps: job.fps,
+        units: "px".into(),
+        series,
+    })
+}
