@@ -17,8 +17,12 @@ use serde::{Deserialize, Serialize};
 
 use crate::rng::{NormalTable, Stream};
 
-/// Particles per chunk: the unit of parallel work and of summation order.
+/// Particles per chunk: the unit of summation order (fixed, so results do not depend on
+/// how chunks are shared among threads).
 const CHUNK: usize = 1024;
+/// Chunks one parallel task takes at least: below ~8k particles waking a second thread
+/// costs more than it saves (ROIs run in parallel anyway).
+const CHUNKS_PER_TASK: usize = 8;
 
 /// Tuning of the filter. The defaults suit the built-in edge model (edge maps peaking
 /// near 0.93 with a ~1.5 px wide profile). σ_RGB is wide on purpose: the maximum of a
@@ -222,7 +226,7 @@ fn reflect(v: f32, limit: f32) -> f32 {
 fn likelihood(params: &FilterParams, value: f32) -> f32 {
     let zeta = (params.target - value).abs();
     let d = zeta - params.mu;
-    (-d * d / (2.0 * params.sigma_rgb * params.sigma_rgb)).exp()
+    (-d * d * (0.5 / (params.sigma_rgb * params.sigma_rgb))).exp()
 }
 
 impl ParticleFilter {
@@ -275,6 +279,7 @@ impl ParticleFilter {
             .zip(self.vy.par_chunks_mut(CHUNK))
             .zip(self.w.par_chunks_mut(CHUNK))
             .enumerate()
+            .with_min_len(CHUNKS_PER_TASK)
             .map(|(c, ((((x, y), vx), vy), w))| {
                 let mut s = Sums::default();
                 for i in 0..x.len() {
@@ -364,27 +369,70 @@ impl ParticleFilter {
         estimate
     }
 
-    /// Systematic resampling: one uniform offset, M evenly spaced pointers, written into
-    /// the spare buffers (no allocation), which then become the live ones.
+    /// Systematic resampling: one uniform offset, M evenly spaced pointers. Chunks of
+    /// particles find their own pointers from their cumulative weight range and pick in
+    /// parallel into the spare buffers (no allocation), which then become the live ones.
+    /// The partition into chunks is fixed, so the picks do not depend on the thread count.
     fn resample(&mut self) {
         let m = self.params.particles;
         let norm = self.norm;
         let u0 = self.stream.child(self.frame).uniform(u64::MAX) / m as f64;
-        let weight = |j: usize| ((self.w[j] as f64 * norm) as f32) as f64;
-        let mut cumulative = weight(0);
-        let mut j = 0;
-        let [sx, sy, svx, svy] = &mut self.spare;
-        for k in 0..m {
-            let u = u0 + k as f64 / m as f64;
-            while u > cumulative && j + 1 < m {
-                j += 1;
-                cumulative += weight(j);
-            }
-            sx[k] = self.x[j];
-            sy[k] = self.y[j];
-            svx[k] = self.vx[j];
-            svy[k] = self.vy[j];
+        let pointer = |k: usize| u0 + k as f64 / m as f64;
+        let weight = |w: f32| ((w as f64 * norm) as f32) as f64;
+        let totals: Vec<f64> = self
+            .w
+            .par_chunks(CHUNK)
+            .with_min_len(CHUNKS_PER_TASK)
+            .map(|c| c.iter().map(|&w| weight(w)).sum())
+            .collect();
+        let mut starts = Vec::with_capacity(totals.len());
+        let mut acc = 0.0;
+        for t in &totals {
+            starts.push(acc);
+            acc += t;
         }
+        // Chunk c takes the pointers above its starting cumulative weight (chunk 0 from 0).
+        let first_above = |c: f64| {
+            let mut k = ((c - u0) * m as f64).floor().clamp(0.0, m as f64) as usize;
+            while k > 0 && pointer(k - 1) > c {
+                k -= 1;
+            }
+            while k < m && pointer(k) <= c {
+                k += 1;
+            }
+            k
+        };
+        let mut bounds: Vec<usize> = std::iter::once(0)
+            .chain(starts[1..].iter().map(|&c| first_above(c)))
+            .collect();
+        bounds.push(m);
+
+        let [sx, sy, svx, svy] = &mut self.spare;
+        let (x, y, vx, vy, w) = (&self.x, &self.y, &self.vx, &self.vy, &self.w);
+        split_at_bounds(sx, &bounds)
+            .into_par_iter()
+            .zip(split_at_bounds(sy, &bounds))
+            .zip(split_at_bounds(svx, &bounds))
+            .zip(split_at_bounds(svy, &bounds))
+            .enumerate()
+            .with_min_len(CHUNKS_PER_TASK)
+            .for_each(|(c, (((ox, oy), ovx), ovy))| {
+                let first = c * CHUNK;
+                let last = ((c + 1) * CHUNK).min(m) - 1;
+                let mut j = first;
+                let mut cumulative = starts[c] + weight(w[j]);
+                for (i, k) in (bounds[c]..bounds[c + 1]).enumerate() {
+                    let u = pointer(k);
+                    while u > cumulative && j < last {
+                        j += 1;
+                        cumulative += weight(w[j]);
+                    }
+                    ox[i] = x[j];
+                    oy[i] = y[j];
+                    ovx[i] = vx[j];
+                    ovy[i] = vy[j];
+                }
+            });
         std::mem::swap(&mut self.x, sx);
         std::mem::swap(&mut self.y, sy);
         std::mem::swap(&mut self.vx, svx);
@@ -392,6 +440,18 @@ impl ParticleFilter {
         self.w.iter_mut().for_each(|w| *w = 1.0 / m as f32);
         self.norm = 1.0;
     }
+}
+
+/// `v` cut into consecutive slices at `bounds` (which start at 0 and end at v.len()).
+fn split_at_bounds<'a>(v: &'a mut [f32], bounds: &[usize]) -> Vec<&'a mut [f32]> {
+    let mut out = Vec::with_capacity(bounds.len().saturating_sub(1));
+    let mut rest = v;
+    for pair in bounds.windows(2) {
+        let (head, tail) = std::mem::take(&mut rest).split_at_mut(pair[1] - pair[0]);
+        out.push(head);
+        rest = tail;
+    }
+    out
 }
 
 fn mean(v: &[f32]) -> f64 {
