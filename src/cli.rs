@@ -61,7 +61,13 @@ pub fn run_job(spec_json: &str, frames: &Path, fps: f64, bit_depth: u8) -> anyho
     let progress = StderrProgress {
         last: Default::default(),
     };
-    let out = pipeline::run(&job, &source, model.as_ref(), &progress)?;
+    let (out, times) = pipeline::run_timed(&job, &source, model.as_ref(), &progress)?;
+    eprintln!(
+        "stage times: decode {:.2} s, edges {:.2} s, track {:.2} s",
+        times.decode.as_secs_f64(),
+        times.edges.as_secs_f64(),
+        times.track.as_secs_f64()
+    );
     Ok(serde_json::to_string(&out)?)
 }
 

@@ -275,6 +275,14 @@ fn strong_peaks(profile: &[f32]) -> Vec<usize> {
     peaks
 }
 
+/// Wall time spent in each stage of a run.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct StageTimes {
+    pub decode: std::time::Duration,
+    pub edges: std::time::Duration,
+    pub track: std::time::Duration,
+}
+
 /// Runs a validated HED-PF job over `source`.
 pub fn run(
     job: &Job,
@@ -282,6 +290,17 @@ pub fn run(
     model: &dyn EdgeModel,
     observer: &dyn Observer,
 ) -> Result<Displacements, PipelineError> {
+    run_timed(job, source, model, observer).map(|(d, _)| d)
+}
+
+/// As [`run`], also returning the time spent per stage.
+pub fn run_timed(
+    job: &Job,
+    source: &dyn FrameSource,
+    model: &dyn EdgeModel,
+    observer: &dyn Observer,
+) -> Result<(Displacements, StageTimes), PipelineError> {
+    let mut times = StageTimes::default();
     let n = source.len().min(job.frame_count);
     let pad = model.crop_padding() as usize;
     let canvas_w = job.rois.iter().map(|r| r.width as usize).max().unwrap_or(0) + 2 * pad;
@@ -325,6 +344,7 @@ pub fn run(
         }
         let end = (start + CHUNK_FRAMES).min(n);
         observer.progress("decode", start, n);
+        let clock = std::time::Instant::now();
         let frames: Vec<GrayImage> = (start..end)
             .into_par_iter()
             .map(|i| source.frame(i))
@@ -335,7 +355,9 @@ pub fn run(
                 crop_into(f, w, canvas_h, canvas_w, &mut pixels);
             }
         }
+        times.decode += clock.elapsed();
         observer.progress("edges", start, n);
+        let clock = std::time::Instant::now();
         let batch = CropBatch {
             count: frames.len() * windows.len(),
             height: canvas_h,
@@ -348,7 +370,9 @@ pub fn run(
                 check_single_edge(roi, edges.crop(r), canvas_w, pad)?;
             }
         }
+        times.edges += clock.elapsed();
         observer.progress("track", start, n);
+        let clock = std::time::Instant::now();
         filters
             .par_iter_mut()
             .zip(estimates.par_iter_mut())
@@ -365,6 +389,7 @@ pub fn run(
                     out.push(filter.step(&view));
                 }
             });
+        times.track += clock.elapsed();
     }
     observer.progress("track", n, n);
 
@@ -387,9 +412,12 @@ pub fn run(
             }
         })
         .collect();
-    Ok(Displacements {
-        fps: job.fps,
-        units: "px".into(),
-        series,
-    })
+    Ok((
+        Displacements {
+            fps: job.fps,
+            units: "px".into(),
+            series,
+        },
+        times,
+    ))
 }
