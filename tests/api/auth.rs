@@ -5,12 +5,7 @@ use crate::helpers::*;
 #[tokio::test]
 async fn configured_keys_are_required_on_v1_only() {
     let app = spawn_app_with(|c| c.api_keys = vec!["k-one".into(), "k-two".into()]).await;
-    let response = app
-        .client
-        .get(app.url("/v1/recordings"))
-        .send()
-        .await
-        .unwrap();
+    let response = app.get("/v1/recordings").await;
     assert_problem(response, StatusCode::UNAUTHORIZED, "unauthorized").await;
     let response = app
         .client
@@ -29,7 +24,7 @@ async fn configured_keys_are_required_on_v1_only() {
         .unwrap();
     assert_eq!(response.status(), StatusCode::OK);
     for open in ["/healthz", "/openapi.json", "/docs"] {
-        let response = app.client.get(app.url(open)).send().await.unwrap();
+        let response = app.get(open).await;
         assert_eq!(response.status(), StatusCode::OK, "{open}");
     }
 }

@@ -153,13 +153,7 @@ async fn multipart_frames_are_appended_in_part_order_all_or_nothing() {
             reqwest::multipart::Part::bytes(f.clone()).file_name(format!("z{i}.png")),
         );
     }
-    let response = app
-        .client
-        .post(app.url(&format!("/v1/recordings/{id}/frames")))
-        .multipart(form)
-        .send()
-        .await
-        .unwrap();
+    let response = app.post_multipart(&id, form).await;
     assert_eq!(response.status(), StatusCode::CREATED);
     assert_eq!(
         response.json::<Value>().await.unwrap(),
@@ -178,13 +172,7 @@ async fn multipart_frames_are_appended_in_part_order_all_or_nothing() {
             "b",
             reqwest::multipart::Part::bytes(b"broken".to_vec()).file_name("b.png"),
         );
-    let response = app
-        .client
-        .post(app.url(&format!("/v1/recordings/{id}/frames")))
-        .multipart(form)
-        .send()
-        .await
-        .unwrap();
+    let response = app.post_multipart(&id, form).await;
     let problem = assert_problem(
         response,
         StatusCode::UNPROCESSABLE_ENTITY,

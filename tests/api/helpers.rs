@@ -101,6 +101,23 @@ impl TestApp {
             .unwrap()
     }
 
+    pub async fn get(&self, path: &str) -> reqwest::Response {
+        self.client.get(self.url(path)).send().await.unwrap()
+    }
+
+    pub async fn post_multipart(
+        &self,
+        id: &str,
+        form: reqwest::multipart::Form,
+    ) -> reqwest::Response {
+        self.client
+            .post(self.url(&format!("/v1/recordings/{id}/frames")))
+            .multipart(form)
+            .send()
+            .await
+            .unwrap()
+    }
+
     pub async fn post_tar(&self, id: &str, tar: Vec<u8>) -> reqwest::Response {
         self.client
             .post(self.url(&format!("/v1/recordings/{id}/frames")))

@@ -101,7 +101,7 @@ async fn a_body_over_the_limit_is_413_and_the_server_stays_healthy() {
         .unwrap();
     assert_problem(response, StatusCode::PAYLOAD_TOO_LARGE, "payload_too_large").await;
     assert!(app.temp_files().is_empty());
-    let health = app.client.get(app.url("/healthz")).send().await.unwrap();
+    let health = app.get("/healthz").await;
     assert_eq!(health.status(), StatusCode::OK);
     assert_eq!(
         app.put_frame(&id, 0, png8(32, 32, 0)).await.status(),

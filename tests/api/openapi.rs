@@ -17,15 +17,7 @@ fn the_committed_spec_matches_the_code() {
 #[tokio::test]
 async fn the_served_spec_names_every_contract_path() {
     let app = spawn_app().await;
-    let spec: Value = app
-        .client
-        .get(app.url("/openapi.json"))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let spec: Value = app.get("/openapi.json").await.json().await.unwrap();
     for path in [
         "/v1/recordings",
         "/v1/recordings/{id}",
@@ -43,7 +35,7 @@ async fn the_served_spec_names_every_contract_path() {
 #[tokio::test]
 async fn ready_means_the_database_and_onnx_runtime_work() {
     let app = spawn_app().await;
-    let response = app.client.get(app.url("/readyz")).send().await.unwrap();
+    let response = app.get("/readyz").await;
     let status = response.status();
     let body: Value = response.json().await.unwrap();
     assert_eq!(status, StatusCode::OK, "{body}");

@@ -18,15 +18,11 @@ async fn the_photron_fixture_is_ingested_as_75_frames_of_640_by_40() {
     let app = spawn_app().await;
     let id = app.create_recording(150.0).await;
     let response = app
-        .client
-        .post(app.url(&format!("/v1/recordings/{id}/frames")))
-        .multipart(photron_form(
-            "photron/data_showcase.cih",
-            "photron/data_showcase.mraw",
-        ))
-        .send()
-        .await
-        .unwrap();
+        .post_multipart(
+            &id,
+            photron_form("photron/data_showcase.cih", "photron/data_showcase.mraw"),
+        )
+        .await;
     assert_eq!(response.status(), StatusCode::CREATED);
     assert_eq!(
         response.json::<Value>().await.unwrap(),
@@ -56,15 +52,11 @@ async fn a_photron_header_whose_rate_disagrees_with_the_recording_is_422() {
     let app = spawn_app().await;
     let id = app.create_recording(15_000.0).await;
     let response = app
-        .client
-        .post(app.url(&format!("/v1/recordings/{id}/frames")))
-        .multipart(photron_form(
-            "photron/data_showcase.cih",
-            "photron/data_showcase.mraw",
-        ))
-        .send()
-        .await
-        .unwrap();
+        .post_multipart(
+            &id,
+            photron_form("photron/data_showcase.cih", "photron/data_showcase.mraw"),
+        )
+        .await;
     let problem = assert_problem(
         response,
         StatusCode::UNPROCESSABLE_ENTITY,
@@ -91,13 +83,7 @@ async fn a_short_mraw_is_422() {
     let form = Form::new()
         .part("header", Part::bytes(cih).file_name("x.cih"))
         .part("mraw", Part::bytes(raw).file_name("x.mraw"));
-    let response = app
-        .client
-        .post(app.url(&format!("/v1/recordings/{id}/frames")))
-        .multipart(form)
-        .send()
-        .await
-        .unwrap();
+    let response = app.post_multipart(&id, form).await;
     assert_problem(
         response,
         StatusCode::UNPROCESSABLE_ENTITY,
@@ -131,13 +117,7 @@ async fn a_packed_twelve_bit_recording_keeps_its_samples() {
             Part::bytes(cih.into_bytes()).file_name("beam.cih"),
         )
         .part("mraw", Part::bytes(packed).file_name("beam.mraw"));
-    let response = app
-        .client
-        .post(app.url(&format!("/v1/recordings/{id}/frames")))
-        .multipart(form)
-        .send()
-        .await
-        .unwrap();
+    let response = app.post_multipart(&id, form).await;
     assert_eq!(response.status(), StatusCode::CREATED);
     let frame: Value = app
         .client

@@ -85,29 +85,14 @@ async fn invalid_fields_are_named_in_a_422() {
 #[tokio::test]
 async fn unknown_things_are_404_problems() {
     let app = spawn_app().await;
-    let response = app
-        .client
-        .get(app.url("/v1/recordings/nope"))
-        .send()
-        .await
-        .unwrap();
+    let response = app.get("/v1/recordings/nope").await;
     assert_problem(response, StatusCode::NOT_FOUND, "recording_not_found").await;
     let response = app.put_frame("nope", 0, png8(4, 4, 0)).await;
     assert_problem(response, StatusCode::NOT_FOUND, "recording_not_found").await;
     let id = app.create_recording(100.0).await;
-    let response = app
-        .client
-        .get(app.url(&format!("/v1/recordings/{id}/frames/3")))
-        .send()
-        .await
-        .unwrap();
+    let response = app.get(&format!("/v1/recordings/{id}/frames/3")).await;
     assert_problem(response, StatusCode::NOT_FOUND, "frame_not_found").await;
-    let response = app
-        .client
-        .get(app.url("/v2/anything"))
-        .send()
-        .await
-        .unwrap();
+    let response = app.get("/v2/anything").await;
     assert_problem(response, StatusCode::NOT_FOUND, "not_found").await;
     let response = app
         .client
@@ -122,11 +107,8 @@ async fn unknown_things_are_404_problems() {
     )
     .await;
     let response = app
-        .client
-        .get(app.url(&format!("/v1/recordings/{id}/frames/minus-one")))
-        .send()
-        .await
-        .unwrap();
+        .get(&format!("/v1/recordings/{id}/frames/minus-one"))
+        .await;
     assert_problem(response, StatusCode::BAD_REQUEST, "invalid_path").await;
 }
 
@@ -138,11 +120,8 @@ async fn the_list_is_paged_newest_first() {
         ids.push(app.create_recording(50.0).await);
     }
     let page: Value = app
-        .client
-        .get(app.url("/v1/recordings?limit=2&offset=1"))
-        .send()
+        .get("/v1/recordings?limit=2&offset=1")
         .await
-        .unwrap()
         .json()
         .await
         .unwrap();
@@ -155,12 +134,7 @@ async fn the_list_is_paged_newest_first() {
         .map(|r| r["id"].as_str().unwrap())
         .collect();
     assert_eq!(got, vec![ids[3].as_str(), ids[2].as_str()]);
-    let response = app
-        .client
-        .get(app.url("/v1/recordings?limit=0"))
-        .send()
-        .await
-        .unwrap();
+    let response = app.get("/v1/recordings?limit=0").await;
     assert_problem(response, StatusCode::BAD_REQUEST, "invalid_query").await;
 }
 
@@ -225,12 +199,7 @@ async fn deleting_a_recording_removes_its_files() {
         .unwrap();
     assert_eq!(response.status(), StatusCode::NO_CONTENT);
     assert!(app.frame_files(&id).is_empty());
-    let response = app
-        .client
-        .get(app.url(&format!("/v1/recordings/{id}")))
-        .send()
-        .await
-        .unwrap();
+    let response = app.get(&format!("/v1/recordings/{id}")).await;
     assert_problem(response, StatusCode::NOT_FOUND, "recording_not_found").await;
     let response = app
         .client
@@ -261,14 +230,6 @@ async fn everything_uploaded_survives_a_restart() {
     for (i, f) in frames.iter().enumerate() {
         assert_eq!(&app.frame_png(&id, i as u64).await, f, "frame {i}");
     }
-    let ready: Value = app
-        .client
-        .get(app.url("/readyz"))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let ready: Value = app.get("/readyz").await.json().await.unwrap();
     assert_eq!(ready["database"], "ok");
 }
