@@ -72,6 +72,12 @@ pub fn ensure() -> Result<PathBuf, RuntimeError> {
 
 /// Downloads the pinned wheel with pip and unpacks the library into `dir`.
 pub fn fetch(dir: &Path) -> Result<PathBuf, RuntimeError> {
+    let python = std::env::var("PYTHON").unwrap_or_else(|_| "python3".into());
+    fetch_with(dir, &python)
+}
+
+/// As [`fetch`], with the Python interpreter that runs pip named.
+pub fn fetch_with(dir: &Path, python: &str) -> Result<PathBuf, RuntimeError> {
     let unavailable = |reason: String| RuntimeError::Unavailable {
         project: dir.display().to_string(),
         reason,
@@ -81,15 +87,14 @@ pub fn fetch(dir: &Path) -> Result<PathBuf, RuntimeError> {
     let work = dir.join(format!("fetch-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&work);
     std::fs::create_dir_all(&work).map_err(|e| unavailable(e.to_string()))?;
-    let result = fetch_into(dir, &work).map_err(unavailable);
+    let result = fetch_into(dir, &work, python).map_err(unavailable);
     let _ = std::fs::remove_dir_all(&work);
     result
 }
 
-fn fetch_into(dir: &Path, work: &Path) -> Result<PathBuf, String> {
-    let python = std::env::var("PYTHON").unwrap_or_else(|_| "python3".into());
+fn fetch_into(dir: &Path, work: &Path, python: &str) -> Result<PathBuf, String> {
     tracing::info!("fetching ONNX Runtime {VERSION} from the Python package index");
-    let output = Command::new(&python)
+    let output = Command::new(python)
         .args([
             "-m",
             "pip",
@@ -125,7 +130,7 @@ fn fetch_into(dir: &Path, work: &Path) -> Result<PathBuf, String> {
     }
     let unpacked = work.join(LIBRARY_FILE);
     let script = "import sys, zipfile\nopen(sys.argv[3], 'wb').write(zipfile.ZipFile(sys.argv[1]).read(sys.argv[2]))";
-    let status = Command::new(&python)
+    let status = Command::new(python)
         .args(["-c", script])
         .arg(&wheel)
         .arg(WHEEL_MEMBER)
@@ -195,4 +200,27 @@ fn load() -> Result<Runtime, RuntimeError> {
 /// ONNX Runtime's own build description, once loaded.
 pub fn build_info() -> Option<String> {
     init().ok().map(|_| ort::info().to_owned())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_unfetchable_library_is_an_error_that_names_the_fix() {
+        let dir = tempfile::tempdir().unwrap();
+        let err = fetch_with(dir.path(), "/nonexistent/python3")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("hedpf setup") && err.contains("ORT_DYLIB_PATH"),
+            "{err}"
+        );
+        assert!(
+            err.contains("/nonexistent/python3"),
+            "the cause is named: {err}"
+        );
+        // Nothing half-fetched is left behind.
+        assert!(std::fs::read_dir(dir.path()).unwrap().next().is_none());
+    }
 }

@@ -1,6 +1,7 @@
 //! Photron FASTCAM recordings: a `.cih` (text) or `.cihx` (XML) header plus the raw
-//! `.mraw` frames, 8-bit, 16-bit (big-endian) or packed 12-bit (two pixels in three
-//! bytes, big-endian) mono. Frames are stored as gray PNG (8- or 16-bit samples).
+//! `.mraw` frames, 8-bit, 16-bit (little-endian words, as pyMRAW reads them) or packed
+//! 12-bit (two pixels in three bytes, high bits first) mono. Frames are stored as gray
+//! PNG (8- or 16-bit samples).
 
 use std::io::{BufReader, Read};
 use std::path::Path;
@@ -225,7 +226,7 @@ pub fn unpack(raw: &[u8], bit_depth: u8) -> decode::Pixels {
         ),
         _ => decode::Pixels::U16(
             raw.chunks_exact(2)
-                .map(|b| u16::from_be_bytes([b[0], b[1]]))
+                .map(|b| u16::from_le_bytes([b[0], b[1]]))
                 .collect(),
         ),
     }
@@ -240,6 +241,14 @@ mod tests {
         // 0xABC and 0x123 packed as AB C1 23.
         match unpack(&[0xAB, 0xC1, 0x23], 12) {
             decode::Pixels::U16(p) => assert_eq!(p, vec![0xABC, 0x123]),
+            decode::Pixels::U8(_) => panic!("expected 16-bit samples"),
+        }
+    }
+
+    #[test]
+    fn sixteen_bit_mraw_is_little_endian() {
+        match unpack(&[0x34, 0x12, 0x00, 0xff], 16) {
+            decode::Pixels::U16(p) => assert_eq!(p, vec![0x1234, 0xff00]),
             decode::Pixels::U8(_) => panic!("expected 16-bit samples"),
         }
     }
