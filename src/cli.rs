@@ -83,8 +83,14 @@ pub fn edge_model_paths() -> Vec<std::path::PathBuf> {
         .unwrap_or_default()
 }
 
-fn threads() -> usize {
-    std::thread::available_parallelism().map_or(1, |n| n.get())
+/// Threads for each ONNX Runtime session: `HEDPF_THREADS`, else the machine's cores.
+/// (The particle filters use rayon's pool, sized by `RAYON_NUM_THREADS`.)
+pub fn threads() -> usize {
+    std::env::var("HEDPF_THREADS")
+        .ok()
+        .and_then(|v| v.trim().parse().ok())
+        .filter(|&n: &usize| n > 0)
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
 }
 
 pub struct SynthParams {
