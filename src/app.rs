@@ -43,10 +43,6 @@ impl Application {
         self.local_addr().port()
     }
 
-    pub fn store(&self) -> &Store {
-        &self.state.store
-    }
-
     /// Serves until `shutdown` resolves, then drains connections and closes the database.
     pub async fn run_until_stopped(
         self,

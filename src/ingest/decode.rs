@@ -27,16 +27,6 @@ impl FrameFormat {
         }
     }
 
-    pub fn from_extension(ext: &str) -> Option<Self> {
-        Some(match ext {
-            "png" => Self::Png,
-            "tiff" => Self::Tiff,
-            "bmp" => Self::Bmp,
-            "jpeg" => Self::Jpeg,
-            _ => return None,
-        })
-    }
-
     fn image_format(self) -> ImageFormat {
         match self {
             Self::Png => ImageFormat::Png,

@@ -202,16 +202,6 @@ impl Store {
         })
     }
 
-    /// The frame rows of a recording in index order.
-    pub async fn frames(&self, recording: &str) -> Result<Vec<FrameRow>, StoreError> {
-        Ok(sqlx::query_as(
-            "SELECT recording_id, idx, sha256, size, width, height, bit_depth, channels, format, file FROM frames WHERE recording_id = ? ORDER BY idx",
-        )
-        .bind(recording)
-        .fetch_all(&self.pool)
-        .await?)
-    }
-
     /// Stores one frame at `index`. Same bytes again is a no-op; different bytes conflict.
     pub async fn put_frame(
         &self,
