@@ -114,9 +114,7 @@ async fn main() -> anyhow::Result<()> {
             if let Some(dir) = data_dir {
                 config.data_dir = dir;
             }
-            let runtime = tokio::task::spawn_blocking(hedpf::onnxruntime::init)
-                .await?
-                .map_err(anyhow::Error::msg)?;
+            let runtime = load_runtime().await?;
             tracing::info!("ONNX Runtime loaded from {}", runtime.path.display());
             let app = Application::build(config).await?;
             tracing::info!("hedpf listening on http://{}", app.local_addr());
@@ -175,9 +173,7 @@ async fn main() -> anyhow::Result<()> {
             eprintln!("wrote {}", out.display());
         }
         Command::Setup => {
-            let runtime = tokio::task::spawn_blocking(hedpf::onnxruntime::init)
-                .await?
-                .map_err(anyhow::Error::msg)?;
+            let runtime = load_runtime().await?;
             println!(
                 "ONNX Runtime {} ready at {}",
                 hedpf::onnxruntime::VERSION,
@@ -186,4 +182,11 @@ async fn main() -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+/// Finds (fetching if needed) and loads ONNX Runtime, off the async threads.
+async fn load_runtime() -> anyhow::Result<&'static hedpf::onnxruntime::Runtime> {
+    tokio::task::spawn_blocking(hedpf::onnxruntime::init)
+        .await?
+        .map_err(anyhow::Error::msg)
 }
