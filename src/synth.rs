@@ -237,6 +237,29 @@ pub struct Cantilever {
     pub seed: u64,
     /// ROIs suggested in the truth file, spread along the beam's top edge.
     pub rois: usize,
+    /// The static background, computed on first render (not part of the parameters).
+    #[serde(skip)]
+    pub cache: BackgroundCache,
+}
+
+/// Remembers a cantilever's static background together with the parameters it was drawn
+/// from, so frames reuse it and a changed scene never sees a stale one.
+#[derive(Default)]
+pub struct BackgroundCache(std::sync::Mutex<Option<CachedBackground>>);
+
+/// The parameters a background was drawn from, and the background.
+type CachedBackground = (Vec<u64>, std::sync::Arc<Vec<f64>>);
+
+impl Clone for BackgroundCache {
+    fn clone(&self) -> Self {
+        Self::default()
+    }
+}
+
+impl std::fmt::Debug for BackgroundCache {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("BackgroundCache")
+    }
 }
 
 impl Default for Cantilever {
@@ -278,6 +301,7 @@ impl Default for Cantilever {
             noise_sigma: 1.0,
             seed: 0,
             rois: 16,
+            cache: BackgroundCache::default(),
         }
     }
 }
@@ -315,8 +339,30 @@ impl Cantilever {
             .sum()
     }
 
+    /// The static background, from the cache when the scene has not changed.
+    fn background(&self) -> std::sync::Arc<Vec<f64>> {
+        let key = vec![
+            self.width as u64,
+            self.height as u64,
+            self.seed,
+            self.clutter as u64,
+            self.clamp_x.to_bits(),
+            self.center_y.to_bits(),
+            self.thickness_px.to_bits(),
+        ];
+        let mut slot = self.cache.0.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some((k, bg)) = slot.as_ref()
+            && *k == key
+        {
+            return bg.clone();
+        }
+        let bg = std::sync::Arc::new(self.draw_background());
+        *slot = Some((key, bg.clone()));
+        bg
+    }
+
     /// The static background (clutter and flat field), before lighting and noise.
-    fn background(&self) -> Vec<f64> {
+    fn draw_background(&self) -> Vec<f64> {
         let (w, h) = (self.width as usize, self.height as usize);
         let mut bg = vec![0.0; w * h];
         let s = Stream::new(self.seed, 0xb6);
@@ -468,36 +514,17 @@ impl Scene for Cantilever {
 
 /// Writes `frame_000000.png`… and `truth.json` into `dir`, rendering frames in parallel.
 pub fn write_video(scene: &dyn Scene, dir: &std::path::Path) -> std::io::Result<Truth> {
+    use rayon::prelude::*;
     std::fs::create_dir_all(dir)?;
-    let count = scene.frame_count();
-    let threads = std::thread::available_parallelism().map_or(2, |n| n.get());
-    let next = std::sync::atomic::AtomicUsize::new(0);
-    std::thread::scope(|s| -> std::io::Result<()> {
-        let workers: Vec<_> = (0..threads)
-            .map(|_| {
-                s.spawn(|| -> std::io::Result<()> {
-                    loop {
-                        let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                        if i >= count {
-                            return Ok(());
-                        }
-                        let f = scene.render(i);
-                        let png = crate::ingest::decode::encode_png(
-                            f.width,
-                            f.height,
-                            1,
-                            &crate::ingest::decode::Pixels::U8(f.pixels),
-                        );
-                        std::fs::write(dir.join(format!("frame_{i:06}.png")), png)?;
-                    }
-                })
-            })
-            .collect();
-        for w in workers {
-            w.join()
-                .map_err(|_| std::io::Error::other("a render thread panicked"))??;
-        }
-        Ok(())
+    (0..scene.frame_count()).into_par_iter().try_for_each(|i| {
+        let f = scene.render(i);
+        let png = crate::ingest::decode::encode_png(
+            f.width,
+            f.height,
+            1,
+            &crate::ingest::decode::Pixels::U8(f.pixels),
+        );
+        std::fs::write(dir.join(format!("frame_{i:06}.png")), png)
     })?;
     let truth = scene.truth();
     let text = serde_json::to_string_pretty(&truth).map_err(std::io::Error::other)?;
@@ -560,6 +587,29 @@ mod tests {
                 truth.rois[0].dx[i]
             );
         }
+    }
+
+    #[test]
+    fn a_changed_beam_never_renders_a_stale_background() {
+        let mut beam = Cantilever {
+            frames: 2,
+            seed: 1,
+            ..Cantilever::default()
+        };
+        let first = beam.render(0);
+        assert_eq!(
+            beam.render(0),
+            first,
+            "the cached background gives the same frame"
+        );
+        beam.seed = 2;
+        let fresh = Cantilever {
+            frames: 2,
+            seed: 2,
+            ..Cantilever::default()
+        };
+        assert_eq!(beam.render(0), fresh.render(0));
+        assert_ne!(beam.render(0), first);
     }
 
     #[test]
