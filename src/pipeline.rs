@@ -111,10 +111,13 @@ impl FolderSource {
         })
     }
 
-    /// Width and height of the first frame.
+    /// Width and height of the first frame, from its header.
     pub fn dimensions(&self) -> Result<(u32, u32), PipelineError> {
-        let f = self.frame(0)?;
-        Ok((f.width as u32, f.height as u32))
+        let err = |reason: String| PipelineError::Frame { index: 0, reason };
+        let path = self.files.first().ok_or_else(|| err("no frames".into()))?;
+        let bytes = std::fs::read(path).map_err(|e| err(format!("{}: {e}", path.display())))?;
+        decode::dimensions(&bytes, Label(Some(path.display().to_string())))
+            .map_err(|e| err(e.to_string()))
     }
 }
 

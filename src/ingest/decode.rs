@@ -64,6 +64,20 @@ pub enum Pixels {
     U16(Vec<u16>),
 }
 
+/// Width and height from the header alone, without decoding any pixels.
+pub fn dimensions(bytes: &[u8], name: Label) -> Result<(u32, u32), IngestError> {
+    let format = sniff(bytes).ok_or_else(|| IngestError::Undecodable {
+        name: name.clone(),
+        reason: "not a PNG, TIFF, BMP or JPEG image".into(),
+    })?;
+    ImageReader::with_format(Cursor::new(bytes), format.image_format())
+        .into_dimensions()
+        .map_err(|e| IngestError::Undecodable {
+            name,
+            reason: e.to_string(),
+        })
+}
+
 /// Checks and fully decodes a frame (a truncated or corrupt file fails here).
 pub fn inspect(bytes: &[u8], name: Label, limits: &Limits) -> Result<FrameInfo, IngestError> {
     decode(bytes, name, limits).map(|(info, _)| info)
@@ -90,12 +104,10 @@ pub fn decode(
     image_limits.max_alloc = Some(limits.max_frame_pixels.saturating_mul(8).max(1 << 20));
     reader.limits(image_limits);
     let mut decoder = reader.into_decoder().map_err(|e| match e {
-        image::ImageError::Limits(_) => IngestError::FrameTooLarge {
+        image::ImageError::Limits(e) => IngestError::DecoderLimit {
             name: name.clone(),
-            width: 0,
-            height: 0,
-            pixels: u64::MAX,
             limit: limits.max_frame_pixels,
+            reason: e.to_string(),
         },
         e => undecodable(e),
     })?;
@@ -208,6 +220,19 @@ mod tests {
             Pixels::U16(p) => assert_eq!(p, pixels),
             Pixels::U8(_) => panic!("expected 16-bit samples"),
         }
+    }
+
+    #[test]
+    fn dimensions_come_from_the_header() {
+        let png = encode_png(7, 3, 1, &Pixels::U8(vec![0; 21]));
+        assert_eq!(dimensions(&png, Label::default()).unwrap(), (7, 3));
+        // No pixel is decoded: corrupt compressed pixels do not matter here (they do to
+        // a full decode).
+        let mut broken = png.clone();
+        let n = broken.len();
+        broken[n - 16] ^= 0xff;
+        assert_eq!(dimensions(&broken, Label::default()).unwrap(), (7, 3));
+        assert!(inspect(&broken, Label::default(), &limits()).is_err());
     }
 
     #[test]

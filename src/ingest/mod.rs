@@ -28,6 +28,12 @@ pub enum IngestError {
         pixels: u64,
         limit: u64,
     },
+    #[error("{name}needs more memory to decode than the pixel limit of {limit} allows ({reason})")]
+    DecoderLimit {
+        name: Label,
+        limit: u64,
+        reason: String,
+    },
     #[error("{name}cannot be decoded: {reason}")]
     Undecodable { name: Label, reason: String },
     #[error("{name}has pixel type {color}; frames must be gray or RGB, 8 or 16 bit")]
