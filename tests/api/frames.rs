@@ -189,6 +189,21 @@ async fn multipart_frames_are_appended_in_part_order_all_or_nothing() {
 }
 
 #[tokio::test]
+async fn an_empty_body_is_no_frame() {
+    let app = spawn_app().await;
+    let id = app.create_recording(100.0).await;
+    let response = app.put_frame(&id, 0, Vec::new()).await;
+    assert_problem(
+        response,
+        StatusCode::UNPROCESSABLE_ENTITY,
+        "frame_undecodable",
+    )
+    .await;
+    assert_eq!(app.recording(&id).await["frame_count"], 0);
+    assert!(app.temp_files().is_empty());
+}
+
+#[tokio::test]
 async fn other_media_types_are_415() {
     let app = spawn_app().await;
     let id = app.create_recording(100.0).await;

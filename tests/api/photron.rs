@@ -119,19 +119,6 @@ async fn a_packed_twelve_bit_recording_keeps_its_samples() {
         .part("mraw", Part::bytes(packed).file_name("beam.mraw"));
     let response = app.post_multipart(&id, form).await;
     assert_eq!(response.status(), StatusCode::CREATED);
-    let frame: Value = app
-        .client
-        .put(app.url(&format!("/v1/recordings/{id}/frames/5")))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
-    assert_eq!(
-        frame["code"], "frame_undecodable",
-        "an empty body is no frame"
-    );
     let png = app.frame_png(&id, 2).await;
     let back = image::load_from_memory(&png).unwrap();
     let got = back.as_luma16().expect("16-bit gray").as_raw().clone();

@@ -124,15 +124,27 @@ async fn tar_entries_that_climb_out_or_are_absolute_are_rejected() {
 }
 
 #[tokio::test]
-async fn garbage_that_is_no_tar_is_a_422() {
+async fn garbage_that_is_no_tar_is_tar_invalid() {
     let app = spawn_app().await;
     let id = app.create_recording(100.0).await;
     let response = app.post_tar(&id, vec![0x55; 1000]).await;
-    let status = response.status();
-    let body: Value = response.json().await.unwrap();
-    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{body}");
-    assert!(
-        ["tar_invalid", "no_frames"].contains(&body["code"].as_str().unwrap()),
-        "{body}"
-    );
+    assert_problem(response, StatusCode::UNPROCESSABLE_ENTITY, "tar_invalid").await;
+}
+
+#[tokio::test]
+async fn an_archive_with_only_directories_has_no_frames() {
+    let app = spawn_app().await;
+    let id = app.create_recording(100.0).await;
+    let mut builder = tar::Builder::new(Vec::new());
+    let mut dir = tar::Header::new_gnu();
+    dir.set_entry_type(tar::EntryType::Directory);
+    dir.set_size(0);
+    dir.set_mode(0o755);
+    dir.set_cksum();
+    builder
+        .append_data(&mut dir, "empty/", std::io::empty())
+        .unwrap();
+    let response = app.post_tar(&id, builder.into_inner().unwrap()).await;
+    assert_problem(response, StatusCode::UNPROCESSABLE_ENTITY, "no_frames").await;
+    assert_eq!(app.recording(&id).await["frame_count"], 0);
 }
