@@ -6,13 +6,14 @@ use axum::body::Body;
 use axum::extract::{FromRequest, Request, State};
 use axum::http::{HeaderMap, StatusCode, header};
 use axum::response::{IntoResponse, Response};
+use futures_util::StreamExt;
 use serde::{Deserialize, Serialize};
 use utoipa::{IntoParams, ToSchema};
 
 use super::AppState;
 use super::error::{ApiError, ApiResult, Problem};
 use super::extract::{ApiJson, ApiPath, ApiQuery};
-use crate::ingest::spool::{limited_reader, spool};
+use crate::ingest::spool::{broken_body, limited_reader, spool};
 use crate::ingest::{self, IngestError, Label, decode, photron, tar_archive};
 use crate::store::{FrameRow, NewFrame, NewRecording, PutOutcome, RecordingRow, TempFile};
 
@@ -335,12 +336,10 @@ pub async fn put_frame(
     let limits = state.config.limits;
     check_declared_length(&headers, limits.max_body_bytes)?;
     open_recording(&state, &id).await?;
-    let temp = spool(
-        body.into_data_stream(),
-        state.store.files(),
-        limits.max_body_bytes,
-    )
-    .await?;
+    let body = body
+        .into_data_stream()
+        .map(|chunk| chunk.map_err(broken_body));
+    let temp = spool(body, state.store.files(), limits.max_body_bytes).await?;
     let (temp, sha) = blocking(move || {
         let mut temp = temp;
         let sha = temp.finish()?;
@@ -452,7 +451,7 @@ async fn spool_parts(
         let field = match multipart.next_field().await {
             Ok(Some(field)) => field,
             Ok(None) => break,
-            Err(e) => return Err(multipart_error(e, limits.max_body_bytes)),
+            Err(e) => return Err(multipart_error(e, limits.max_body_bytes).into()),
         };
         if parts.len() as u64 >= limits.max_tar_entries {
             return Err(IngestError::TooManyEntries {
@@ -465,17 +464,19 @@ async fn spool_parts(
             .or(field.name())
             .map(str::to_owned)
             .unwrap_or_else(|| format!("part {}", parts.len()));
+        let field = field.map(|chunk| chunk.map_err(|e| multipart_error(e, limits.max_body_bytes)));
         let temp = spool(field, state.store.files(), limits.max_body_bytes).await?;
         parts.push(Part { name, temp });
     }
     Ok(parts)
 }
 
-fn multipart_error(e: axum::extract::multipart::MultipartError, limit: u64) -> ApiError {
+/// A multipart error classified by its own status (axum reports its body limit as 413).
+fn multipart_error(e: axum::extract::multipart::MultipartError, limit: u64) -> IngestError {
     if e.status() == StatusCode::PAYLOAD_TOO_LARGE {
-        ApiError::payload_too_large(limit)
+        IngestError::PayloadTooLarge { limit }
     } else {
-        IngestError::Multipart(e.body_text()).into()
+        IngestError::Multipart(e.body_text())
     }
 }
 

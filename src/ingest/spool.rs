@@ -9,10 +9,11 @@ use super::IngestError;
 use crate::store::{FrameFiles, TempFile};
 
 /// Writes `body` to a new temporary file; fails with `PayloadTooLarge` past `limit` bytes.
-pub async fn spool<S, E>(body: S, files: &FrameFiles, limit: u64) -> Result<TempFile, IngestError>
+/// The stream's own errors arrive already classified by the caller, who knows what they
+/// mean (a multipart limit, a dropped connection) and is returned as they are.
+pub async fn spool<S>(body: S, files: &FrameFiles, limit: u64) -> Result<TempFile, IngestError>
 where
-    S: Stream<Item = Result<Bytes, E>>,
-    E: std::fmt::Display,
+    S: Stream<Item = Result<Bytes, IngestError>>,
 {
     let mut temp = files.temp_file()?;
     let (tx, mut rx) = tokio::sync::mpsc::channel::<Bytes>(32);
@@ -30,7 +31,7 @@ where
         let chunk = match chunk {
             Ok(chunk) => chunk,
             Err(e) => {
-                failure = Some(body_error(&e.to_string(), limit));
+                failure = Some(e);
                 break;
             }
         };
@@ -51,15 +52,11 @@ where
     }
 }
 
-/// A body stream error: a length limit hit inside axum's extractors, or a broken connection.
-fn body_error(message: &str, limit: u64) -> IngestError {
-    if message.contains("length limit") || message.contains("too large") {
-        IngestError::PayloadTooLarge { limit }
-    } else {
-        IngestError::Io(std::io::Error::other(format!(
-            "the request body broke off: {message}"
-        )))
-    }
+/// A request body that broke off (the client went away or sent a malformed stream).
+pub fn broken_body(e: impl std::fmt::Display) -> IngestError {
+    IngestError::Io(std::io::Error::other(format!(
+        "the request body broke off: {e}"
+    )))
 }
 
 /// A blocking reader over `body` for parsing while it arrives (call from async context,

@@ -154,3 +154,22 @@ async fn unpacked_tar_bytes_are_bounded() {
     )
     .await;
 }
+
+#[tokio::test]
+async fn a_chunked_multipart_body_over_the_limit_is_413() {
+    let app = spawn_app_with(|c| c.limits.max_body_bytes = 64 * 1024).await;
+    let id = app.create_recording(100.0).await;
+    // A streamed part has no declared length, so the limit is met while reading.
+    let chunks: Vec<Result<Vec<u8>, std::io::Error>> =
+        (0..16).map(|_| Ok(vec![1u8; 16 * 1024])).collect();
+    let part = reqwest::multipart::Part::stream(reqwest::Body::wrap_stream(
+        futures_util::stream::iter(chunks),
+    ))
+    .file_name("big.png");
+    let response = app
+        .post_multipart(&id, reqwest::multipart::Form::new().part("f", part))
+        .await;
+    assert_problem(response, StatusCode::PAYLOAD_TOO_LARGE, "payload_too_large").await;
+    assert!(app.temp_files().is_empty());
+    assert_eq!(app.get("/healthz").await.status(), StatusCode::OK);
+}
