@@ -173,16 +173,13 @@ async fn multipart_frames_are_appended_in_part_order_all_or_nothing() {
             reqwest::multipart::Part::bytes(b"broken".to_vec()).file_name("b.png"),
         );
     let response = app.post_multipart(&id, form).await;
-    let problem = assert_problem(
+    assert_problem_mentioning(
         response,
         StatusCode::UNPROCESSABLE_ENTITY,
         "frame_undecodable",
+        "b.png",
     )
     .await;
-    assert!(
-        problem["detail"].as_str().unwrap().contains("b.png"),
-        "{problem}"
-    );
     assert_eq!(app.recording(&id).await["frame_count"], 4);
     assert_eq!(app.frame_files(&id).len(), 4);
     assert!(app.temp_files().is_empty());

@@ -183,6 +183,21 @@ pub async fn assert_problem(response: reqwest::Response, status: StatusCode, cod
     body
 }
 
+/// As [`assert_problem`], and the detail mentions `text` (a field, a file name, a limit).
+pub async fn assert_problem_mentioning(
+    response: reqwest::Response,
+    status: StatusCode,
+    code: &str,
+    text: &str,
+) -> Value {
+    let problem = assert_problem(response, status, code).await;
+    assert!(
+        problem["detail"].as_str().unwrap().contains(text),
+        "{text:?} not in {problem}"
+    );
+    problem
+}
+
 /// A deterministic gray gradient with a per-frame offset, as 8-bit samples.
 pub fn gray8(width: u32, height: u32, seed: u32) -> ImageBuffer<Luma<u8>, Vec<u8>> {
     ImageBuffer::from_fn(width, height, |x, y| {
@@ -213,13 +228,19 @@ pub fn rgb8(width: u32, height: u32) -> ImageBuffer<Rgb<u8>, Vec<u8>> {
     })
 }
 
-/// A tar archive of `(name, bytes)` entries, as `tar` writes them.
+/// A tar archive of `(name, bytes)` entries, as `tar` writes them; a name ending in `/`
+/// is a directory.
 pub fn tar_of(entries: &[(&str, Vec<u8>)]) -> Vec<u8> {
     let mut builder = tar::Builder::new(Vec::new());
     for (name, bytes) in entries {
         let mut header = tar::Header::new_gnu();
+        if name.ends_with('/') {
+            header.set_entry_type(tar::EntryType::Directory);
+            header.set_mode(0o755);
+        } else {
+            header.set_mode(0o644);
+        }
         header.set_size(bytes.len() as u64);
-        header.set_mode(0o644);
         header.set_cksum();
         builder
             .append_data(&mut header, name, bytes.as_slice())

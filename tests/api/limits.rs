@@ -46,14 +46,13 @@ async fn a_header_claiming_ten_gigapixels_is_rejected_before_decoding() {
     let app = spawn_app().await;
     let id = app.create_recording(100.0).await;
     let response = app.put_frame(&id, 0, png_claiming(100_000, 100_000)).await;
-    let problem = assert_problem(response, StatusCode::PAYLOAD_TOO_LARGE, "frame_too_large").await;
-    assert!(
-        problem["detail"]
-            .as_str()
-            .unwrap()
-            .contains("100000×100000"),
-        "{problem}"
-    );
+    assert_problem_mentioning(
+        response,
+        StatusCode::PAYLOAD_TOO_LARGE,
+        "frame_too_large",
+        "100000×100000",
+    )
+    .await;
     let tar = tar_of(&[("big.png", png_claiming(100_000, 100_000))]);
     assert_problem(
         app.post_tar(&id, tar).await,

@@ -57,19 +57,13 @@ async fn a_photron_header_whose_rate_disagrees_with_the_recording_is_422() {
             photron_form("photron/data_showcase.cih", "photron/data_showcase.mraw"),
         )
         .await;
-    let problem = assert_problem(
+    assert_problem_mentioning(
         response,
         StatusCode::UNPROCESSABLE_ENTITY,
         "photron_fps_mismatch",
+        "save step 100",
     )
     .await;
-    assert!(
-        problem["detail"]
-            .as_str()
-            .unwrap()
-            .contains("save step 100"),
-        "{problem}"
-    );
     assert_eq!(app.recording(&id).await["frame_count"], 0);
 }
 

@@ -66,11 +66,13 @@ async fn invalid_fields_are_named_in_a_422() {
         .send()
         .await
         .unwrap();
-    let problem = assert_problem(response, StatusCode::UNPROCESSABLE_ENTITY, "invalid_body").await;
-    assert!(
-        problem["detail"].as_str().unwrap().contains("fps"),
-        "{problem}"
-    );
+    assert_problem_mentioning(
+        response,
+        StatusCode::UNPROCESSABLE_ENTITY,
+        "invalid_body",
+        "fps",
+    )
+    .await;
     let response = app
         .client
         .post(app.url("/v1/recordings"))
@@ -151,14 +153,13 @@ async fn sealing_needs_every_index_from_zero() {
         app.put_frame(&id, 2, png8(8, 6, 2)).await.status(),
         StatusCode::CREATED
     );
-    let problem = assert_problem(app.seal(&id).await, StatusCode::CONFLICT, "frames_missing").await;
-    assert!(
-        problem["detail"]
-            .as_str()
-            .unwrap()
-            .contains("first missing: 1"),
-        "{problem}"
-    );
+    assert_problem_mentioning(
+        app.seal(&id).await,
+        StatusCode::CONFLICT,
+        "frames_missing",
+        "first missing: 1",
+    )
+    .await;
     assert_eq!(
         app.put_frame(&id, 1, png8(8, 6, 1)).await.status(),
         StatusCode::CREATED

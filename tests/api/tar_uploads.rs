@@ -8,38 +8,14 @@ async fn tar_entries_become_frames_in_natural_name_order() {
     let app = spawn_app().await;
     let id = app.create_recording(100.0).await;
     // Written out of order, with a directory entry, and numbered without padding.
-    let names = [
-        "take/frame10.png",
-        "take/frame2.png",
-        "take/frame1.png",
-        "take/frame9.png",
-    ];
-    let mut builder = tar::Builder::new(Vec::new());
-    let mut dir = tar::Header::new_gnu();
-    dir.set_entry_type(tar::EntryType::Directory);
-    dir.set_size(0);
-    dir.set_mode(0o755);
-    dir.set_cksum();
-    builder
-        .append_data(&mut dir, "take/", std::io::empty())
-        .unwrap();
-    let seed_of = |name: &str| {
-        name.trim_start_matches("take/frame")
-            .trim_end_matches(".png")
-            .parse::<u32>()
-            .unwrap()
-    };
-    for name in names {
-        let bytes = png8(20, 10, seed_of(name));
-        let mut header = tar::Header::new_gnu();
-        header.set_size(bytes.len() as u64);
-        header.set_mode(0o644);
-        header.set_cksum();
-        builder
-            .append_data(&mut header, name, bytes.as_slice())
-            .unwrap();
-    }
-    let response = app.post_tar(&id, builder.into_inner().unwrap()).await;
+    let tar = tar_of(&[
+        ("take/", Vec::new()),
+        ("take/frame10.png", png8(20, 10, 10)),
+        ("take/frame2.png", png8(20, 10, 2)),
+        ("take/frame1.png", png8(20, 10, 1)),
+        ("take/frame9.png", png8(20, 10, 9)),
+    ]);
+    let response = app.post_tar(&id, tar).await;
     assert_eq!(response.status(), StatusCode::CREATED);
     assert_eq!(response.json::<Value>().await.unwrap()["added"], 4);
     for (index, seed) in [1, 2, 9, 10].into_iter().enumerate() {
@@ -66,16 +42,13 @@ async fn a_tar_with_one_broken_frame_stores_nothing() {
         ("04.png", png8(20, 10, 4)),
     ]);
     let response = app.post_tar(&id, tar).await;
-    let problem = assert_problem(
+    assert_problem_mentioning(
         response,
         StatusCode::UNPROCESSABLE_ENTITY,
         "frame_undecodable",
+        "03.png",
     )
     .await;
-    assert!(
-        problem["detail"].as_str().unwrap().contains("03.png"),
-        "{problem}"
-    );
     assert_eq!(app.recording(&id).await, before);
     assert_eq!(app.frame_files(&id).len(), 1);
     assert!(app.temp_files().is_empty());
@@ -93,16 +66,13 @@ async fn tar_entries_that_climb_out_or_are_absolute_are_rejected() {
         let response = app
             .post_tar(&id, tar_with_raw_name(name, &png8(8, 8, 0)))
             .await;
-        let problem = assert_problem(
+        assert_problem_mentioning(
             response,
             StatusCode::UNPROCESSABLE_ENTITY,
             "tar_entry_rejected",
+            "escape.png",
         )
         .await;
-        assert!(
-            problem["detail"].as_str().unwrap().contains("escape.png"),
-            "{problem}"
-        );
     }
     let mut builder = tar::Builder::new(Vec::new());
     let mut link = tar::Header::new_gnu();
@@ -135,16 +105,7 @@ async fn garbage_that_is_no_tar_is_tar_invalid() {
 async fn an_archive_with_only_directories_has_no_frames() {
     let app = spawn_app().await;
     let id = app.create_recording(100.0).await;
-    let mut builder = tar::Builder::new(Vec::new());
-    let mut dir = tar::Header::new_gnu();
-    dir.set_entry_type(tar::EntryType::Directory);
-    dir.set_size(0);
-    dir.set_mode(0o755);
-    dir.set_cksum();
-    builder
-        .append_data(&mut dir, "empty/", std::io::empty())
-        .unwrap();
-    let response = app.post_tar(&id, builder.into_inner().unwrap()).await;
+    let response = app.post_tar(&id, tar_of(&[("empty/", Vec::new())])).await;
     assert_problem(response, StatusCode::UNPROCESSABLE_ENTITY, "no_frames").await;
     assert_eq!(app.recording(&id).await["frame_count"], 0);
 }
