@@ -1,27 +1,60 @@
 """Drives the real server with the client generated, unedited, from openapi/openapi.json:
-create a recording, upload two frames, seal it, read it back."""
+create a recording, upload two frames, seal it, read it back; then a recording of a still
+edge, a job on it (with an Idempotency-Key), its progress and its displacements."""
 
 import struct
 import sys
+import time
 import zlib
 
 from hedpf_client import Client
+from hedpf_client.api.jobs import create as create_job, displacements, get as get_job
 from hedpf_client.api.recordings import create, get, put_frame, seal
-from hedpf_client.models import CreateRecording, Frame, Recording
+from hedpf_client.models import CreateRecording, Displacements, Frame, Job, JobSpec, Recording, RoiSpec
 from hedpf_client.types import File
 
 
-def gray_png(width: int, height: int, shade: int) -> bytes:
+def png_of(width: int, height: int, pixel) -> bytes:
     def chunk(kind: bytes, data: bytes) -> bytes:
         return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
 
-    rows = b"".join(b"\x00" + bytes((shade + x + y) % 256 for x in range(width)) for y in range(height))
+    rows = b"".join(b"\x00" + bytes(pixel(x, y) for x in range(width)) for y in range(height))
     return (
         b"\x89PNG\r\n\x1a\n"
         + chunk(b"IHDR", struct.pack(">IIBBBBB", width, height, 8, 0, 0, 0, 0))
         + chunk(b"IDAT", zlib.compress(rows))
         + chunk(b"IEND", b"")
     )
+
+
+def gray_png(width: int, height: int, shade: int) -> bytes:
+    return png_of(width, height, lambda x, y: (shade + x + y) % 256)
+
+
+def job_on_a_still_edge(client: Client) -> None:
+    rec = create.sync(client=client, body=CreateRecording(name="still edge", fps=100.0))
+    edge = png_of(64, 32, lambda x, y: 40 if x < 32 else 200)
+    for index in range(6):
+        put_frame.sync(id=rec.id, index=index, client=client, body=File(payload=edge, file_name=f"{index}.png"))
+    seal.sync(id=rec.id, client=client)
+    spec = JobSpec(recording_id=rec.id, rois=[RoiSpec(name="edge", x=16, y=8, width=32, height=16)], particles=2000)
+    job = create_job.sync(client=client, body=spec, idempotency_key="ci-still-edge")
+    assert isinstance(job, Job), job
+    again = create_job.sync(client=client, body=spec, idempotency_key="ci-still-edge")
+    assert again.id == job.id, (again.id, job.id)
+    deadline = time.monotonic() + 60
+    while job.state.value not in ("succeeded", "failed", "cancelled"):
+        assert time.monotonic() < deadline, job
+        time.sleep(0.1)
+        job = get_job.sync(id=job.id, client=client)
+    assert job.state.value == "succeeded", job
+    assert (job.progress.done, job.progress.total) == (6, 6), job.progress
+    out = displacements.sync(id=job.id, client=client)
+    assert isinstance(out, Displacements), out
+    (series,) = out.series
+    assert series.roi == "edge" and len(series.dx) == 6, series
+    assert max(abs(v) for v in series.dx) < 0.2, series.dx  # Monte Carlo error ≈ 0.03 px at M = 2000
+    print(f"generated client: job {job.id} on a still edge, |dx| < 0.2 px over {len(series.dx)} frames")
 
 
 def main(base_url: str) -> None:
@@ -40,6 +73,7 @@ def main(base_url: str) -> None:
     assert isinstance(fetched, Recording), fetched
     assert fetched.frame_count == 2 and fetched.width == 32 and fetched.height == 8, fetched
     print(f"generated client: created, uploaded, sealed and read back recording {fetched.id}")
+    job_on_a_still_edge(client)
 
 
 if __name__ == "__main__":

@@ -7,9 +7,13 @@ use std::sync::Arc;
 
 use tokio::net::TcpListener;
 
+use tokio_util::sync::CancellationToken;
+
 use crate::api::{self, AppState};
 use crate::config::Config;
+use crate::queue::Queue;
 use crate::store::Store;
+use crate::vision::edges::Registry;
 
 pub struct Application {
     listener: TcpListener,
@@ -21,6 +25,18 @@ impl Application {
     pub async fn build(config: Config) -> anyhow::Result<Self> {
         config.validate()?;
         let store = Store::open(&config.data_dir).await?;
+        let models = tokio::task::spawn_blocking(|| {
+            crate::onnxruntime::init().map_err(anyhow::Error::msg)?;
+            Registry::new(&crate::cli::edge_model_paths(), crate::cli::threads())
+                .map_err(anyhow::Error::from)
+        })
+        .await??;
+        let queue = Arc::new(Queue::new(
+            store.clone(),
+            config.jobs,
+            config.limits,
+            Arc::new(models),
+        ));
         let listener = TcpListener::bind(config.bind)
             .await
             .map_err(|e| anyhow::anyhow!("cannot listen on {}: {e}", config.bind))?;
@@ -29,6 +45,8 @@ impl Application {
             state: AppState {
                 store,
                 config: Arc::new(config),
+                queue,
+                shutdown: CancellationToken::new(),
             },
         })
     }
@@ -43,16 +61,28 @@ impl Application {
         self.local_addr().port()
     }
 
-    /// Serves until `shutdown` resolves, then drains connections and closes the database.
+    /// Serves (and runs the job workers) until `shutdown` resolves; then stops claiming
+    /// jobs, lets running ones finish within the grace period (releasing the rest back to
+    /// the queue), drains connections and closes the database.
     pub async fn run_until_stopped(
         self,
         shutdown: impl Future<Output = ()> + Send + 'static,
     ) -> std::io::Result<()> {
         let store = self.state.store.clone();
+        let stop = self.state.shutdown.clone();
+        let workers = tokio::spawn(self.state.queue.clone().run(stop.clone()));
         let router = api::router(self.state);
+        let signal = stop.clone();
         let result = axum::serve(self.listener, router)
-            .with_graceful_shutdown(shutdown)
+            .with_graceful_shutdown(async move {
+                shutdown.await;
+                signal.cancel();
+            })
             .await;
+        stop.cancel();
+        if let Err(e) = workers.await {
+            tracing::error!("job workers: {e}");
+        }
         store.close().await;
         result
     }

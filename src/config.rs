@@ -17,6 +17,42 @@ pub struct Config {
     /// Bearer keys accepted on `/v1`; empty means no authentication (loopback only).
     pub api_keys: Vec<String>,
     pub limits: Limits,
+    pub jobs: JobsConfig,
+}
+
+/// The job queue and its workers.
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct JobsConfig {
+    /// Jobs run at once by this process (each uses every core for its own work).
+    pub workers: usize,
+    /// How long a running job's lease lasts without a heartbeat, seconds. A job whose
+    /// worker died is requeued this long after its last heartbeat.
+    pub lease_secs: f64,
+    /// Attempts a job gets (crashes and transient failures count; invalid input fails at once).
+    pub max_attempts: u32,
+    /// Wait before the first retry, seconds; doubled for each further attempt.
+    pub retry_backoff_secs: f64,
+    /// On SIGTERM, how long running jobs may go on before their leases are released.
+    pub shutdown_grace_secs: f64,
+    /// Particles a job may ask for.
+    pub max_particles: usize,
+    /// ROIs in one job.
+    pub max_rois: usize,
+}
+
+impl Default for JobsConfig {
+    fn default() -> Self {
+        Self {
+            workers: 1,
+            lease_secs: 30.0,
+            max_attempts: 3,
+            retry_backoff_secs: 5.0,
+            shutdown_grace_secs: 30.0,
+            max_particles: 100_000,
+            max_rois: 256,
+        }
+    }
 }
 
 /// Upper bounds enforced before any work is done on a request.
@@ -54,6 +90,7 @@ impl Default for Config {
             data_dir: PathBuf::from("hedpf-data"),
             api_keys: Vec::new(),
             limits: Limits::default(),
+            jobs: JobsConfig::default(),
         }
     }
 }
@@ -80,6 +117,8 @@ pub enum ConfigError {
         "refusing to listen on {0} without API keys: set HEDPF_API_KEYS (or api_keys in the config file), or bind a loopback address"
     )]
     OpenWithoutKeys(SocketAddr),
+    #[error("configuration: {0}")]
+    Invalid(&'static str),
 }
 
 impl Config {
@@ -140,6 +179,28 @@ impl Config {
                 *slot = parse_env(name, v)?;
             }
         }
+        let jobs = &mut self.jobs;
+        for (name, slot) in [
+            ("HEDPF_WORKERS", &mut jobs.workers),
+            ("HEDPF_MAX_PARTICLES", &mut jobs.max_particles),
+            ("HEDPF_MAX_ROIS", &mut jobs.max_rois),
+        ] {
+            if let Some(v) = env(name) {
+                *slot = parse_env(name, v)?;
+            }
+        }
+        for (name, slot) in [
+            ("HEDPF_LEASE_SECS", &mut jobs.lease_secs),
+            ("HEDPF_RETRY_BACKOFF_SECS", &mut jobs.retry_backoff_secs),
+            ("HEDPF_SHUTDOWN_GRACE_SECS", &mut jobs.shutdown_grace_secs),
+        ] {
+            if let Some(v) = env(name) {
+                *slot = parse_env(name, v)?;
+            }
+        }
+        if let Some(v) = env("HEDPF_MAX_ATTEMPTS") {
+            jobs.max_attempts = parse_env("HEDPF_MAX_ATTEMPTS", v)?;
+        }
         Ok(())
     }
 
@@ -147,6 +208,26 @@ impl Config {
     pub fn validate(&self) -> Result<(), ConfigError> {
         if self.api_keys.is_empty() && !self.bind.ip().is_loopback() {
             return Err(ConfigError::OpenWithoutKeys(self.bind));
+        }
+        let j = &self.jobs;
+        let positive = |x: f64| x.is_finite() && x > 0.0;
+        let problem = if j.workers == 0 {
+            Some("jobs.workers must be at least 1")
+        } else if !positive(j.lease_secs) {
+            Some("jobs.lease_secs must be > 0")
+        } else if j.max_attempts == 0 {
+            Some("jobs.max_attempts must be at least 1")
+        } else if !(j.retry_backoff_secs.is_finite() && j.retry_backoff_secs >= 0.0) {
+            Some("jobs.retry_backoff_secs must be ≥ 0")
+        } else if !(j.shutdown_grace_secs.is_finite() && j.shutdown_grace_secs >= 0.0) {
+            Some("jobs.shutdown_grace_secs must be ≥ 0")
+        } else if j.max_particles < 100 || j.max_rois == 0 {
+            Some("jobs.max_particles must be ≥ 100 and jobs.max_rois ≥ 1")
+        } else {
+            None
+        };
+        if let Some(p) = problem {
+            return Err(ConfigError::Invalid(p));
         }
         Ok(())
     }

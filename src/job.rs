@@ -75,11 +75,11 @@ pub struct JobSpec {
     pub edge_model: String,
     #[serde(default = "default_max_modes")]
     pub max_modes: i64,
-    #[serde(default)]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub reference: Option<Reference>,
     /// Particle-filter tuning beyond `particles` (σ_RGB, process noise, ...); defaults suit
     /// the built-in edge model.
-    #[serde(default)]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     #[schema(value_type = Option<Object>)]
     pub filter: Option<FilterParams>,
 }
@@ -196,6 +196,25 @@ impl Job {
                 ));
             }
         };
+        let nyquist = recording.fps / 2.0;
+        for (i, b) in spec.bands.iter().enumerate() {
+            let field = |f: &str| format!("bands[{i}].{f}");
+            if !(b.low_hz > 0.0 && b.low_hz.is_finite()) {
+                return Err(reject(field("low_hz"), "must be > 0"));
+            }
+            if !(b.high_hz > b.low_hz && b.high_hz < nyquist) {
+                return Err(reject(
+                    field("high_hz"),
+                    format!(
+                        "must lie between low_hz ({}) and half the frame rate ({nyquist} Hz)",
+                        b.low_hz
+                    ),
+                ));
+            }
+            if !(b.alpha >= 0.0 && b.alpha.is_finite()) {
+                return Err(reject(field("alpha"), "must be ≥ 0"));
+            }
+        }
         if !spec.bands.is_empty() {
             return Err(reject(
                 "bands",
@@ -370,6 +389,14 @@ mod tests {
 
     type Change = Box<dyn Fn(&mut JobSpec)>;
 
+    fn band(low_hz: f64, high_hz: f64, alpha: f64) -> Vec<BandSpec> {
+        vec![BandSpec {
+            low_hz,
+            high_hz,
+            alpha,
+        }]
+    }
+
     #[test]
     fn each_bad_field_is_named() {
         let cases: Vec<(Change, &str)> = vec![
@@ -392,6 +419,23 @@ mod tests {
                     }]
                 }),
                 "bands",
+            ),
+            (
+                Box::new(|s| s.bands = band(0.0, 2.0, 5.0)),
+                "bands[0].low_hz",
+            ),
+            (
+                Box::new(|s| s.bands = band(3.0, 2.0, 5.0)),
+                "bands[0].high_hz",
+            ),
+            // At 100 fps nothing at or above 50 Hz can be seen.
+            (
+                Box::new(|s| s.bands = band(3.0, 50.0, 5.0)),
+                "bands[0].high_hz",
+            ),
+            (
+                Box::new(|s| s.bands = band(3.0, 4.0, -1.0)),
+                "bands[0].alpha",
             ),
             (
                 Box::new(|s| {

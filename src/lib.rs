@@ -20,6 +20,7 @@ pub mod cli;
 pub mod job;
 pub mod modal;
 pub mod pipeline;
+pub mod queue;
 pub mod rng;
 pub mod synth;
 pub mod vision;

@@ -24,12 +24,17 @@ const CHUNK_FRAMES: usize = 16;
 
 #[derive(Debug, thiserror::Error)]
 pub enum PipelineError {
+    /// A frame that cannot be decoded: the input is bad, retrying will not help.
     #[error("frame {index}: {reason}")]
     Frame { index: usize, reason: String },
+    /// A frame file that could not be read (I/O): may pass on a retry.
+    #[error("frame {index}: {reason}")]
+    FrameRead { index: usize, reason: String },
     #[error(transparent)]
     Edges(#[from] EdgeError),
-    #[error("{0}")]
-    Roi(String),
+    /// ROI `index` of the job cannot be tracked.
+    #[error("{message}")]
+    Roi { index: usize, message: String },
     #[error("cancelled")]
     Cancelled,
 }
@@ -104,11 +109,16 @@ impl FolderSource {
             })
             .collect();
         files.sort_by(|a, b| natural_order::compare(&a.to_string_lossy(), &b.to_string_lossy()));
-        Ok(Self {
+        Ok(Self::from_files(files, limits))
+    }
+
+    /// These files, in this order.
+    pub fn from_files(files: Vec<PathBuf>, limits: Limits) -> Self {
+        Self {
             files,
             limits,
             bit_depth16: 16,
-        })
+        }
     }
 
     /// Width and height of the first frame, from its header.
@@ -132,7 +142,10 @@ impl FrameSource for FolderSource {
             reason: "no such frame".into(),
         })?;
         let err = |reason: String| PipelineError::Frame { index, reason };
-        let bytes = std::fs::read(path).map_err(|e| err(format!("{}: {e}", path.display())))?;
+        let bytes = std::fs::read(path).map_err(|e| PipelineError::FrameRead {
+            index,
+            reason: format!("{}: {e}", path.display()),
+        })?;
         let (info, pixels) = decode::decode(
             &bytes,
             Label(Some(path.display().to_string())),
@@ -231,6 +244,7 @@ fn crop_into(frame: &GrayImage, w: &Window, height: usize, width: usize, out: &m
 /// Rejects an ROI whose first edge map shows two parallel edges: a filter would wander
 /// between them. Peaks of the row- and column-mean profiles are counted.
 fn check_single_edge(
+    index: usize,
     roi: &Roi,
     map: &[f32],
     canvas_w: usize,
@@ -247,12 +261,15 @@ fn check_single_edge(
     for (profile, across) in [(&rows, "rows"), (&cols, "columns")] {
         let peaks = strong_peaks(profile);
         if peaks.len() >= 2 {
-            return Err(PipelineError::Roi(format!(
-                "ROI {:?} covers {} parallel edges (at {across} {:?} of the ROI); the filter would wander between them. Make the ROI cover one edge",
-                roi.name,
-                peaks.len(),
-                peaks
-            )));
+            return Err(PipelineError::Roi {
+                index,
+                message: format!(
+                    "ROI {:?} covers {} parallel edges (at {across} {:?} of the ROI); the filter would wander between them. Make the ROI cover one edge",
+                    roi.name,
+                    peaks.len(),
+                    peaks
+                ),
+            });
         }
     }
     Ok(())
@@ -286,6 +303,73 @@ pub struct StageTimes {
     pub track: std::time::Duration,
 }
 
+/// Where each ROI's crop lies: the ROI plus the edge model's padding, all crops on one
+/// canvas size so that a frame's crops form one batch.
+struct Layout {
+    pad: usize,
+    canvas_w: usize,
+    canvas_h: usize,
+    windows: Vec<Window>,
+}
+
+impl Layout {
+    fn new(job: &Job, model: &dyn EdgeModel) -> Self {
+        let pad = model.crop_padding() as usize;
+        let side = |f: fn(&Roi) -> u32| job.rois.iter().map(|r| f(r) as usize).max().unwrap_or(0);
+        Self {
+            pad,
+            canvas_w: side(|r| r.width) + 2 * pad,
+            canvas_h: side(|r| r.height) + 2 * pad,
+            windows: job
+                .rois
+                .iter()
+                .map(|r| Window {
+                    x0: r.x as i64 - pad as i64,
+                    y0: r.y as i64 - pad as i64,
+                })
+                .collect(),
+        }
+    }
+
+    /// Edges of every ROI crop of `frames`, frame-major.
+    fn edges(&self, frames: &[GrayImage], model: &dyn EdgeModel) -> Result<CropBatch, EdgeError> {
+        let plane = self.canvas_w * self.canvas_h;
+        let mut pixels = Vec::with_capacity(frames.len() * self.windows.len() * plane);
+        for f in frames {
+            for w in &self.windows {
+                crop_into(f, w, self.canvas_h, self.canvas_w, &mut pixels);
+            }
+        }
+        model.edges(&CropBatch {
+            count: frames.len() * self.windows.len(),
+            height: self.canvas_h,
+            width: self.canvas_w,
+            pixels,
+        })
+    }
+
+    /// Rejects ROIs whose first edge map cannot be tracked (see [`check_single_edge`]).
+    fn check_first(&self, job: &Job, edges: &CropBatch) -> Result<(), PipelineError> {
+        for (r, roi) in job.rois.iter().enumerate() {
+            check_single_edge(r, roi, edges.crop(r), self.canvas_w, self.pad)?;
+        }
+        Ok(())
+    }
+}
+
+/// The checks [`run`] makes on the first frame, alone: what the service does before it
+/// accepts a job, so that an ROI it cannot track is refused at once, not after queueing.
+pub fn preflight(
+    job: &Job,
+    source: &dyn FrameSource,
+    model: &dyn EdgeModel,
+) -> Result<(), PipelineError> {
+    let layout = Layout::new(job, model);
+    let first = source.frame(0)?;
+    let edges = layout.edges(std::slice::from_ref(&first), model)?;
+    layout.check_first(job, &edges)
+}
+
 /// Runs a validated HED-PF job over `source`.
 pub fn run(
     job: &Job,
@@ -296,7 +380,8 @@ pub fn run(
     run_timed(job, source, model, observer).map(|(d, _)| d)
 }
 
-/// As [`run`], also returning the time spent per stage.
+/// As [`run`], also returning the time spent per stage. Cancellation is checked before
+/// each frame is decoded and before each frame is tracked.
 pub fn run_timed(
     job: &Job,
     source: &dyn FrameSource,
@@ -305,23 +390,9 @@ pub fn run_timed(
 ) -> Result<(Displacements, StageTimes), PipelineError> {
     let mut times = StageTimes::default();
     let n = source.len().min(job.frame_count);
-    let pad = model.crop_padding() as usize;
-    let canvas_w = job.rois.iter().map(|r| r.width as usize).max().unwrap_or(0) + 2 * pad;
-    let canvas_h = job
-        .rois
-        .iter()
-        .map(|r| r.height as usize)
-        .max()
-        .unwrap_or(0)
-        + 2 * pad;
-    let windows: Vec<Window> = job
-        .rois
-        .iter()
-        .map(|r| Window {
-            x0: r.x as i64 - pad as i64,
-            y0: r.y as i64 - pad as i64,
-        })
-        .collect();
+    let layout = Layout::new(job, model);
+    let (canvas_w, canvas_h, pad) = (layout.canvas_w, layout.canvas_h, layout.pad);
+    let rois = job.rois.len();
     let normals = Arc::new(NormalTable::new());
     let mut filters: Vec<ParticleFilter> = job
         .rois
@@ -338,60 +409,55 @@ pub fn run_timed(
         })
         .collect();
     let mut estimates: Vec<Vec<crate::vision::track::particle_filter::Estimate>> =
-        vec![Vec::with_capacity(n); job.rois.len()];
-    let plane = canvas_w * canvas_h;
+        vec![Vec::with_capacity(n); rois];
 
     for start in (0..n).step_by(CHUNK_FRAMES) {
-        if observer.cancelled() {
-            return Err(PipelineError::Cancelled);
-        }
         let end = (start + CHUNK_FRAMES).min(n);
         observer.progress("decode", start, n);
         let clock = std::time::Instant::now();
         let frames: Vec<GrayImage> = (start..end)
             .into_par_iter()
-            .map(|i| source.frame(i))
+            .map(|i| {
+                if observer.cancelled() {
+                    return Err(PipelineError::Cancelled);
+                }
+                source.frame(i)
+            })
             .collect::<Result<_, _>>()?;
-        let mut pixels = Vec::with_capacity(frames.len() * windows.len() * plane);
-        for f in &frames {
-            for w in &windows {
-                crop_into(f, w, canvas_h, canvas_w, &mut pixels);
-            }
-        }
         times.decode += clock.elapsed();
+        if observer.cancelled() {
+            return Err(PipelineError::Cancelled);
+        }
         observer.progress("edges", start, n);
         let clock = std::time::Instant::now();
-        let batch = CropBatch {
-            count: frames.len() * windows.len(),
-            height: canvas_h,
-            width: canvas_w,
-            pixels,
-        };
-        let edges = model.edges(&batch)?;
+        let edges = layout.edges(&frames, model)?;
         if start == 0 {
-            for (r, roi) in job.rois.iter().enumerate() {
-                check_single_edge(roi, edges.crop(r), canvas_w, pad)?;
-            }
+            layout.check_first(job, &edges)?;
         }
         times.edges += clock.elapsed();
         observer.progress("track", start, n);
         let clock = std::time::Instant::now();
-        filters
-            .par_iter_mut()
-            .zip(estimates.par_iter_mut())
-            .enumerate()
-            .for_each(|(r, (filter, out))| {
-                for f in 0..frames.len() {
+        // Frame by frame, all ROIs in parallel, so that a cancel stops within one frame.
+        for f in 0..frames.len() {
+            if observer.cancelled() {
+                return Err(PipelineError::Cancelled);
+            }
+            filters
+                .par_iter_mut()
+                .zip(estimates.par_iter_mut())
+                .enumerate()
+                .for_each(|(r, (filter, out))| {
                     let view = EdgeView {
-                        data: edges.crop(f * windows.len() + r),
+                        data: edges.crop(f * rois + r),
                         width: canvas_w,
                         height: canvas_h,
                         roi_x: pad,
                         roi_y: pad,
                     };
                     out.push(filter.step(&view));
-                }
-            });
+                });
+            observer.progress("track", start + f + 1, n);
+        }
         times.track += clock.elapsed();
     }
     observer.progress("track", n, n);

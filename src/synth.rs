@@ -512,20 +512,29 @@ impl Scene for Cantilever {
     }
 }
 
+/// The file name of frame `index` in a written video.
+pub fn frame_name(index: usize) -> String {
+    format!("frame_{index:06}.png")
+}
+
+/// Frame `index` of `scene`, as an 8-bit gray PNG.
+pub fn frame_png(scene: &dyn Scene, index: usize) -> Vec<u8> {
+    let f = scene.render(index);
+    crate::ingest::decode::encode_png(
+        f.width,
+        f.height,
+        1,
+        &crate::ingest::decode::Pixels::U8(f.pixels),
+    )
+}
+
 /// Writes `frame_000000.png`… and `truth.json` into `dir`, rendering frames in parallel.
 pub fn write_video(scene: &dyn Scene, dir: &std::path::Path) -> std::io::Result<Truth> {
     use rayon::prelude::*;
     std::fs::create_dir_all(dir)?;
-    (0..scene.frame_count()).into_par_iter().try_for_each(|i| {
-        let f = scene.render(i);
-        let png = crate::ingest::decode::encode_png(
-            f.width,
-            f.height,
-            1,
-            &crate::ingest::decode::Pixels::U8(f.pixels),
-        );
-        std::fs::write(dir.join(format!("frame_{i:06}.png")), png)
-    })?;
+    (0..scene.frame_count())
+        .into_par_iter()
+        .try_for_each(|i| std::fs::write(dir.join(frame_name(i)), frame_png(scene, i)))?;
     let truth = scene.truth();
     let text = serde_json::to_string_pretty(&truth).map_err(std::io::Error::other)?;
     std::fs::write(dir.join("truth.json"), text)?;

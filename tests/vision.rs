@@ -1,6 +1,7 @@
 //! Accuracy of the vision core against synthetic videos whose motion is known exactly.
 
 use hedpf::job::{Job, JobLimits, JobSpec, Recording};
+use hedpf::modal::fit::{amplitude_at, rmse};
 use hedpf::modal::trac::trac;
 use hedpf::pipeline::{self, Displacements, SceneSource};
 use hedpf::synth::{Cantilever, Scene, Square, Truth};
@@ -27,37 +28,6 @@ fn job_for(truth: &Truth, rois: &[usize], particles: usize, seed: u64) -> Job {
         frame_count: truth.frame_count,
     };
     Job::parse(&spec, rec, |m| m == "builtin", &JobLimits::default()).unwrap()
-}
-
-fn demeaned(v: &[f64]) -> Vec<f64> {
-    let m = v.iter().sum::<f64>() / v.len() as f64;
-    v.iter().map(|x| x - m).collect()
-}
-
-/// RMSE of the mean-removed difference.
-fn rmse(a: &[f64], b: &[f64]) -> f64 {
-    let d: Vec<f64> = a.iter().zip(b).map(|(x, y)| x - y).collect();
-    let d = demeaned(&d);
-    (d.iter().map(|e| e * e).sum::<f64>() / d.len() as f64).sqrt()
-}
-
-/// Amplitude of the component at `f` Hz, by least squares on sin, cos and a constant.
-fn amplitude_at(v: &[f64], f: f64, fps: f64) -> f64 {
-    let v = demeaned(v);
-    let w = std::f64::consts::TAU * f / fps;
-    let (mut ss, mut cc, mut sc, mut sv, mut cv) = (0.0, 0.0, 0.0, 0.0, 0.0);
-    for (i, x) in v.iter().enumerate() {
-        let (s, c) = ((w * i as f64).sin(), (w * i as f64).cos());
-        ss += s * s;
-        cc += c * c;
-        sc += s * c;
-        sv += s * x;
-        cv += c * x;
-    }
-    let det = ss * cc - sc * sc;
-    let a = (sv * cc - cv * sc) / det;
-    let b = (cv * ss - sv * sc) / det;
-    a.hypot(b)
 }
 
 fn run(scene: &dyn Scene, job: &Job) -> Displacements {
@@ -211,4 +181,47 @@ fn an_roi_over_both_edges_of_a_thin_beam_is_rejected_with_a_reason() {
         err.contains("\"both\"") && err.contains("2 parallel edges"),
         "{err}"
     );
+}
+
+/// Asks to cancel once tracking has reached `at` frames; records how far it got.
+struct CancelAt {
+    at: usize,
+    furthest: std::sync::atomic::AtomicUsize,
+    asked: std::sync::atomic::AtomicBool,
+}
+
+impl pipeline::Observer for CancelAt {
+    fn progress(&self, stage: &str, done: usize, _total: usize) {
+        use std::sync::atomic::Ordering::SeqCst;
+        if stage == "track" {
+            self.furthest.fetch_max(done, SeqCst);
+            if done >= self.at {
+                self.asked.store(true, SeqCst);
+            }
+        }
+    }
+    fn cancelled(&self) -> bool {
+        self.asked.load(std::sync::atomic::Ordering::SeqCst)
+    }
+}
+
+#[test]
+fn a_cancel_stops_the_pipeline_before_the_next_frame() {
+    let square = Square {
+        frames: 64,
+        ..Square::default()
+    };
+    let job = job_for(&square.truth(), &[0, 1], 1000, 0);
+    // Mid-chunk (frames go through the edge model 16 at a time) and at a chunk's end.
+    for at in [21, 32] {
+        let observer = CancelAt {
+            at,
+            furthest: Default::default(),
+            asked: Default::default(),
+        };
+        let result = pipeline::run(&job, &SceneSource(&square), &builtin(), &observer);
+        assert!(matches!(result, Err(pipeline::PipelineError::Cancelled)));
+        let furthest = observer.furthest.into_inner();
+        assert_eq!(furthest, at, "no frame was tracked after the cancel");
+    }
 }

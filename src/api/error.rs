@@ -20,6 +20,9 @@ pub struct Problem {
     pub detail: String,
     /// Stable machine-readable code, e.g. `recording_not_found`.
     pub code: String,
+    /// The request field the problem is about, as a path (`rois[0].x`), when there is one.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub field: Option<String>,
 }
 
 #[derive(Debug)]
@@ -27,6 +30,7 @@ pub struct ApiError {
     pub status: StatusCode,
     pub code: &'static str,
     pub detail: String,
+    pub field: Option<String>,
 }
 
 impl ApiError {
@@ -35,6 +39,20 @@ impl ApiError {
             status,
             code,
             detail: detail.into(),
+            field: None,
+        }
+    }
+
+    /// A 422 `invalid_job_spec` about `field`.
+    pub fn invalid_job_spec(field: impl Into<String>, detail: impl Into<String>) -> Self {
+        let field = field.into();
+        Self {
+            field: Some(field.clone()),
+            ..Self::new(
+                StatusCode::UNPROCESSABLE_ENTITY,
+                "invalid_job_spec",
+                format!("{field}: {}", detail.into()),
+            )
         }
     }
 
@@ -65,6 +83,7 @@ impl IntoResponse for ApiError {
             status: self.status.as_u16(),
             detail: self.detail,
             code: self.code.to_owned(),
+            field: self.field,
         };
         let mut response = (self.status, axum::Json(problem)).into_response();
         response.headers_mut().insert(
@@ -94,6 +113,13 @@ impl From<StoreError> for ApiError {
             }
             StoreError::Empty => Self::new(S::CONFLICT, "recording_empty", detail),
             StoreError::FramesMissing { .. } => Self::new(S::CONFLICT, "frames_missing", detail),
+            StoreError::RecordingInUse { .. } => Self::new(S::CONFLICT, "recording_in_use", detail),
+            StoreError::JobNotFound(_) => Self::new(S::NOT_FOUND, "job_not_found", detail),
+            StoreError::JobNotFinished { .. } => Self::new(S::CONFLICT, "job_not_finished", detail),
+            StoreError::JobFinished { .. } => Self::new(S::CONFLICT, "job_finished", detail),
+            StoreError::IdempotencyKeyReused { .. } => {
+                Self::new(S::UNPROCESSABLE_ENTITY, "idempotency_key_reused", detail)
+            }
             StoreError::Db(e) => Self::internal(e),
             StoreError::Io(e) => Self::internal(e),
         }

@@ -6,6 +6,7 @@ pub mod auth;
 pub mod error;
 pub mod extract;
 pub mod health;
+pub mod jobs;
 pub mod recordings;
 
 use std::sync::Arc;
@@ -26,6 +27,9 @@ use error::ApiError;
 pub struct AppState {
     pub store: Store,
     pub config: Arc<Config>,
+    pub queue: Arc<crate::queue::Queue>,
+    /// Fires when the service begins to shut down (ends event streams).
+    pub shutdown: tokio_util::sync::CancellationToken,
 }
 
 #[derive(OpenApi)]
@@ -39,11 +43,13 @@ pub struct AppState {
         health::healthz, health::readyz,
         recordings::create, recordings::list, recordings::get, recordings::delete,
         recordings::seal, recordings::put_frame, recordings::post_frames, recordings::get_frame,
+        jobs::create, jobs::list, jobs::get, jobs::cancel, jobs::events, jobs::displacements,
     ),
     components(schemas(error::Problem)),
     modifiers(&BearerAuth),
     tags(
         (name = "recordings", description = "Uploaded image sequences"),
+        (name = "jobs", description = "Analyses of sealed recordings, run by the worker pool"),
         (name = "service", description = "Probes"),
     )
 )]
@@ -88,6 +94,11 @@ pub fn router(state: AppState) -> Router {
             "/recordings/{id}/frames/{index}",
             put(recordings::put_frame).get(recordings::get_frame),
         )
+        .route("/jobs", post(jobs::create).get(jobs::list))
+        .route("/jobs/{id}", get(jobs::get))
+        .route("/jobs/{id}/cancel", post(jobs::cancel))
+        .route("/jobs/{id}/events", get(jobs::events))
+        .route("/jobs/{id}/displacements", get(jobs::displacements))
         .layer(axum::middleware::from_fn_with_state(
             keys,
             auth::require_key,

@@ -250,7 +250,8 @@ pub async fn list(
     delete, path = "/v1/recordings/{id}", tag = "recordings",
     params(("id" = String, Path, description = "Recording id")),
     responses(
-        (status = 204, description = "Deleted with its frames"),
+        (status = 204, description = "Deleted with its frames and its finished jobs"),
+        (status = 409, description = "`recording_in_use`: it has queued or running jobs", body = Problem, content_type = "application/problem+json"),
         (status = 404, description = "Not found", body = Problem, content_type = "application/problem+json"),
     ),
     security(("api_key" = []))

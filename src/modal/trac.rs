@@ -1,7 +1,8 @@
 //! TRAC (paper eq. 25) and MSE between two series, both mean-removed (ours are relative
 //! to the first frame, a reference's may be absolute).
 
-fn demeaned(v: &[f64]) -> Vec<f64> {
+/// `v` less its mean.
+pub fn demeaned(v: &[f64]) -> Vec<f64> {
     let m = v.iter().sum::<f64>() / v.len().max(1) as f64;
     v.iter().map(|x| x - m).collect()
 }

@@ -5,6 +5,7 @@
 //! complete, so no half-written frame is ever visible).
 
 mod frame_files;
+mod jobs;
 mod recordings;
 
 use std::path::{Path, PathBuf};
@@ -15,6 +16,7 @@ use sqlx::SqlitePool;
 use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
 
 pub use frame_files::{FrameFiles, TempFile};
+pub use jobs::{JobRow, JobState, Lease, NewJob, Progress, Swept, now_ms};
 pub use recordings::{
     FrameRow, NewFrame, NewRecording, PutOutcome, RecordingRow, RecordingState, StoreError,
 };

@@ -32,6 +32,18 @@ pub enum StoreError {
         max_index: u64,
         first_missing: u64,
     },
+    #[error(
+        "recording {id} has {jobs} queued or running job(s); cancel them or wait before deleting it"
+    )]
+    RecordingInUse { id: String, jobs: u64 },
+    #[error("job {0} not found")]
+    JobNotFound(String),
+    #[error("job {id} is {state}; its results exist once it has succeeded")]
+    JobNotFinished { id: String, state: &'static str },
+    #[error("job {id} has already {state}")]
+    JobFinished { id: String, state: &'static str },
+    #[error("Idempotency-Key {key:?} was used for job {job} with a different spec")]
+    IdempotencyKeyReused { key: String, job: String },
     #[error(transparent)]
     Db(#[from] sqlx::Error),
     #[error(transparent)]
@@ -437,6 +449,13 @@ impl Store {
     /// Deletes a recording, its frame index and its files.
     pub async fn delete_recording(&self, id: &str) -> Result<(), StoreError> {
         let _guard = self.commit_lock.lock().await;
+        let jobs = self.active_jobs_of(id).await?;
+        if jobs > 0 {
+            return Err(StoreError::RecordingInUse {
+                id: id.to_owned(),
+                jobs,
+            });
+        }
         let done = sqlx::query("DELETE FROM recordings WHERE id = ?")
             .bind(id)
             .execute(&self.pool)

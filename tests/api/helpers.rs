@@ -273,3 +273,98 @@ pub fn fixture(path: &str) -> PathBuf {
         .join("../shared/fixtures")
         .join(path)
 }
+
+impl TestApp {
+    /// Creates a recording, uploads every frame of `scene` as one tar and seals it.
+    pub async fn upload_scene(&self, scene: &dyn hedpf::synth::Scene) -> String {
+        let id = self.create_recording(scene.truth().fps).await;
+        let response = self.post_tar(&id, scene_tar(scene)).await;
+        assert_eq!(response.status(), StatusCode::CREATED);
+        assert_eq!(self.seal(&id).await.status(), StatusCode::OK);
+        id
+    }
+
+    pub async fn post_job(&self, spec: &Value) -> reqwest::Response {
+        self.client
+            .post(self.url("/v1/jobs"))
+            .json(spec)
+            .send()
+            .await
+            .unwrap()
+    }
+
+    /// Posts `spec` and returns the queued job.
+    pub async fn submit(&self, spec: &Value) -> Value {
+        let response = self.post_job(spec).await;
+        let status = response.status();
+        let body: Value = response.json().await.unwrap();
+        assert_eq!(status, StatusCode::ACCEPTED, "{body}");
+        body
+    }
+
+    pub async fn job(&self, id: &str) -> Value {
+        let response = self.get(&format!("/v1/jobs/{id}")).await;
+        assert_eq!(response.status(), StatusCode::OK);
+        response.json().await.unwrap()
+    }
+
+    /// Polls the job until `done` holds of it (two minutes at most).
+    pub async fn wait_job(&self, id: &str, done: impl Fn(&Value) -> bool) -> Value {
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
+        loop {
+            let job = self.job(id).await;
+            if done(&job) {
+                return job;
+            }
+            assert!(
+                std::time::Instant::now() < deadline,
+                "job never got there: {job}"
+            );
+            tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+        }
+    }
+
+    /// Waits for a final state and returns the job.
+    pub async fn wait_finished(&self, id: &str) -> Value {
+        self.wait_job(id, |j| {
+            ["succeeded", "failed", "cancelled"].contains(&j["state"].as_str().unwrap())
+        })
+        .await
+    }
+
+    pub async fn displacements(&self, id: &str) -> hedpf::pipeline::Displacements {
+        let response = self.get(&format!("/v1/jobs/{id}/displacements")).await;
+        assert_eq!(response.status(), StatusCode::OK);
+        response.json().await.unwrap()
+    }
+}
+
+/// Every frame of `scene` as PNG entries of one tar, in order.
+pub fn scene_tar(scene: &dyn hedpf::synth::Scene) -> Vec<u8> {
+    use rayon::prelude::*;
+    let frames: Vec<Vec<u8>> = (0..scene.frame_count())
+        .into_par_iter()
+        .map(|i| hedpf::synth::frame_png(scene, i))
+        .collect();
+    let names: Vec<String> = (0..frames.len()).map(hedpf::synth::frame_name).collect();
+    let entries: Vec<(&str, Vec<u8>)> = names.iter().map(String::as_str).zip(frames).collect();
+    tar_of(&entries)
+}
+
+/// A job spec over the truth ROIs `rois` of `truth`.
+pub fn job_spec(
+    recording: &str,
+    truth: &hedpf::synth::Truth,
+    rois: &[usize],
+    particles: u32,
+) -> Value {
+    serde_json::json!({
+        "recording_id": recording,
+        "rois": rois.iter().map(|&i| {
+            let r = &truth.rois[i];
+            serde_json::json!({ "name": r.name, "x": r.x, "y": r.y, "width": r.width, "height": r.height })
+        }).collect::<Vec<_>>(),
+        "particles": particles,
+        "seed": 7,
+    })
+}

@@ -4,6 +4,7 @@ mod helpers;
 
 mod auth;
 mod frames;
+mod jobs;
 mod limits;
 mod openapi;
 mod photron;

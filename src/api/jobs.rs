@@ -1,0 +1,397 @@
+//! `/v1/jobs`: post a job (validated in one place, `Idempotency-Key`), read, list, cancel,
+//! follow by server-sent events, and fetch the displacements once it has succeeded.
+
+use std::convert::Infallible;
+use std::time::Duration;
+
+use axum::Json;
+use axum::body::Bytes;
+use axum::extract::State;
+use axum::http::{HeaderMap, StatusCode, header};
+use axum::response::sse::{Event, KeepAlive, Sse};
+use axum::response::{IntoResponse, Response};
+use futures_util::Stream;
+use serde::{Deserialize, Serialize};
+use utoipa::{IntoParams, ToSchema};
+
+use super::AppState;
+use super::error::{ApiError, ApiResult, Problem};
+use super::extract::{ApiPath, ApiQuery};
+use crate::job::JobSpec;
+use crate::pipeline::Displacements;
+use crate::queue::Refusal;
+use crate::store::{JobRow, JobState, NewJob};
+
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, ToSchema, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum JobStateName {
+    Queued,
+    Running,
+    Succeeded,
+    Failed,
+    Cancelled,
+}
+
+impl From<JobState> for JobStateName {
+    fn from(s: JobState) -> Self {
+        match s {
+            JobState::Queued => Self::Queued,
+            JobState::Running => Self::Running,
+            JobState::Succeeded => Self::Succeeded,
+            JobState::Failed => Self::Failed,
+            JobState::Cancelled => Self::Cancelled,
+        }
+    }
+}
+
+/// Where a job stands: `stage` is `queued`, `starting`, `decode`, `edges`, `track`,
+/// `done`, `failed` or `cancelled`; `done` of `total` frames.
+#[derive(Debug, Clone, Serialize, ToSchema, PartialEq)]
+pub struct JobProgress {
+    pub stage: String,
+    pub done: u64,
+    pub total: u64,
+}
+
+#[derive(Debug, Clone, Serialize, ToSchema, PartialEq)]
+pub struct JobError {
+    /// Stable code: `invalid_job_spec`, `roi_rejected`, `frame_undecodable`,
+    /// `frame_unreadable`, `edge_model_failed`, `worker_lost`, `internal_error`.
+    pub code: String,
+    pub detail: String,
+}
+
+/// A job and where it stands.
+#[derive(Debug, Clone, Serialize, ToSchema, PartialEq)]
+pub struct Job {
+    pub id: String,
+    pub recording_id: String,
+    pub state: JobStateName,
+    pub progress: JobProgress,
+    /// The spec as accepted, defaults filled in.
+    pub spec: JobSpec,
+    /// Why the job failed; on a queued job, why its last attempt will be retried.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub error: Option<JobError>,
+    /// Attempts started so far (a crash or a transient failure costs one).
+    pub attempts: u32,
+    pub max_attempts: u32,
+    pub cancel_requested: bool,
+    pub created_at: String,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub started_at: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub finished_at: Option<String>,
+}
+
+impl TryFrom<JobRow> for Job {
+    type Error = ApiError;
+
+    fn try_from(r: JobRow) -> Result<Self, ApiError> {
+        let spec = serde_json::from_str(&r.spec).map_err(ApiError::internal)?;
+        Ok(Self {
+            state: r.state().into(),
+            error: r.error_code.map(|code| JobError {
+                code,
+                detail: r.error_detail.unwrap_or_default(),
+            }),
+            id: r.id,
+            recording_id: r.recording_id,
+            progress: JobProgress {
+                stage: r.progress_stage,
+                done: r.progress_done as u64,
+                total: r.progress_total as u64,
+            },
+            spec,
+            attempts: r.attempts as u32,
+            max_attempts: r.max_attempts as u32,
+            cancel_requested: r.cancel_requested,
+            created_at: r.created_at,
+            started_at: r.started_at,
+            finished_at: r.finished_at,
+        })
+    }
+}
+
+/// One page of jobs, newest first.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct JobPage {
+    pub items: Vec<Job>,
+    pub total: u64,
+    pub limit: u32,
+    pub offset: u64,
+}
+
+#[derive(Debug, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
+pub struct JobQuery {
+    /// Only jobs in this state: queued, running, succeeded, failed, cancelled.
+    pub state: Option<String>,
+    /// Items per page, 1 to 500 (default 50).
+    pub limit: Option<u32>,
+    /// Items to skip (default 0).
+    pub offset: Option<u64>,
+}
+
+fn refusal(e: Refusal) -> ApiError {
+    match e {
+        Refusal::Spec(e) => ApiError::invalid_job_spec(e.field, e.reason),
+        Refusal::Store(e) => e.into(),
+        Refusal::Internal(e) => ApiError::internal(e),
+    }
+}
+
+/// Reads the body as a JobSpec, naming the field of the first problem.
+fn parse_spec(body: &[u8]) -> Result<JobSpec, ApiError> {
+    let mut de = serde_json::Deserializer::from_slice(body);
+    serde_path_to_error::deserialize(&mut de).map_err(|e| {
+        let path = e.path().to_string();
+        let field = if path == "." { "body".into() } else { path };
+        ApiError::invalid_job_spec(field, e.into_inner().to_string())
+    })
+}
+
+#[utoipa::path(
+    post, path = "/v1/jobs", tag = "jobs",
+    request_body = JobSpec,
+    params(("Idempotency-Key" = Option<String>, Header,
+        description = "Makes a retried POST return the first job instead of a second one")),
+    responses(
+        (status = 202, description = "Queued (or, for a repeated Idempotency-Key, the first job)", body = Job),
+        (status = 422, description = "`invalid_job_spec` naming the field, or `idempotency_key_reused`", body = Problem, content_type = "application/problem+json"),
+    ),
+    security(("api_key" = []))
+)]
+pub async fn create(
+    State(state): State<AppState>,
+    headers: HeaderMap,
+    body: Bytes,
+) -> ApiResult<Response> {
+    let key = match headers.get("idempotency-key") {
+        None => None,
+        Some(v) => Some(
+            v.to_str()
+                .ok()
+                .map(str::trim)
+                .filter(|k| !k.is_empty() && k.len() <= 255)
+                .ok_or_else(|| {
+                    ApiError::new(
+                        StatusCode::BAD_REQUEST,
+                        "invalid_header",
+                        "Idempotency-Key must be 1 to 255 visible ASCII characters",
+                    )
+                })?
+                .to_owned(),
+        ),
+    };
+    let mut spec = parse_spec(&body)?;
+    let prepared = state.queue.prepare(&spec, true).await.map_err(refusal)?;
+    // Stored with its defaults filled in: the spec a worker runs is the one shown.
+    spec.particles = prepared.job.filter.particles as i64;
+    let text = serde_json::to_string(&spec).map_err(ApiError::internal)?;
+    let (row, created) = state
+        .store
+        .create_job(NewJob {
+            recording_id: prepared.recording_id,
+            spec: text,
+            idempotency_key: key,
+            max_attempts: state.config.jobs.max_attempts,
+            frames: prepared.job.frame_count as u64,
+        })
+        .await?;
+    if created {
+        tracing::info!(job = %row.id, "job queued");
+        state.queue.queued(&row.id);
+    }
+    let location = format!("/v1/jobs/{}", row.id);
+    let job = Job::try_from(row)?;
+    let mut response = (StatusCode::ACCEPTED, Json(job)).into_response();
+    let headers = response.headers_mut();
+    headers.insert(
+        header::LOCATION,
+        location.parse().map_err(ApiError::internal)?,
+    );
+    if !created {
+        headers.insert(
+            "idempotent-replayed",
+            header::HeaderValue::from_static("true"),
+        );
+    }
+    Ok(response)
+}
+
+#[utoipa::path(
+    get, path = "/v1/jobs/{id}", tag = "jobs",
+    params(("id" = String, Path, description = "Job id")),
+    responses(
+        (status = 200, description = "OK", body = Job),
+        (status = 404, description = "Not found", body = Problem, content_type = "application/problem+json"),
+    ),
+    security(("api_key" = []))
+)]
+pub async fn get(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<String>,
+) -> ApiResult<Json<Job>> {
+    Ok(Json(state.store.job(&id).await?.try_into()?))
+}
+
+#[utoipa::path(
+    get, path = "/v1/jobs", tag = "jobs",
+    params(JobQuery),
+    responses(
+        (status = 200, description = "OK", body = JobPage),
+        (status = 400, description = "Bad state, limit or offset", body = Problem, content_type = "application/problem+json"),
+    ),
+    security(("api_key" = []))
+)]
+pub async fn list(
+    State(state): State<AppState>,
+    ApiQuery(q): ApiQuery<JobQuery>,
+) -> ApiResult<Json<JobPage>> {
+    let bad = |detail: String| ApiError::new(StatusCode::BAD_REQUEST, "invalid_query", detail);
+    let limit = q.limit.unwrap_or(50);
+    if !(1..=500).contains(&limit) {
+        return Err(bad("limit: must be 1 to 500".into()));
+    }
+    let filter = match q.state.as_deref() {
+        None | Some("") => None,
+        Some(s) => Some(JobState::parse(s).ok_or_else(|| {
+            bad(format!(
+                "state: {s:?} is not one of queued, running, succeeded, failed, cancelled"
+            ))
+        })?),
+    };
+    let offset = q.offset.unwrap_or(0);
+    let (rows, total) = state.store.list_jobs(filter, limit, offset).await?;
+    Ok(Json(JobPage {
+        items: rows
+            .into_iter()
+            .map(Job::try_from)
+            .collect::<Result<_, _>>()?,
+        total,
+        limit,
+        offset,
+    }))
+}
+
+#[utoipa::path(
+    post, path = "/v1/jobs/{id}/cancel", tag = "jobs",
+    params(("id" = String, Path, description = "Job id")),
+    responses(
+        (status = 202, description = "A queued job is cancelled at once; a running one has `cancel_requested` and stops at its next frame", body = Job),
+        (status = 404, description = "Not found", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "`job_finished`: it has already succeeded or failed", body = Problem, content_type = "application/problem+json"),
+    ),
+    security(("api_key" = []))
+)]
+pub async fn cancel(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<String>,
+) -> ApiResult<(StatusCode, Json<Job>)> {
+    let row = state.queue.cancel(&id).await?;
+    Ok((StatusCode::ACCEPTED, Json(row.try_into()?)))
+}
+
+#[utoipa::path(
+    get, path = "/v1/jobs/{id}/displacements", tag = "jobs",
+    params(("id" = String, Path, description = "Job id")),
+    responses(
+        (status = 200, description = "One series per ROI and band", body = Displacements),
+        (status = 404, description = "Not found", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "`job_not_finished`: the job has not succeeded", body = Problem, content_type = "application/problem+json"),
+    ),
+    security(("api_key" = []))
+)]
+pub async fn displacements(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<String>,
+) -> ApiResult<Response> {
+    let text = state.store.displacements(&id).await?;
+    Ok(([(header::CONTENT_TYPE, "application/json")], text).into_response())
+}
+
+#[utoipa::path(
+    get, path = "/v1/jobs/{id}/events", tag = "jobs",
+    params(("id" = String, Path, description = "Job id")),
+    responses(
+        (status = 200, description = "Server-sent events: `state` when the state changes (the first event is always one), `progress` as frames are done; each carries the Job as JSON. The stream ends after a final state.",
+         content_type = "text/event-stream", body = String),
+        (status = 404, description = "Not found", body = Problem, content_type = "application/problem+json"),
+    ),
+    security(("api_key" = []))
+)]
+pub async fn events(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<String>,
+) -> ApiResult<Sse<impl Stream<Item = Result<Event, Infallible>>>> {
+    let first: Job = state.store.job(&id).await?.try_into()?;
+    let follower = Follower {
+        rx: state.queue.subscribe(),
+        state,
+        id,
+        last: None,
+        pending: Some(first),
+        ended: false,
+    };
+    let stream = futures_util::stream::unfold(follower, |mut f| async move {
+        f.next().await.map(|event| (Ok(event), f))
+    });
+    Ok(Sse::new(stream).keep_alive(KeepAlive::default()))
+}
+
+/// Follows one job for its event stream: wakes on the queue's change hints (and every
+/// second regardless, for jobs run by another process) and reads the job from the store.
+struct Follower {
+    state: AppState,
+    rx: tokio::sync::broadcast::Receiver<String>,
+    id: String,
+    last: Option<Job>,
+    pending: Option<Job>,
+    ended: bool,
+}
+
+impl Follower {
+    async fn next(&mut self) -> Option<Event> {
+        loop {
+            if self.ended {
+                return None;
+            }
+            if let Some(job) = self.pending.take() {
+                let kind = match &self.last {
+                    Some(last) if last.state == job.state => {
+                        if last.progress == job.progress {
+                            continue;
+                        }
+                        "progress"
+                    }
+                    _ => "state",
+                };
+                self.ended = matches!(
+                    job.state,
+                    JobStateName::Succeeded | JobStateName::Failed | JobStateName::Cancelled
+                );
+                let data = serde_json::to_string(&job).unwrap_or_default();
+                self.last = Some(job);
+                return Some(Event::default().event(kind).data(data));
+            }
+            tokio::select! {
+                _ = self.state.shutdown.cancelled() => return None,
+                hint = self.rx.recv() => match hint {
+                    Ok(id) if id != self.id => continue,
+                    Err(tokio::sync::broadcast::error::RecvError::Closed) => return None,
+                    _ => {}
+                },
+                _ = tokio::time::sleep(Duration::from_secs(1)) => {}
+            }
+            match self.state.store.job(&self.id).await {
+                Ok(row) => match Job::try_from(row) {
+                    Ok(job) => self.pending = Some(job),
+                    Err(_) => return None,
+                },
+                // Deleted with its recording, or the store is closing.
+                Err(_) => return None,
+            }
+        }
+    }
+}
