@@ -1,0 +1,246 @@
+//! End-to-end job benchmark: the two cases, each run twice in this process's
+//! children — `hedpf run` on a folder of frames (wall, per-stage times, peak RSS) and the
+//! same job through `hedpf serve` (upload, then POST → succeeded, server peak RSS).
+//!
+//! `cargo bench --bench jobs` (`HEDPF_BENCH_CASES=square` or `=cantilever` for one).
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use hedpf::synth::{Cantilever, Scene, Square};
+use serde_json::{Value, json};
+
+struct Case {
+    name: &'static str,
+    scene: Box<dyn Scene>,
+    rois: usize,
+}
+
+/// Wall time and peak RSS (KiB) of a child run to completion; stdout and stderr as text.
+fn measured(cmd: &mut Command) -> anyhow::Result<(Duration, u64, String, String)> {
+    let dir = tempfile::tempdir()?;
+    let (out, err) = (dir.path().join("out"), dir.path().join("err"));
+    let start = Instant::now();
+    let child = cmd
+        .stdout(std::fs::File::create(&out)?)
+        .stderr(std::fs::File::create(&err)?)
+        .spawn()?;
+    let mut status = 0;
+    // SAFETY: an all-zero rusage is valid; wait4 fills it for our own child.
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    // SAFETY: waiting on our own child's pid (not reaped elsewhere: `child` is forgotten).
+    let pid = unsafe { libc::wait4(child.id() as i32, &mut status, 0, &mut usage) };
+    std::mem::forget(child);
+    let wall = start.elapsed();
+    anyhow::ensure!(pid > 0, "wait4 failed");
+    let stderr = std::fs::read_to_string(&err)?;
+    anyhow::ensure!(status == 0, "child failed: {stderr}");
+    Ok((
+        wall,
+        usage.ru_maxrss as u64,
+        std::fs::read_to_string(&out)?,
+        stderr,
+    ))
+}
+
+fn peak_rss_kib(pid: u32) -> u64 {
+    std::fs::read_to_string(format!("/proc/{pid}/status"))
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmHWM:"))
+                .and_then(|l| l.split_whitespace().nth(1)?.parse().ok())
+        })
+        .unwrap_or(0)
+}
+
+/// "stage times: decode 1.10 s, edges 8.50 s, track 4.60 s" → (1.1, 8.5, 4.6).
+fn stage_times(stderr: &str) -> (f64, f64, f64) {
+    let line = stderr
+        .lines()
+        .find(|l| l.starts_with("stage times:"))
+        .unwrap_or_default();
+    let nums: Vec<f64> = line
+        .split_whitespace()
+        .filter_map(|w| w.parse().ok())
+        .collect();
+    (
+        nums.first().copied().unwrap_or(f64::NAN),
+        nums.get(1).copied().unwrap_or(f64::NAN),
+        nums.get(2).copied().unwrap_or(f64::NAN),
+    )
+}
+
+fn tar_of_dir(dir: &Path, frames: usize) -> anyhow::Result<Vec<u8>> {
+    let mut tar = tar::Builder::new(Vec::new());
+    for i in 0..frames {
+        let name = hedpf::synth::frame_name(i);
+        tar.append_path_with_name(dir.join(&name), &name)?;
+    }
+    Ok(tar.into_inner()?)
+}
+
+async fn through_service(
+    base: &str,
+    video: &Path,
+    fps: f64,
+    frames: usize,
+    job: &Value,
+) -> anyhow::Result<(Duration, Duration)> {
+    let client = reqwest::Client::new();
+    for _ in 0..300 {
+        if client.get(format!("{base}/healthz")).send().await.is_ok() {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    let rec: Value = client
+        .post(format!("{base}/v1/recordings"))
+        .json(&json!({ "name": "job bench", "fps": fps }))
+        .send()
+        .await?
+        .json()
+        .await?;
+    let id = rec["id"].as_str().unwrap_or_default().to_owned();
+    let tar = tar_of_dir(video, frames)?;
+    let start = Instant::now();
+    let up = client
+        .post(format!("{base}/v1/recordings/{id}/frames"))
+        .header("content-type", "application/x-tar")
+        .body(tar)
+        .send()
+        .await?;
+    anyhow::ensure!(up.status().as_u16() == 201, "upload: {}", up.text().await?);
+    client
+        .post(format!("{base}/v1/recordings/{id}/seal"))
+        .send()
+        .await?;
+    let upload = start.elapsed();
+    let mut spec = job.clone();
+    spec["recording_id"] = json!(id);
+    let start = Instant::now();
+    let posted = client
+        .post(format!("{base}/v1/jobs"))
+        .json(&spec)
+        .send()
+        .await?;
+    anyhow::ensure!(
+        posted.status().as_u16() == 202,
+        "post: {}",
+        posted.text().await?
+    );
+    let job: Value = posted.json().await?;
+    let job_id = job["id"].as_str().unwrap_or_default().to_owned();
+    loop {
+        let job: Value = client
+            .get(format!("{base}/v1/jobs/{job_id}"))
+            .send()
+            .await?
+            .json()
+            .await?;
+        match job["state"].as_str() {
+            Some("succeeded") => break,
+            Some("failed" | "cancelled") => anyhow::bail!("job ended {job}"),
+            _ => tokio::time::sleep(Duration::from_millis(20)).await,
+        }
+    }
+    Ok((upload, start.elapsed()))
+}
+
+fn main() -> anyhow::Result<()> {
+    let only = std::env::var("HEDPF_BENCH_CASES").unwrap_or_default();
+    let cases = [
+        Case {
+            name: "square",
+            scene: Box::new(Square {
+                noise_sigma: 2.0,
+                frames: 250,
+                ..Square::default()
+            }),
+            rois: 2,
+        },
+        Case {
+            name: "cantilever",
+            scene: Box::new(Cantilever {
+                frames: 1500,
+                ..Cantilever::default()
+            }),
+            rois: 16,
+        },
+    ];
+    println!(
+        "| case | frames | ROIs | M | `hedpf run` wall | decode | edges | track | edges+track | run peak RSS | upload | service POST→succeeded | server peak RSS |"
+    );
+    println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    for case in cases
+        .iter()
+        .filter(|c| only.is_empty() || only.contains(c.name))
+    {
+        let work = tempfile::tempdir()?;
+        let video = work.path().join("video");
+        let truth = hedpf::synth::write_video(case.scene.as_ref(), &video)?;
+        assert_eq!(truth.rois.len(), case.rois, "{}: ROI count", case.name);
+        let job = json!({
+            "rois": truth.rois.iter().map(|r| json!({ "name": r.name, "x": r.x, "y": r.y, "width": r.width, "height": r.height })).collect::<Vec<_>>(),
+            "particles": 5000,
+            "seed": 0,
+        });
+        std::fs::write(video.join("job.json"), job.to_string())?;
+        let fps = truth.fps.to_string();
+
+        let (wall, rss, _, stderr) = measured(
+            Command::new(env!("CARGO_BIN_EXE_hedpf"))
+                .arg("run")
+                .arg(video.join("job.json"))
+                .arg("--frames")
+                .arg(&video)
+                .args(["--fps", &fps]),
+        )?;
+        let (decode, edges, track) = stage_times(&stderr);
+
+        let port = std::net::TcpListener::bind("127.0.0.1:0")?
+            .local_addr()?
+            .port();
+        let base = format!("http://127.0.0.1:{port}");
+        let mut server = Command::new(env!("CARGO_BIN_EXE_hedpf"))
+            .args([
+                "serve",
+                "--bind",
+                &format!("127.0.0.1:{port}"),
+                "--data-dir",
+            ])
+            .arg(work.path().join("data"))
+            .env("HEDPF_LOG", "warn")
+            .stdout(Stdio::null())
+            .spawn()?;
+        let runtime = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()?;
+        let result = runtime.block_on(through_service(
+            &base,
+            &video,
+            truth.fps,
+            truth.frame_count,
+            &job,
+        ));
+        let server_rss = peak_rss_kib(server.id());
+        let _ = server.kill();
+        let _ = server.wait();
+        let (upload, service) = result?;
+        println!(
+            "| {} | {} | {} | {} | {:.2} s | {decode:.2} s | {edges:.2} s | {track:.2} s | {:.2} s | {:.0} MB | {:.2} s | {:.2} s | {:.0} MB |",
+            case.name,
+            truth.frame_count,
+            case.rois,
+            job["particles"],
+            wall.as_secs_f64(),
+            edges + track,
+            rss as f64 / 1024.0,
+            upload.as_secs_f64(),
+            service.as_secs_f64(),
+            server_rss as f64 / 1024.0,
+        );
+    }
+    Ok(())
+}
