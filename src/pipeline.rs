@@ -247,11 +247,11 @@ fn check_single_edge(
     index: usize,
     roi: &Roi,
     map: &[f32],
-    canvas_w: usize,
-    pad: usize,
+    map_w: usize,
+    offset: usize,
 ) -> Result<(), PipelineError> {
     let (w, h) = (roi.width as usize, roi.height as usize);
-    let at = |x: usize, y: usize| map[(pad + y) * canvas_w + pad + x];
+    let at = |x: usize, y: usize| map[(offset + y) * map_w + offset + x];
     let rows: Vec<f32> = (0..h)
         .map(|y| (0..w).map(|x| at(x, y)).sum::<f32>() / w as f32)
         .collect();
@@ -304,22 +304,29 @@ pub struct StageTimes {
 }
 
 /// Where each ROI's crop lies: the ROI plus the edge model's padding, all crops on one
-/// canvas size so that a frame's crops form one batch.
+/// canvas size so that a frame's crops form one batch. The model's maps are the canvas
+/// less its output margin; the ROI starts `offset` pixels into them.
 struct Layout {
-    pad: usize,
     canvas_w: usize,
     canvas_h: usize,
+    map_w: usize,
+    map_h: usize,
+    offset: usize,
     windows: Vec<Window>,
 }
 
 impl Layout {
     fn new(job: &Job, model: &dyn EdgeModel) -> Self {
         let pad = model.crop_padding() as usize;
+        let margin = (model.output_margin() as usize).min(pad);
         let side = |f: fn(&Roi) -> u32| job.rois.iter().map(|r| f(r) as usize).max().unwrap_or(0);
+        let (canvas_w, canvas_h) = (side(|r| r.width) + 2 * pad, side(|r| r.height) + 2 * pad);
         Self {
-            pad,
-            canvas_w: side(|r| r.width) + 2 * pad,
-            canvas_h: side(|r| r.height) + 2 * pad,
+            canvas_w,
+            canvas_h,
+            map_w: canvas_w - 2 * margin,
+            map_h: canvas_h - 2 * margin,
+            offset: pad - margin,
             windows: job
                 .rois
                 .iter()
@@ -350,8 +357,14 @@ impl Layout {
 
     /// Rejects ROIs whose first edge map cannot be tracked (see [`check_single_edge`]).
     fn check_first(&self, job: &Job, edges: &CropBatch) -> Result<(), PipelineError> {
+        if (edges.width, edges.height) != (self.map_w, self.map_h) {
+            return Err(PipelineError::Edges(EdgeError::Runtime(format!(
+                "the edge model answered {}×{} maps for {}×{} crops; expected {}×{}",
+                edges.width, edges.height, self.canvas_w, self.canvas_h, self.map_w, self.map_h
+            ))));
+        }
         for (r, roi) in job.rois.iter().enumerate() {
-            check_single_edge(r, roi, edges.crop(r), self.canvas_w, self.pad)?;
+            check_single_edge(r, roi, edges.crop(r), self.map_w, self.offset)?;
         }
         Ok(())
     }
@@ -391,7 +404,7 @@ pub fn run_timed(
     let mut times = StageTimes::default();
     let n = source.len().min(job.frame_count);
     let layout = Layout::new(job, model);
-    let (canvas_w, canvas_h, pad) = (layout.canvas_w, layout.canvas_h, layout.pad);
+    let (map_w, map_h, offset) = (layout.map_w, layout.map_h, layout.offset);
     let rois = job.rois.len();
     let normals = Arc::new(NormalTable::new());
     let mut filters: Vec<ParticleFilter> = job
@@ -437,26 +450,32 @@ pub fn run_timed(
         times.edges += clock.elapsed();
         observer.progress("track", start, n);
         let clock = std::time::Instant::now();
-        // Frame by frame, all ROIs in parallel, so that a cancel stops within one frame.
-        for f in 0..frames.len() {
-            if observer.cancelled() {
-                return Err(PipelineError::Cancelled);
-            }
-            filters
-                .par_iter_mut()
-                .zip(estimates.par_iter_mut())
-                .enumerate()
-                .for_each(|(r, (filter, out))| {
+        // Each ROI's filter walks the chunk's frames (ROIs in parallel), looking for a
+        // cancel before every frame.
+        filters
+            .par_iter_mut()
+            .zip(estimates.par_iter_mut())
+            .enumerate()
+            .for_each(|(r, (filter, out))| {
+                for f in 0..frames.len() {
+                    if observer.cancelled() {
+                        return;
+                    }
                     let view = EdgeView {
                         data: edges.crop(f * rois + r),
-                        width: canvas_w,
-                        height: canvas_h,
-                        roi_x: pad,
-                        roi_y: pad,
+                        width: map_w,
+                        height: map_h,
+                        roi_x: offset,
+                        roi_y: offset,
                     };
                     out.push(filter.step(&view));
-                });
-            observer.progress("track", start + f + 1, n);
+                    if r == 0 {
+                        observer.progress("track", start + f + 1, n);
+                    }
+                }
+            });
+        if observer.cancelled() {
+            return Err(PipelineError::Cancelled);
         }
         times.track += clock.elapsed();
     }

@@ -15,7 +15,7 @@
 //! (`hedpf edge-model write-builtin`, committed as `models/builtin-edges.onnx`) and
 //! evaluates the same graph in plain Rust, which tests the ONNX path.
 
-use super::onnx_writer::{Attr, Dim, Message, float_tensor, float_value, graph, model, node};
+use super::onnx_writer::{Attr, Dim, float_tensor, float_value, graph, model, node};
 
 /// One scale: Gaussian σ of the kernel, its radius in taps, the dilation, the fusion weight.
 struct Scale {
@@ -79,191 +79,167 @@ fn side_scale(scale: &Scale) -> f32 {
     1.0 / d[scale.radius + 1..].iter().map(|v| v.abs()).sum::<f32>()
 }
 
-/// The ONNX file's bytes.
-pub fn onnx_bytes() -> Vec<u8> {
-    let mut nodes = Vec::new();
-    let mut inits = Vec::new();
-    let mut sides = Vec::new();
-    for (q, scale) in SCALES.iter().enumerate() {
+/// Taps of the merged filter bank: every scale's kernels (dilation applied) on one
+/// support of 2·SUPPORT_PX + 1 taps, zero outside. Rows: for scale q, 2q is the
+/// smoothing kernel and 2q + 1 the derivative.
+fn filter_bank() -> Vec<[f32; TAPS]> {
+    let mut rows = Vec::with_capacity(2 * SCALES.len());
+    for scale in &SCALES {
         let (g, d) = kernels(scale.sigma, scale.radius);
-        let k = g.len() as i64;
-        let pad = (scale.radius * scale.dilation) as i64;
-        let dil = scale.dilation as i64;
-        let mut vertical = g.clone();
-        vertical.extend(&d);
-        inits.push(float_tensor(&format!("v{q}"), &[2, 1, k, 1], &vertical));
-        let mut horizontal = d.clone();
-        horizontal.extend(&g);
-        inits.push(float_tensor(&format!("h{q}"), &[2, 1, 1, k], &horizontal));
-        let s = side_scale(scale);
-        inits.push(float_tensor(
-            &format!("sum{q}"),
-            &[1, 2, 1, 1],
-            &[s * s, s * s],
-        ));
-        inits.push(float_tensor(&format!("eps{q}"), &[1], &[EPSILON]));
-        inits.push(float_tensor(&format!("cls{q}"), &[1, 1, 1, 1], &[GAIN]));
-        inits.push(float_tensor(
-            &format!("clsb{q}"),
-            &[1],
-            &[-GAIN * THRESHOLD],
-        ));
-        nodes.push(node(
+        let mut smooth = [0f32; TAPS];
+        let mut deriv = [0f32; TAPS];
+        for t in 0..g.len() {
+            let at = SUPPORT_PX as usize + (t * scale.dilation) - scale.radius * scale.dilation;
+            smooth[at] = g[t];
+            deriv[at] = d[t];
+        }
+        rows.push(smooth);
+        rows.push(deriv);
+    }
+    rows
+}
+
+/// Taps of the shared support.
+const TAPS: usize = 2 * SUPPORT_PX as usize + 1;
+
+/// The ONNX file's bytes. Two convolution layers make the side outputs: the first filters
+/// columns with the whole bank (1 → 6 maps: smoothed and differentiated in y at each
+/// scale), the second filters each map's rows with its partner (the derivative for a
+/// smoothed map, the smoothing for a differentiated one), giving gx and gy per scale.
+/// Both are valid-mode (no padding), so the output is the input less `SUPPORT_PX` on
+/// every side and only pixels with full context are computed.
+pub fn onnx_bytes() -> Vec<u8> {
+    let bank = filter_bank();
+    let k = TAPS as i64;
+    let maps = bank.len() as i64;
+    let column: Vec<f32> = bank.iter().flatten().copied().collect();
+    // Map 2q (smoothed in y) takes the derivative in x; map 2q+1 the smoothing.
+    let row: Vec<f32> = (0..bank.len())
+        .flat_map(|m| bank[m ^ 1].iter().copied())
+        .collect();
+    let energy: Vec<f32> = SCALES
+        .iter()
+        .flat_map(|s| {
+            let g = side_scale(s);
+            [g * g, g * g]
+        })
+        .collect();
+    let sides = SCALES.len() as i64;
+    let fusion: Vec<f32> = SCALES.iter().map(|s| GAIN * s.fusion).collect();
+    let inits = vec![
+        float_tensor("bank_y", &[maps, 1, k, 1], &column),
+        float_tensor("bank_x", &[maps, 1, 1, k], &row),
+        float_tensor("energy_w", &[sides, 2, 1, 1], &energy),
+        float_tensor("energy_b", &[sides], &vec![EPSILON; sides as usize]),
+        float_tensor("fuse_w", &[1, sides, 1, 1], &fusion),
+        float_tensor("fuse_b", &[1], &[-GAIN * THRESHOLD]),
+    ];
+    let nodes = vec![
+        node(
             "Conv",
-            &format!("smooth_y{q}"),
-            &["image", &format!("v{q}")],
-            &[&format!("vy{q}")],
-            &[
-                ("kernel_shape", Attr::Ints(vec![k, 1])),
-                ("pads", Attr::Ints(vec![pad, 0, pad, 0])),
-                ("dilations", Attr::Ints(vec![dil, 1])),
-            ],
-        ));
-        nodes.push(node(
+            "filter_columns",
+            &["image", "bank_y"],
+            &["columns"],
+            &[("kernel_shape", Attr::Ints(vec![k, 1]))],
+        ),
+        node(
             "Conv",
-            &format!("grad{q}"),
-            &[&format!("vy{q}"), &format!("h{q}")],
-            &[&format!("g{q}")],
+            "filter_rows",
+            &["columns", "bank_x"],
+            &["gradients"],
             &[
                 ("kernel_shape", Attr::Ints(vec![1, k])),
-                ("pads", Attr::Ints(vec![0, pad, 0, pad])),
-                ("dilations", Attr::Ints(vec![1, dil])),
-                ("group", Attr::Int(2)),
+                ("group", Attr::Int(maps)),
             ],
-        ));
-        nodes.push(node(
+        ),
+        node(
             "Mul",
-            &format!("square{q}"),
-            &[&format!("g{q}"), &format!("g{q}")],
-            &[&format!("gg{q}")],
+            "square",
+            &["gradients", "gradients"],
+            &["squares"],
             &[],
-        ));
-        nodes.push(node(
+        ),
+        node(
             "Conv",
-            &format!("energy{q}"),
-            &[&format!("gg{q}"), &format!("sum{q}"), &format!("eps{q}")],
-            &[&format!("e{q}")],
-            &[("kernel_shape", Attr::Ints(vec![1, 1]))],
-        ));
-        nodes.push(node(
-            "Sqrt",
-            &format!("magnitude{q}"),
-            &[&format!("e{q}")],
-            &[&format!("a{q}")],
-            &[],
-        ));
-        nodes.push(node(
+            "energy",
+            &["squares", "energy_w", "energy_b"],
+            &["energies"],
+            &[
+                ("kernel_shape", Attr::Ints(vec![1, 1])),
+                ("group", Attr::Int(sides)),
+            ],
+        ),
+        // The side outputs: gradient magnitude per scale, a step of contrast C peaking at C.
+        node("Sqrt", "magnitude", &["energies"], &["sides"], &[]),
+        node(
             "Conv",
-            &format!("side_score{q}"),
-            &[&format!("a{q}"), &format!("cls{q}"), &format!("clsb{q}")],
-            &[&format!("sz{q}")],
+            "fuse",
+            &["sides", "fuse_w", "fuse_b"],
+            &["fused_score"],
             &[("kernel_shape", Attr::Ints(vec![1, 1]))],
-        ));
-        nodes.push(node(
-            "Sigmoid",
-            &format!("side_sigmoid{q}"),
-            &[&format!("sz{q}")],
-            &[&format!("side{}", q + 1)],
-            &[],
-        ));
-        sides.push(format!("a{q}"));
-    }
-    let fusion: Vec<f32> = SCALES.iter().map(|s| GAIN * s.fusion).collect();
-    inits.push(float_tensor(
-        "fuse_w",
-        &[1, SCALES.len() as i64, 1, 1],
-        &fusion,
-    ));
-    inits.push(float_tensor("fuse_b", &[1], &[-GAIN * THRESHOLD]));
-    let side_refs: Vec<&str> = sides.iter().map(String::as_str).collect();
-    nodes.push(node(
-        "Concat",
-        "sides",
-        &side_refs,
-        &["stack"],
-        &[("axis", Attr::Int(1))],
-    ));
-    nodes.push(node(
-        "Conv",
-        "fuse",
-        &["stack", "fuse_w", "fuse_b"],
-        &["fz"],
-        &[("kernel_shape", Attr::Ints(vec![1, 1]))],
-    ));
-    nodes.push(node("Sigmoid", "fuse_sigmoid", &["fz"], &["fused"], &[]));
-
-    let dims = || {
-        [
-            Dim::Named("N"),
-            Dim::Fixed(1),
-            Dim::Named("H"),
-            Dim::Named("W"),
-        ]
+        ),
+        node("Sigmoid", "fuse_sigmoid", &["fused_score"], &["fused"], &[]),
+    ];
+    let dims = |h: &'static str, w: &'static str| {
+        [Dim::Named("N"), Dim::Fixed(1), Dim::Named(h), Dim::Named(w)]
     };
-    let mut outputs: Vec<Message> = vec![float_value("fused", &dims())];
-    for q in 1..=SCALES.len() {
-        outputs.push(float_value(&format!("side{q}"), &dims()));
-    }
     let g = graph(
         "hedpf_builtin_edges",
         nodes,
         inits,
-        vec![float_value("image", &dims())],
-        outputs,
+        vec![float_value("image", &dims("H", "W"))],
+        vec![float_value("fused", &dims("H_minus_24", "W_minus_24"))],
     );
     model(
         g,
         17,
         "hedpf",
-        "HED-shaped edge model with hand-set derivative-of-Gaussian side outputs (σ = 1, 2, 4 px), fusion 0.6/0.3/0.1 and a sigmoid. Input: gray in [0, 1], NCHW. Not trained.",
+        "HED-shaped edge model with hand-set derivative-of-Gaussian side outputs (σ = 1, 2, 4 px), fusion 0.6/0.3/0.1 and a sigmoid. Input: gray in [0, 1], NCHW. Output: the fused map of the input's interior, 12 px smaller on every side (valid convolutions). Not trained.",
     )
 }
 
-/// Plain-Rust evaluation of the same graph for one `h`×`w` gray image in [0, 1]:
-/// the fused map, in the ONNX operators' order of operations.
+/// Plain-Rust evaluation of the same graph for one `h`×`w` gray image in [0, 1]: the
+/// fused map of its interior, (h − 24)×(w − 24), computed per scale with its own taps.
 pub fn reference(image: &[f32], h: usize, w: usize) -> Vec<f32> {
+    let m = SUPPORT_PX as isize;
+    let (oh, ow) = (h - 2 * m as usize, w - 2 * m as usize);
     let mut stack = Vec::new();
     for scale in &SCALES {
         let (g, d) = kernels(scale.sigma, scale.radius);
         let r = scale.radius as isize;
         let dil = scale.dilation as isize;
-        let at = |img: &[f32], y: isize, x: isize| -> f32 {
-            if y < 0 || x < 0 || y >= h as isize || x >= w as isize {
-                0.0
-            } else {
-                img[y as usize * w + x as usize]
-            }
-        };
-        let mut smooth_y = vec![0f32; h * w];
-        let mut deriv_y = vec![0f32; h * w];
-        for y in 0..h as isize {
-            for x in 0..w as isize {
+        // Columns filtered over the full width, rows of the output only.
+        let mut smooth_y = vec![0f32; oh * w];
+        let mut deriv_y = vec![0f32; oh * w];
+        for y in 0..oh as isize {
+            for x in 0..w {
                 let (mut s, mut dd) = (0f32, 0f32);
                 for t in -r..=r {
-                    let v = at(image, y + t * dil, x);
+                    let v = image[(y + m + t * dil) as usize * w + x];
                     s += g[(t + r) as usize] * v;
                     dd += d[(t + r) as usize] * v;
                 }
-                smooth_y[y as usize * w + x as usize] = s;
-                deriv_y[y as usize * w + x as usize] = dd;
+                smooth_y[y as usize * w + x] = s;
+                deriv_y[y as usize * w + x] = dd;
             }
         }
         let sc = side_scale(scale);
-        let mut a = vec![0f32; h * w];
-        for y in 0..h as isize {
-            for x in 0..w as isize {
+        let mut a = vec![0f32; oh * ow];
+        for y in 0..oh {
+            for x in 0..ow as isize {
                 let (mut gx, mut gy) = (0f32, 0f32);
                 for t in -r..=r {
-                    gx += d[(t + r) as usize] * at(&smooth_y, y, x + t * dil);
-                    gy += g[(t + r) as usize] * at(&deriv_y, y, x + t * dil);
+                    let at = y * w + (x + m + t * dil) as usize;
+                    gx += d[(t + r) as usize] * smooth_y[at];
+                    gy += g[(t + r) as usize] * deriv_y[at];
                 }
-                a[y as usize * w + x as usize] =
+                a[y * ow + x as usize] =
                     ((sc * sc) * (gx * gx) + (sc * sc) * (gy * gy) + EPSILON).sqrt();
             }
         }
         stack.push(a);
     }
-    (0..h * w)
+    (0..oh * ow)
         .map(|i| {
             let z: f32 = SCALES
                 .iter()
@@ -311,24 +287,27 @@ mod tests {
             .map(|i| if i % w >= 32 { 0.7 } else { 0.1 })
             .collect();
         let e = reference(&img, h, w);
-        let row = &e[20 * w..21 * w];
-        let peak = (20..44)
+        // The output is the input's interior: input column c is output column c − 12.
+        let ow = w - 24;
+        assert_eq!(e.len(), (h - 24) * ow);
+        let row = &e[8 * ow..9 * ow];
+        let peak = (8..32)
             .max_by(|&a, &b| row[a].partial_cmp(&row[b]).unwrap())
             .unwrap();
-        assert!(peak == 31 || peak == 32, "peak at {peak}");
-        assert!((row[31] - row[32]).abs() < 1e-6, "{} {}", row[31], row[32]);
+        assert!(peak == 19 || peak == 20, "peak at {peak}");
+        assert!((row[19] - row[20]).abs() < 1e-6, "{} {}", row[19], row[20]);
         for k in 1..10 {
             assert!(
-                (row[31 - k] - row[32 + k]).abs() < 1e-5,
+                (row[19 - k] - row[20 + k]).abs() < 1e-5,
                 "asymmetric at {k}"
             );
-            assert!(row[31 - k] <= row[31 - k + 1] + 1e-7, "not monotone at {k}");
+            assert!(row[19 - k] <= row[19 - k + 1] + 1e-7, "not monotone at {k}");
         }
         assert!(
-            row[31] > 0.85 && row[10] < 0.15,
+            row[19] > 0.85 && row[0] < 0.15,
             "peak {} background {}",
-            row[31],
-            row[10]
+            row[19],
+            row[0]
         );
     }
 }

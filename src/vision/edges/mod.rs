@@ -51,6 +51,12 @@ pub trait EdgeModel: Send + Sync {
     fn name(&self) -> &str;
     /// Pixels of context each crop needs beyond the ROI on every side.
     fn crop_padding(&self) -> u32;
+    /// Pixels the output map lacks on every side of the input crop (valid convolutions);
+    /// 0 for a model whose output is the input's size.
+    fn output_margin(&self) -> u32 {
+        0
+    }
+    /// The edge maps of a batch of crops, each `output_margin` smaller on every side.
     fn edges(&self, batch: &CropBatch) -> Result<EdgeBatch, EdgeError>;
 }
 
@@ -83,6 +89,10 @@ pub struct Manifest {
     #[serde(default = "yes")]
     pub output_is_probability: bool,
     pub crop_padding: u32,
+    /// Pixels the output lacks on every side of the input (valid convolutions); must be
+    /// less than `crop_padding`.
+    #[serde(default)]
+    pub output_margin: u32,
     #[serde(default)]
     pub description: String,
 }
@@ -114,6 +124,12 @@ impl Manifest {
             return Err(err(format!(
                 "mean has {} values for {channels} channel(s)",
                 manifest.mean.len()
+            )));
+        }
+        if manifest.output_margin >= manifest.crop_padding.max(1) {
+            return Err(err(format!(
+                "output_margin {} must be less than crop_padding {}",
+                manifest.output_margin, manifest.crop_padding
             )));
         }
         let model_path = path.parent().unwrap_or(Path::new(".")).join(&manifest.file);

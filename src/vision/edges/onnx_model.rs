@@ -25,6 +25,10 @@ impl OnnxEdgeModel {
             .map_err(|e| EdgeError::Runtime(e.to_string()))?
             .with_intra_threads(threads.max(1))
             .map_err(|e| EdgeError::Runtime(e.to_string()))?
+            // Its threads sleep between runs instead of spinning: the trackers' threads
+            // need the cores in between.
+            .with_intra_op_spinning(false)
+            .map_err(|e| EdgeError::Runtime(e.to_string()))?
             .commit_from_file(&model_path)
             .map_err(|e| EdgeError::Model {
                 model: manifest.name.clone(),
@@ -74,6 +78,10 @@ impl EdgeModel for OnnxEdgeModel {
         self.manifest.crop_padding
     }
 
+    fn output_margin(&self) -> u32 {
+        self.manifest.output_margin
+    }
+
     fn edges(&self, batch: &CropBatch) -> Result<EdgeBatch, EdgeError> {
         let (shape, data) = self.input(batch);
         let model_err = |reason: String| EdgeError::Model {
@@ -96,12 +104,12 @@ impl EdgeModel for OnnxEdgeModel {
             .try_extract_tensor::<f32>()
             .map_err(|e| model_err(e.to_string()))?;
         let dims: Vec<i64> = out_shape.iter().copied().collect();
-        let expected = [
-            batch.count as i64,
-            1,
-            batch.height as i64,
-            batch.width as i64,
-        ];
+        let margin = 2 * self.manifest.output_margin as usize;
+        let (height, width) = (
+            batch.height.saturating_sub(margin),
+            batch.width.saturating_sub(margin),
+        );
+        let expected = [batch.count as i64, 1, height as i64, width as i64];
         if dims != expected {
             return Err(model_err(format!(
                 "output shape {dims:?}, expected {expected:?}"
@@ -114,8 +122,8 @@ impl EdgeModel for OnnxEdgeModel {
         };
         Ok(CropBatch {
             count: batch.count,
-            height: batch.height,
-            width: batch.width,
+            height,
+            width,
             pixels,
         })
     }
@@ -147,6 +155,11 @@ mod tests {
             pixels,
         };
         let got = model.edges(&batch).expect("inference runs");
+        assert_eq!(
+            (got.height, got.width),
+            (h - 24, w - 24),
+            "valid-mode output"
+        );
         let mut worst = 0f32;
         for c in 0..count {
             let input: Vec<f32> = batch.crop(c).iter().map(|p| p / 255.0).collect();

@@ -226,7 +226,31 @@ fn reflect(v: f32, limit: f32) -> f32 {
 fn likelihood(params: &FilterParams, value: f32) -> f32 {
     let zeta = (params.target - value).abs();
     let d = zeta - params.mu;
-    (-d * d * (0.5 / (params.sigma_rgb * params.sigma_rgb))).exp()
+    exp_nonpositive(-d * d * (0.5 / (params.sigma_rgb * params.sigma_rgb)))
+}
+
+/// e^x for x ≤ 0, to within 2 ulp of f32 (0 below −87): x = n·ln 2 + r with
+/// |r| ≤ ln 2 / 2, e^r by its degree-7 Taylor polynomial, 2^n from the exponent bits.
+/// Inline and branch-free, unlike the libm call it replaces (a fifth of the filter's
+/// time); plain IEEE operations, so every machine computes the same bits.
+#[inline(always)]
+fn exp_nonpositive(x: f32) -> f32 {
+    const LOG2E: f32 = std::f32::consts::LOG2_E;
+    // ln 2 split so that n·LN2_HI is exact for the n that occur.
+    const LN2_HI: f32 = 0.693_145_75;
+    const LN2_LO: f32 = 1.428_606_8e-6;
+    // Adding and subtracting 1.5·2^23 rounds to the nearest integer.
+    const ROUND: f32 = 12_582_912.0;
+    let x = x.clamp(-87.0, 0.0);
+    let n = (x * LOG2E + ROUND) - ROUND;
+    let r = (x - n * LN2_HI) - n * LN2_LO;
+    let p = 1.0
+        + r * (1.0
+            + r * (0.5
+                + r * (1.0 / 6.0
+                    + r * (1.0 / 24.0
+                        + r * (1.0 / 120.0 + r * (1.0 / 720.0 + r * (1.0 / 5040.0)))))));
+    p * f32::from_bits(((n as i32 + 127) as u32) << 23)
 }
 
 impl ParticleFilter {
@@ -606,6 +630,20 @@ mod tests {
     }
 
     #[test]
+    fn the_inline_exponential_matches_libm_to_two_ulp() {
+        let mut worst = 0f64;
+        for i in 0..=200_000 {
+            let x = -87.0 * i as f32 / 200_000.0;
+            let (got, want) = (exp_nonpositive(x) as f64, (x as f64).exp());
+            worst = worst.max(((got - want) / want).abs());
+        }
+        assert!(worst < 2.5e-7, "relative error {worst}");
+        assert_eq!(exp_nonpositive(0.0), 1.0);
+        // Below −87 the answer is e^−87 (≈ 1.6e−38), the smallest it gives.
+        assert_eq!(exp_nonpositive(-1e4), exp_nonpositive(-87.0));
+    }
+
+    #[test]
     fn the_chunked_parallel_filter_equals_the_scalar_reference() {
         let centres: Vec<f64> = (0..30)
             .map(|i| 20.0 + 0.8 * (i as f64 * 0.4).sin())
@@ -633,13 +671,16 @@ mod tests {
         let params = FilterParams::default();
         for k in 0..10 {
             let c = 24.0 + k as f64 / 10.0;
-            // An area-coverage step from 40 to 200 gray levels at x = c.
-            let img: Vec<f32> = (0..w * h)
+            // An area-coverage step from 40 to 200 gray levels at x = c of the map; the
+            // model's input carries 12 px more on every side.
+            let (iw, ih) = (w + 24, h + 24);
+            let img: Vec<f32> = (0..iw * ih)
                 .map(|i| {
-                    ((40.0 + 160.0 * ((i % w) as f64 + 1.0 - c).clamp(0.0, 1.0)) / 255.0) as f32
+                    let x = (i % iw) as f64 - 12.0;
+                    ((40.0 + 160.0 * (x + 1.0 - c).clamp(0.0, 1.0)) / 255.0) as f32
                 })
                 .collect();
-            let e = crate::vision::edges::builtin::reference(&img, h, w);
+            let e = crate::vision::edges::builtin::reference(&img, ih, iw);
             let view = EdgeView {
                 data: &e,
                 width: w,
