@@ -9,7 +9,7 @@ pub struct Stream {
     key: u64,
 }
 
-#[inline]
+#[inline(always)]
 fn mix(mut z: u64) -> u64 {
     z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
@@ -33,7 +33,7 @@ impl Stream {
     }
 
     /// 64 random bits for `counter`.
-    #[inline]
+    #[inline(always)]
     pub fn bits(self, counter: u64) -> u64 {
         mix(self
             .key
@@ -77,7 +77,7 @@ impl NormalTable {
     }
 
     /// Four normals from one 64-bit draw (its four 16-bit lanes, top 12 bits of each).
-    #[inline]
+    #[inline(always)]
     pub fn four(&self, bits: u64) -> [f32; 4] {
         let lane = |k: u32| ((bits >> (16 * k + 16 - TABLE_BITS)) as usize) & (TABLE_LEN - 1);
         [

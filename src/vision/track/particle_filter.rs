@@ -96,18 +96,40 @@ pub struct EdgeView<'a> {
 }
 
 impl EdgeView<'_> {
+    /// Whether the map holds its `width` × `height` values (checked once per map, so that
+    /// sampling needs no bounds checks).
+    pub fn is_valid(&self) -> bool {
+        self.width > 0 && self.height > 0 && self.data.len() >= self.width * self.height
+    }
+
     /// 255·E at ROI coordinates (px, py), pixel centres at +0.5, clamped to the map.
-    #[inline]
+    #[inline(always)]
     fn sample(&self, px: f32, py: f32) -> f32 {
-        let u = (px + self.roi_x as f32 - 0.5).clamp(0.0, (self.width - 1) as f32);
-        let v = (py + self.roi_y as f32 - 0.5).clamp(0.0, (self.height - 1) as f32);
-        let (x0, y0) = (u as usize, v as usize);
-        let (x1, y1) = ((x0 + 1).min(self.width - 1), (y0 + 1).min(self.height - 1));
+        debug_assert!(self.is_valid());
+        // max before min: a NaN coordinate lands on 0 instead of passing through.
+        let u = (px + self.roi_x as f32 - 0.5)
+            .max(0.0)
+            .min((self.width - 1) as f32);
+        let v = (py + self.roi_y as f32 - 0.5)
+            .max(0.0)
+            .min((self.height - 1) as f32);
+        // 32-bit indices, so that a vector unit can compute them side by side.
+        // SAFETY: u and v are finite, in [0, width − 1] and [0, height − 1].
+        let (x0, y0) = unsafe {
+            (
+                u.to_int_unchecked::<i32>() as u32,
+                v.to_int_unchecked::<i32>() as u32,
+            )
+        };
+        let (w, h) = (self.width as u32, self.height as u32);
+        let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
         let (fx, fy) = (u - x0 as f32, v - y0 as f32);
-        let row0 = y0 * self.width;
-        let row1 = y1 * self.width;
-        let top = self.data[row0 + x0] + fx * (self.data[row0 + x1] - self.data[row0 + x0]);
-        let bottom = self.data[row1 + x0] + fx * (self.data[row1 + x1] - self.data[row1 + x0]);
+        let (row0, row1) = (y0 * w, y1 * w);
+        // SAFETY: x0, x1 < width and y0, y1 < height by the clamps, and the map holds
+        // width × height values (every caller checks `is_valid` once per map).
+        let at = |i: u32| unsafe { *self.data.get_unchecked(i as usize) };
+        let top = at(row0 + x0) + fx * (at(row0 + x1) - at(row0 + x0));
+        let bottom = at(row1 + x0) + fx * (at(row1 + x1) - at(row1 + x0));
         255.0 * (top + fy * (bottom - top))
     }
 }
@@ -209,20 +231,323 @@ pub struct ParticleFilter {
     normals: std::sync::Arc<NormalTable>,
 }
 
+/// Lanes of the f64 sums in [`Weigh`]: particle i of a block adds to lane i mod LANES.
+const LANES: usize = 4;
+
+/// One chunk's share of a step, in passes over its particles: predict; the weights
+/// (`weigh_avx2` on CPUs with AVX2, eight particles per instruction with the map read by
+/// gathers, else `weigh_portable`; both give the same bits); then the f64 sums, in
+/// [`LANES`] lanes. Each particle's arithmetic is exactly the scalar reference's, so the
+/// f32 states are bit-identical to it on any CPU; only the order of the f64 sums differs
+/// (fixed by the chunk, so not by the thread count).
+struct Weigh<'a> {
+    params: &'a FilterParams,
+    map: &'a EdgeView<'a>,
+    normals: &'a NormalTable,
+    draws: Stream,
+    predict: bool,
+    width: f32,
+    height: f32,
+    norm: f64,
+    /// Index of the chunk's first particle.
+    base: usize,
+}
+
+/// The sums of [`Sums`], one lane per particle of a block.
+#[derive(Default)]
+struct LaneSums {
+    s: [[f64; LANES]; 11],
+}
+
+impl Weigh<'_> {
+    fn run(
+        &self,
+        x: &mut [f32],
+        y: &mut [f32],
+        vx: &mut [f32],
+        vy: &mut [f32],
+        w: &mut [f32],
+    ) -> Sums {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2, checked just above.
+            return unsafe { self.run_avx2(x, y, vx, vy, w) };
+        }
+        self.run_portable(x, y, vx, vy, w)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn run_avx2(
+        &self,
+        x: &mut [f32],
+        y: &mut [f32],
+        vx: &mut [f32],
+        vy: &mut [f32],
+        w: &mut [f32],
+    ) -> Sums {
+        self.blocks(x, y, vx, vy, w, |prev, x, y, w| {
+            weigh_avx2(self.map, self.params, prev, x, y, w)
+        })
+    }
+
+    fn run_portable(
+        &self,
+        x: &mut [f32],
+        y: &mut [f32],
+        vx: &mut [f32],
+        vy: &mut [f32],
+        w: &mut [f32],
+    ) -> Sums {
+        self.blocks(x, y, vx, vy, w, |prev, x, y, w| {
+            weigh_portable(self.map, self.params, prev, x, y, w)
+        })
+    }
+
+    // The loops index several per-particle arrays in step; zipped iterators would hide it.
+    #[allow(clippy::needless_range_loop)]
+    #[inline(always)]
+    fn blocks(
+        &self,
+        x: &mut [f32],
+        y: &mut [f32],
+        vx: &mut [f32],
+        vy: &mut [f32],
+        w: &mut [f32],
+        weigh: impl Fn(&[f32], &[f32], &[f32], &mut [f32]),
+    ) -> Sums {
+        let n = x.len().min(CHUNK);
+        let (x, y, vx, vy, w) = (
+            &mut x[..n],
+            &mut y[..n],
+            &mut vx[..n],
+            &mut vy[..n],
+            &mut w[..n],
+        );
+        let p = self.params;
+        // Pass 1, particle by particle with no branches and no calls: vectorisable.
+        let mut prev = [0f32; CHUNK];
+        if self.predict {
+            for i in 0..n {
+                let nrm = self.normals.four(self.draws.bits((self.base + i) as u64));
+                vx[i] += p.velocity_noise_px * nrm[2];
+                vy[i] += p.velocity_noise_px * nrm[3];
+                x[i] = reflect(x[i] + vx[i] + p.position_noise_px * nrm[0], self.width);
+                y[i] = reflect(y[i] + vy[i] + p.position_noise_px * nrm[1], self.height);
+            }
+        }
+        for i in 0..n {
+            prev[i] = (w[i] as f64 * self.norm) as f32;
+        }
+        weigh(&prev[..n], x, y, w);
+        // Pass 2: the f64 sums, one lane per particle of a block of LANES, then the tail.
+        let mut lanes = LaneSums::default();
+        let full = n - n % LANES;
+        for b in (0..full).step_by(LANES) {
+            let ls = &mut lanes.s;
+            for k in 0..LANES {
+                let i = b + k;
+                let (pd, xd, yd, wd) = (prev[i] as f64, x[i] as f64, y[i] as f64, w[i] as f64);
+                ls[0][k] += pd;
+                ls[1][k] += pd * xd;
+                ls[2][k] += pd * yd;
+                ls[3][k] += pd * xd * xd;
+                ls[4][k] += pd * yd * yd;
+                ls[5][k] += wd;
+                ls[6][k] += wd * xd;
+                ls[7][k] += wd * yd;
+                ls[8][k] += wd * xd * xd;
+                ls[9][k] += wd * yd * yd;
+                ls[10][k] += wd * wd;
+            }
+        }
+        let mut t = [0f64; 11];
+        for (total, lane) in t.iter_mut().zip(&lanes.s) {
+            *total = lane.iter().sum();
+        }
+        for i in full..n {
+            let (pd, xd, yd, wd) = (prev[i] as f64, x[i] as f64, y[i] as f64, w[i] as f64);
+            for (total, v) in t.iter_mut().zip([
+                pd,
+                pd * xd,
+                pd * yd,
+                pd * xd * xd,
+                pd * yd * yd,
+                wd,
+                wd * xd,
+                wd * yd,
+                wd * xd * xd,
+                wd * yd * yd,
+                wd * wd,
+            ]) {
+                *total += v;
+            }
+        }
+        Sums {
+            p: t[0],
+            px: t[1],
+            py: t[2],
+            pxx: t[3],
+            pyy: t[4],
+            w: t[5],
+            wx: t[6],
+            wy: t[7],
+            wxx: t[8],
+            wyy: t[9],
+            ww: t[10],
+        }
+    }
+}
+
+/// w[i] ← prev[i] · likelihood at (x[i], y[i]), one particle at a time.
+#[inline(always)]
+fn weigh_portable(
+    map: &EdgeView<'_>,
+    params: &FilterParams,
+    prev: &[f32],
+    x: &[f32],
+    y: &[f32],
+    w: &mut [f32],
+) {
+    for i in 0..w.len() {
+        w[i] = prev[i] * likelihood(params, map.sample(x[i], y[i]));
+    }
+}
+
+/// [`weigh_portable`] eight particles at a time with AVX2: the same operations in the
+/// same order (the map's four neighbours read with gathers), so the same bits.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn weigh_avx2(
+    map: &EdgeView<'_>,
+    params: &FilterParams,
+    prev: &[f32],
+    x: &[f32],
+    y: &[f32],
+    w: &mut [f32],
+) {
+    use std::arch::x86_64::*;
+    let n = w.len();
+    assert!(prev.len() >= n && x.len() >= n && y.len() >= n);
+    assert!(map.is_valid() && map.width * map.height < i32::MAX as usize);
+    let full = n - n % 8;
+    let ps = _mm256_set1_ps;
+    let (roi_x, roi_y, half) = (ps(map.roi_x as f32), ps(map.roi_y as f32), ps(0.5));
+    let (wmax, hmax) = (ps((map.width - 1) as f32), ps((map.height - 1) as f32));
+    let (wmax_i, hmax_i) = (
+        _mm256_set1_epi32(map.width as i32 - 1),
+        _mm256_set1_epi32(map.height as i32 - 1),
+    );
+    let width_i = _mm256_set1_epi32(map.width as i32);
+    let one_i = _mm256_set1_epi32(1);
+    let zero = _mm256_setzero_ps();
+    let sign = ps(-0.0);
+    let (target, mu) = (ps(params.target), ps(params.mu));
+    let scale = ps(0.5 / (params.sigma_rgb * params.sigma_rgb));
+    let data = map.data.as_ptr();
+    for b in (0..full).step_by(8) {
+        // SAFETY: b + 8 ≤ n ≤ every slice's length (asserted), so the unaligned loads and
+        // the store stay inside them; the gather indices are row · width + column with
+        // the row and column clamped into the map, which holds width × height values.
+        unsafe {
+            let px = _mm256_loadu_ps(x.as_ptr().add(b));
+            let py = _mm256_loadu_ps(y.as_ptr().add(b));
+            let u = _mm256_sub_ps(_mm256_add_ps(px, roi_x), half);
+            let v = _mm256_sub_ps(_mm256_add_ps(py, roi_y), half);
+            // max(·, 0) first: a NaN becomes 0, as f32::max does.
+            let u = _mm256_min_ps(_mm256_max_ps(u, zero), wmax);
+            let v = _mm256_min_ps(_mm256_max_ps(v, zero), hmax);
+            let (x0, y0) = (_mm256_cvttps_epi32(u), _mm256_cvttps_epi32(v));
+            let x1 = _mm256_min_epi32(_mm256_add_epi32(x0, one_i), wmax_i);
+            let y1 = _mm256_min_epi32(_mm256_add_epi32(y0, one_i), hmax_i);
+            let fx = _mm256_sub_ps(u, _mm256_cvtepi32_ps(x0));
+            let fy = _mm256_sub_ps(v, _mm256_cvtepi32_ps(y0));
+            let (row0, row1) = (
+                _mm256_mullo_epi32(y0, width_i),
+                _mm256_mullo_epi32(y1, width_i),
+            );
+            let a00 = _mm256_i32gather_ps::<4>(data, _mm256_add_epi32(row0, x0));
+            let a01 = _mm256_i32gather_ps::<4>(data, _mm256_add_epi32(row0, x1));
+            let a10 = _mm256_i32gather_ps::<4>(data, _mm256_add_epi32(row1, x0));
+            let a11 = _mm256_i32gather_ps::<4>(data, _mm256_add_epi32(row1, x1));
+            let top = _mm256_add_ps(a00, _mm256_mul_ps(fx, _mm256_sub_ps(a01, a00)));
+            let bottom = _mm256_add_ps(a10, _mm256_mul_ps(fx, _mm256_sub_ps(a11, a10)));
+            let value = _mm256_mul_ps(
+                ps(255.0),
+                _mm256_add_ps(top, _mm256_mul_ps(fy, _mm256_sub_ps(bottom, top))),
+            );
+            // likelihood: ζ = |target − value|, d = ζ − μ, e^(−d·d·scale).
+            let zeta = _mm256_andnot_ps(sign, _mm256_sub_ps(target, value));
+            let d = _mm256_sub_ps(zeta, mu);
+            let arg = _mm256_mul_ps(_mm256_mul_ps(_mm256_xor_ps(d, sign), d), scale);
+            let lik = exp_nonpositive_avx2(arg);
+            let prev = _mm256_loadu_ps(prev.as_ptr().add(b));
+            _mm256_storeu_ps(w.as_mut_ptr().add(b), _mm256_mul_ps(prev, lik));
+        }
+    }
+    weigh_portable(
+        map,
+        params,
+        &prev[full..n],
+        &x[full..n],
+        &y[full..n],
+        &mut w[full..n],
+    );
+}
+
+/// [`exp_nonpositive`] on eight lanes, operation for operation.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn exp_nonpositive_avx2(x: std::arch::x86_64::__m256) -> std::arch::x86_64::__m256 {
+    use std::arch::x86_64::*;
+    let ps = _mm256_set1_ps;
+    let x = _mm256_max_ps(_mm256_min_ps(x, ps(0.0)), ps(-87.0));
+    let round = ps(12_582_912.0);
+    let n = _mm256_sub_ps(
+        _mm256_add_ps(_mm256_mul_ps(x, ps(std::f32::consts::LOG2_E)), round),
+        round,
+    );
+    let r = _mm256_sub_ps(
+        _mm256_sub_ps(x, _mm256_mul_ps(n, ps(0.693_145_75))),
+        _mm256_mul_ps(n, ps(1.428_606_8e-6)),
+    );
+    let term = |c: f32, inner: __m256| _mm256_add_ps(ps(c), _mm256_mul_ps(r, inner));
+    let p = term(
+        1.0,
+        term(
+            1.0,
+            term(
+                0.5,
+                term(
+                    1.0 / 6.0,
+                    term(
+                        1.0 / 24.0,
+                        term(1.0 / 120.0, term(1.0 / 720.0, ps(1.0 / 5040.0))),
+                    ),
+                ),
+            ),
+        ),
+    );
+    let bits = _mm256_slli_epi32::<23>(_mm256_add_epi32(
+        _mm256_cvttps_epi32(n),
+        _mm256_set1_epi32(127),
+    ));
+    _mm256_mul_ps(p, _mm256_castsi256_ps(bits))
+}
+
 /// Reflects `v` into [0, limit).
-#[inline]
+#[inline(always)]
 fn reflect(v: f32, limit: f32) -> f32 {
-    let mut r = v;
-    if r < 0.0 {
-        r = -r;
-    }
-    if r >= limit {
-        r = 2.0 * limit - r - 1e-3;
-    }
+    let r = v.abs();
+    let r = if r >= limit {
+        2.0 * limit - r - 1e-3
+    } else {
+        r
+    };
     r.clamp(0.0, limit - 1e-3)
 }
 
-#[inline]
+#[inline(always)]
 fn likelihood(params: &FilterParams, value: f32) -> f32 {
     let zeta = (params.target - value).abs();
     let d = zeta - params.mu;
@@ -241,7 +566,9 @@ fn exp_nonpositive(x: f32) -> f32 {
     const LN2_LO: f32 = 1.428_606_8e-6;
     // Adding and subtracting 1.5·2^23 rounds to the nearest integer.
     const ROUND: f32 = 12_582_912.0;
-    let x = x.clamp(-87.0, 0.0);
+    // min then max rather than clamp: a NaN comes out as 1, exactly as in the AVX2 code.
+    #[allow(clippy::manual_clamp)]
+    let x = x.min(0.0).max(-87.0);
     let n = (x * LOG2E + ROUND) - ROUND;
     let r = (x - n * LN2_HI) - n * LN2_LO;
     let p = 1.0
@@ -289,6 +616,7 @@ impl ParticleFilter {
 
     /// One frame: predict (except on the first), weigh, estimate, resample if needed.
     pub fn step(&mut self, map: &EdgeView<'_>) -> Estimate {
+        assert!(map.is_valid(), "an edge map smaller than its stated size");
         let draws = self.stream.child(self.frame);
         let predict = self.frame > 0;
         let params = self.params;
@@ -305,34 +633,18 @@ impl ParticleFilter {
             .enumerate()
             .with_min_len(CHUNKS_PER_TASK)
             .map(|(c, ((((x, y), vx), vy), w))| {
-                let mut s = Sums::default();
-                for i in 0..x.len() {
-                    if predict {
-                        let n = normals.four(draws.bits((c * CHUNK + i) as u64));
-                        vx[i] += params.velocity_noise_px * n[2];
-                        vy[i] += params.velocity_noise_px * n[3];
-                        x[i] = reflect(x[i] + vx[i] + params.position_noise_px * n[0], width);
-                        y[i] = reflect(y[i] + vy[i] + params.position_noise_px * n[1], height);
-                    }
-                    // The previous frame's normalised weight, rounded as the reference does.
-                    let prev = (w[i] as f64 * norm) as f32;
-                    let (pd, xd, yd) = (prev as f64, x[i] as f64, y[i] as f64);
-                    s.p += pd;
-                    s.px += pd * xd;
-                    s.py += pd * yd;
-                    s.pxx += pd * xd * xd;
-                    s.pyy += pd * yd * yd;
-                    let wi = prev * likelihood(&params, map.sample(x[i], y[i]));
-                    w[i] = wi;
-                    let wd = wi as f64;
-                    s.ww += wd * wd;
-                    s.w += wd;
-                    s.wx += wd * xd;
-                    s.wy += wd * yd;
-                    s.wxx += wd * xd * xd;
-                    s.wyy += wd * yd * yd;
-                }
-                s
+                let ctx = Weigh {
+                    params: &params,
+                    map,
+                    normals,
+                    draws,
+                    predict,
+                    width,
+                    height,
+                    norm,
+                    base: c * CHUNK,
+                };
+                ctx.run(x, y, vx, vy, w)
             })
             .collect();
         let total = sums.into_iter().fold(Sums::default(), Sums::add);
@@ -521,6 +833,7 @@ pub mod reference {
         let mut w = vec![1.0 / m as f32; m];
         let mut out = Vec::new();
         for (frame, map) in maps.iter().enumerate() {
+            assert!(map.is_valid(), "an edge map smaller than its stated size");
             let draws = stream.child(frame as u64);
             let mut sums = [0f64; 5];
             let mut prior = [0f64; 5];
@@ -627,6 +940,62 @@ mod tests {
                 roi_y: 0,
             })
             .collect()
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn the_avx2_kernel_gives_the_portable_kernels_bits() {
+        if !std::arch::is_x86_feature_detected!("avx2") {
+            eprintln!("no AVX2 here; nothing to compare");
+            return;
+        }
+        let s = Stream::new(3, 4);
+        let (w, h) = (37usize, 23usize);
+        let data: Vec<f32> = (0..w * h).map(|i| s.uniform(i as u64) as f32).collect();
+        let map = EdgeView {
+            data: &data,
+            width: w,
+            height: h,
+            roi_x: 2,
+            roi_y: 1,
+        };
+        let n = 1003; // not a multiple of 8: the tail goes the portable way in both
+        // Positions inside, outside and on the borders of the map, and one NaN.
+        let mut x: Vec<f32> = (0..n)
+            .map(|i| (s.uniform(10_000 + i as u64) * 44.0 - 4.0) as f32)
+            .collect();
+        let y: Vec<f32> = (0..n)
+            .map(|i| (s.uniform(20_000 + i as u64) * 30.0 - 4.0) as f32)
+            .collect();
+        x[5] = f32::NAN;
+        x[6] = 0.0;
+        x[7] = (w - 1) as f32;
+        let prev: Vec<f32> = (0..n)
+            .map(|i| s.uniform(30_000 + i as u64) as f32)
+            .collect();
+        let params = FilterParams::default();
+        let (mut a, mut b) = (vec![0f32; n], vec![0f32; n]);
+        weigh_portable(&map, &params, &prev, &x, &y, &mut a);
+        // SAFETY: the CPU has AVX2 (checked above).
+        unsafe { weigh_avx2(&map, &params, &prev, &x, &y, &mut b) };
+        for i in 0..n {
+            assert_eq!(
+                a[i].to_bits(),
+                b[i].to_bits(),
+                "particle {i}: {} vs {}",
+                a[i],
+                b[i]
+            );
+        }
+        // The exponential alone, over its whole range.
+        for k in 0..=10_000 {
+            let v = -90.0 * k as f32 / 10_000.0;
+            // SAFETY: as above.
+            let lanes: [f32; 8] = unsafe {
+                std::mem::transmute(exp_nonpositive_avx2(std::arch::x86_64::_mm256_set1_ps(v)))
+            };
+            assert_eq!(lanes[0].to_bits(), exp_nonpositive(v).to_bits(), "e^{v}");
+        }
     }
 
     #[test]
