@@ -5,6 +5,8 @@
 //!
 //! `cargo bench --bench ingest`
 
+mod common;
+
 use std::io::Write;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -35,17 +37,6 @@ fn frame(seed: u32) -> Vec<u8> {
         }
     }
     decode::encode_png(WIDTH, HEIGHT, 1, &decode::Pixels::U8(pixels))
-}
-
-fn peak_rss_kib(pid: u32) -> u64 {
-    std::fs::read_to_string(format!("/proc/{pid}/status"))
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("VmHWM:"))
-                .and_then(|l| l.split_whitespace().nth(1)?.parse().ok())
-        })
-        .unwrap_or(0)
 }
 
 fn main() -> anyhow::Result<()> {
@@ -134,7 +125,7 @@ fn main() -> anyhow::Result<()> {
         anyhow::ensure!(status.as_u16() == 201, "upload failed: {status} {text}");
         Ok::<_, anyhow::Error>(elapsed)
     });
-    let rss = peak_rss_kib(server.id());
+    let rss = common::peak_rss_kib(server.id());
     let _ = server.kill();
     let _ = server.wait();
     let elapsed = result?;

@@ -4,6 +4,8 @@
 //!
 //! `cargo bench --bench jobs` (`HEDPF_BENCH_CASES=square` or `=cantilever` for one).
 
+mod common;
+
 use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -15,6 +17,27 @@ struct Case {
     name: &'static str,
     scene: Box<dyn Scene>,
     rois: usize,
+    /// ROIs of this size centred on the truth's, instead of the truth's own.
+    roi_size: Option<(u32, u32)>,
+}
+
+/// Median over ROIs of the TRAC along the direction each ROI's edge measures.
+fn median_trac(out: &hedpf::pipeline::Displacements, truth: &hedpf::synth::Truth) -> f64 {
+    let mut tracs: Vec<f64> = out
+        .series
+        .iter()
+        .zip(&truth.rois)
+        .map(|(s, t)| {
+            if t.direction == "x" {
+                hedpf::modal::trac::trac(&s.dx, &t.dx)
+            } else {
+                hedpf::modal::trac::trac(&s.dy, &t.dy)
+            }
+        })
+        .collect();
+    tracs.sort_by(f64::total_cmp);
+    let m = tracs.len();
+    (tracs[(m - 1) / 2] + tracs[m / 2]) / 2.0
 }
 
 /// Wall time and peak RSS (KiB) of a child run to completion; stdout and stderr as text.
@@ -42,17 +65,6 @@ fn measured(cmd: &mut Command) -> anyhow::Result<(Duration, u64, String, String)
         std::fs::read_to_string(&out)?,
         stderr,
     ))
-}
-
-fn peak_rss_kib(pid: u32) -> u64 {
-    std::fs::read_to_string(format!("/proc/{pid}/status"))
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("VmHWM:"))
-                .and_then(|l| l.split_whitespace().nth(1)?.parse().ok())
-        })
-        .unwrap_or(0)
 }
 
 /// "stage times: decode 1.10 s, edges 8.50 s, track 4.60 s" → (1.1, 8.5, 4.6).
@@ -159,6 +171,7 @@ fn main() -> anyhow::Result<()> {
                 ..Square::default()
             }),
             rois: 2,
+            roi_size: None,
         },
         Case {
             name: "cantilever",
@@ -167,12 +180,23 @@ fn main() -> anyhow::Result<()> {
                 ..Cantilever::default()
             }),
             rois: 16,
+            roi_size: None,
+        },
+        // The ROI size of pyidi's comparison: 16 points along the beam.
+        Case {
+            name: "cantilever-16x15",
+            scene: Box::new(Cantilever {
+                frames: 1500,
+                ..Cantilever::default()
+            }),
+            rois: 16,
+            roi_size: Some((16, 15)),
         },
     ];
     println!(
-        "| case | frames | ROIs | M | `hedpf run` wall | decode | edges | track | edges+track | run peak RSS | upload | service POST→succeeded | server peak RSS |"
+        "| case | frames | ROIs | M | `hedpf run` wall | decode | edges | track | edges+track | run peak RSS | median TRAC | upload | service POST→succeeded | server peak RSS |"
     );
-    println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
     for case in cases
         .iter()
         .filter(|c| only.is_empty() || only.contains(c.name))
@@ -181,15 +205,24 @@ fn main() -> anyhow::Result<()> {
         let video = work.path().join("video");
         let truth = hedpf::synth::write_video(case.scene.as_ref(), &video)?;
         assert_eq!(truth.rois.len(), case.rois, "{}: ROI count", case.name);
+        let rois: Vec<Value> = truth
+            .rois
+            .iter()
+            .map(|r| match case.roi_size {
+                None => json!({ "name": r.name, "x": r.x, "y": r.y, "width": r.width, "height": r.height }),
+                Some((w, h)) => json!({ "name": r.name, "x": r.x + r.width / 2 - w / 2,
+                    "y": r.y + r.height / 2 - h / 2, "width": w, "height": h }),
+            })
+            .collect();
         let job = json!({
-            "rois": truth.rois.iter().map(|r| json!({ "name": r.name, "x": r.x, "y": r.y, "width": r.width, "height": r.height })).collect::<Vec<_>>(),
+            "rois": rois,
             "particles": 5000,
             "seed": 0,
         });
         std::fs::write(video.join("job.json"), job.to_string())?;
         let fps = truth.fps.to_string();
 
-        let (wall, rss, _, stderr) = measured(
+        let (wall, rss, stdout, stderr) = measured(
             Command::new(env!("CARGO_BIN_EXE_hedpf"))
                 .arg("run")
                 .arg(video.join("job.json"))
@@ -198,6 +231,7 @@ fn main() -> anyhow::Result<()> {
                 .args(["--fps", &fps]),
         )?;
         let (decode, edges, track) = stage_times(&stderr);
+        let accuracy = median_trac(&serde_json::from_str(&stdout)?, &truth);
 
         let port = std::net::TcpListener::bind("127.0.0.1:0")?
             .local_addr()?
@@ -224,12 +258,12 @@ fn main() -> anyhow::Result<()> {
             truth.frame_count,
             &job,
         ));
-        let server_rss = peak_rss_kib(server.id());
+        let server_rss = common::peak_rss_kib(server.id());
         let _ = server.kill();
         let _ = server.wait();
         let (upload, service) = result?;
         println!(
-            "| {} | {} | {} | {} | {:.2} s | {decode:.2} s | {edges:.2} s | {track:.2} s | {:.2} s | {:.0} MB | {:.2} s | {:.2} s | {:.0} MB |",
+            "| {} | {} | {} | {} | {:.2} s | {decode:.2} s | {edges:.2} s | {track:.2} s | {:.2} s | {:.0} MB | {accuracy:.4} | {:.2} s | {:.2} s | {:.0} MB |",
             case.name,
             truth.frame_count,
             case.rois,

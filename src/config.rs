@@ -69,6 +69,8 @@ pub struct Limits {
     pub max_tar_entries: u64,
     /// Total bytes of the entries of one tar upload.
     pub max_unpacked_bytes: u64,
+    /// Bytes of one job spec (it is read whole; reference series make it large).
+    pub max_job_spec_bytes: u64,
 }
 
 impl Default for Limits {
@@ -79,6 +81,7 @@ impl Default for Limits {
             max_frames_per_recording: 200_000,
             max_tar_entries: 200_000,
             max_unpacked_bytes: 8 << 30,
+            max_job_spec_bytes: 64 << 20,
         }
     }
 }
@@ -174,6 +177,7 @@ impl Config {
             ),
             ("HEDPF_MAX_TAR_ENTRIES", &mut limits.max_tar_entries),
             ("HEDPF_MAX_UNPACKED_BYTES", &mut limits.max_unpacked_bytes),
+            ("HEDPF_MAX_JOB_SPEC_BYTES", &mut limits.max_job_spec_bytes),
         ] {
             if let Some(v) = env(name) {
                 *slot = parse_env(name, v)?;

@@ -158,6 +158,7 @@ fn parse_spec(body: &[u8]) -> Result<JobSpec, ApiError> {
         description = "Makes a retried POST return the first job instead of a second one")),
     responses(
         (status = 202, description = "Queued (or, for a repeated Idempotency-Key, the first job)", body = Job),
+        (status = 413, description = "`payload_too_large`: the spec is over `limits.max_job_spec_bytes`", body = Problem, content_type = "application/problem+json"),
         (status = 422, description = "`invalid_job_spec` naming the field, or `idempotency_key_reused`", body = Problem, content_type = "application/problem+json"),
     ),
     security(("api_key" = []))
@@ -165,8 +166,15 @@ fn parse_spec(body: &[u8]) -> Result<JobSpec, ApiError> {
 pub async fn create(
     State(state): State<AppState>,
     headers: HeaderMap,
-    body: Bytes,
+    body: Result<Bytes, axum::extract::rejection::BytesRejection>,
 ) -> ApiResult<Response> {
+    let body = body.map_err(|e| {
+        if e.status() == StatusCode::PAYLOAD_TOO_LARGE {
+            ApiError::payload_too_large(state.config.limits.max_job_spec_bytes)
+        } else {
+            ApiError::new(StatusCode::BAD_REQUEST, "unreadable_body", e.body_text())
+        }
+    })?;
     let key = match headers.get("idempotency-key") {
         None => None,
         Some(v) => Some(

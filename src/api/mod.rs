@@ -78,6 +78,8 @@ pub fn openapi_json() -> String {
 
 pub fn router(state: AppState) -> Router {
     let body_limit = usize::try_from(state.config.limits.max_body_bytes).unwrap_or(usize::MAX);
+    let job_spec_limit =
+        usize::try_from(state.config.limits.max_job_spec_bytes).unwrap_or(usize::MAX);
     let keys = Arc::new(state.config.api_keys.clone());
     let v1 = Router::new()
         .route(
@@ -94,7 +96,12 @@ pub fn router(state: AppState) -> Router {
             "/recordings/{id}/frames/{index}",
             put(recordings::put_frame).get(recordings::get_frame),
         )
-        .route("/jobs", post(jobs::create).get(jobs::list))
+        .route(
+            "/jobs",
+            post(jobs::create)
+                .layer(DefaultBodyLimit::max(job_spec_limit))
+                .get(jobs::list),
+        )
         .route("/jobs/{id}", get(jobs::get))
         .route("/jobs/{id}/cancel", post(jobs::cancel))
         .route("/jobs/{id}/events", get(jobs::events))

@@ -180,6 +180,22 @@ async fn each_invalid_spec_field_is_named_in_a_422() {
     assert_eq!(app.post_job(&good).await.status(), StatusCode::ACCEPTED);
 }
 
+#[tokio::test]
+async fn a_spec_over_the_size_limit_is_refused_before_it_is_read() {
+    let app = spawn_app_with(|c| c.limits.max_job_spec_bytes = 4096).await;
+    let scene = square(4);
+    let recording = app.upload_scene(&scene).await;
+    let mut spec = job_spec(&recording, &scene.truth(), &[0], 500);
+    spec["reference"] = json!({ "series": [{ "roi": "right_edge", "dx": vec![0.125; 1000] }] });
+    assert_problem(
+        app.post_job(&spec).await,
+        StatusCode::PAYLOAD_TOO_LARGE,
+        "payload_too_large",
+    )
+    .await;
+    assert_eq!(list(&app, "").await.1, 0);
+}
+
 async fn list(app: &crate::helpers::TestApp, query: &str) -> (Vec<Value>, u64) {
     let response = app.get(&format!("/v1/jobs{query}")).await;
     assert_eq!(response.status(), StatusCode::OK);
