@@ -140,7 +140,10 @@ fn rois_along_one_edge_of_the_cantilever_follow_its_deflection() {
     };
     let truth = beam.truth();
     let rois: Vec<usize> = (0..truth.rois.len()).collect();
-    let out = run(&beam, &job_for(&truth, &rois, 5000, 0));
+    // M = 20 000: the ROIs in the middle of the ranking move by a tenth of a pixel or
+    // less, where M = 5000 leaves Monte Carlo noise of about 0.02 px (median TRAC 0.988);
+    // four times the particles halve it.
+    let out = run(&beam, &job_for(&truth, &rois, 20_000, 0));
     let mut tracs: Vec<f64> = out
         .series
         .iter()
@@ -150,10 +153,8 @@ fn rois_along_one_edge_of_the_cantilever_follow_its_deflection() {
     eprintln!("cantilever dy TRAC per ROI: {tracs:.4?}");
     tracs.sort_by(f64::total_cmp);
     let median = (tracs[7] + tracs[8]) / 2.0;
-    // Measured 0.988. The target is 0.99: the ROIs nearest the clamp move by hundredths
-    // of a pixel and see the bilinear map's sub-pixel bias curve, whose slope at the
-    // beam's rest position (a pixel boundary) is −0.066 at σ_RGB = 60, i.e. a 7 % gain error.
-    assert!(median >= 0.985, "median TRAC {median}");
+    eprintln!("median {median:.4}");
+    assert!(median >= 0.99, "median TRAC {median}");
 }
 
 #[test]

@@ -127,6 +127,8 @@ pub struct JobPage {
 pub struct JobQuery {
     /// Only jobs in this state: queued, running, succeeded, failed, cancelled.
     pub state: Option<String>,
+    /// Only jobs of this recording.
+    pub recording_id: Option<String>,
     /// Items per page, 1 to 500 (default 50).
     pub limit: Option<u32>,
     /// Items to skip (default 0).
@@ -271,7 +273,11 @@ pub async fn list(
         })?),
     };
     let offset = q.offset.unwrap_or(0);
-    let (rows, total) = state.store.list_jobs(filter, limit, offset).await?;
+    let recording = q.recording_id.as_deref().filter(|r| !r.is_empty());
+    let (rows, total) = state
+        .store
+        .list_jobs(filter, recording, limit, offset)
+        .await?;
     Ok(Json(JobPage {
         items: rows
             .into_iter()

@@ -167,27 +167,34 @@ impl Store {
             .ok_or_else(|| StoreError::JobNotFound(id.to_owned()))
     }
 
-    /// Newest first, optionally in one state. Returns the page and the total count.
+    /// Newest first, optionally in one state and of one recording. Returns the page and
+    /// the total count.
     pub async fn list_jobs(
         &self,
         state: Option<JobState>,
+        recording: Option<&str>,
         limit: u32,
         offset: u64,
     ) -> Result<(Vec<JobRow>, u64), StoreError> {
         let state = state.map(JobState::as_str);
         let rows = sqlx::query_as(select_jobs!(
-            "WHERE ?1 IS NULL OR state = ?1 ORDER BY created_at DESC, id DESC LIMIT ?2 OFFSET ?3"
+            "WHERE (?1 IS NULL OR state = ?1) AND (?2 IS NULL OR recording_id = ?2) \
+             ORDER BY created_at DESC, id DESC LIMIT ?3 OFFSET ?4"
         ))
         .bind(state)
+        .bind(recording)
         .bind(limit as i64)
         .bind(offset as i64)
         .fetch_all(&self.pool)
         .await?;
-        let (total,): (i64,) =
-            sqlx::query_as("SELECT COUNT(*) FROM jobs WHERE ?1 IS NULL OR state = ?1")
-                .bind(state)
-                .fetch_one(&self.pool)
-                .await?;
+        let (total,): (i64,) = sqlx::query_as(
+            "SELECT COUNT(*) FROM jobs WHERE (?1 IS NULL OR state = ?1) \
+             AND (?2 IS NULL OR recording_id = ?2)",
+        )
+        .bind(state)
+        .bind(recording)
+        .fetch_one(&self.pool)
+        .await?;
         Ok((rows, total as u64))
     }
 

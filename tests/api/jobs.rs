@@ -264,6 +264,14 @@ async fn jobs_are_listed_newest_first_filtered_by_state_and_paged() {
     assert_eq!(items[0]["id"], ids[0].as_str());
     assert_eq!(list(&app, "?state=succeeded").await.1, 3);
     assert_eq!(list(&app, "?state=queued").await.1, 0);
+    assert_eq!(list(&app, &format!("?recording_id={recording}")).await.1, 3);
+    assert_eq!(
+        list(&app, &format!("?recording_id={recording}&state=failed"))
+            .await
+            .1,
+        0
+    );
+    assert_eq!(list(&app, "?recording_id=another").await.1, 0);
     assert_problem(
         app.get("/v1/jobs?state=done").await,
         StatusCode::BAD_REQUEST,
