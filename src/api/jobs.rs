@@ -259,11 +259,8 @@ pub async fn list(
     State(state): State<AppState>,
     ApiQuery(q): ApiQuery<JobQuery>,
 ) -> ApiResult<Json<JobPage>> {
+    let (limit, offset) = super::page_bounds(q.limit, q.offset)?;
     let bad = |detail: String| ApiError::new(StatusCode::BAD_REQUEST, "invalid_query", detail);
-    let limit = q.limit.unwrap_or(50);
-    if !(1..=500).contains(&limit) {
-        return Err(bad("limit: must be 1 to 500".into()));
-    }
     let filter = match q.state.as_deref() {
         None | Some("") => None,
         Some(s) => Some(JobState::parse(s).ok_or_else(|| {
@@ -272,7 +269,6 @@ pub async fn list(
             ))
         })?),
     };
-    let offset = q.offset.unwrap_or(0);
     let recording = q.recording_id.as_deref().filter(|r| !r.is_empty());
     let (rows, total) = state
         .store

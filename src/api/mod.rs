@@ -123,6 +123,19 @@ pub fn router(state: AppState) -> Router {
         .with_state(state)
 }
 
+/// A list page's limit (1 to 500, default 50) and offset (default 0), checked.
+pub(crate) fn page_bounds(limit: Option<u32>, offset: Option<u64>) -> Result<(u32, u64), ApiError> {
+    let limit = limit.unwrap_or(50);
+    if !(1..=500).contains(&limit) {
+        return Err(ApiError::new(
+            StatusCode::BAD_REQUEST,
+            "invalid_query",
+            "limit: must be 1 to 500",
+        ));
+    }
+    Ok((limit, offset.unwrap_or(0)))
+}
+
 async fn openapi() -> impl IntoResponse {
     ([("content-type", "application/json")], openapi_json())
 }

@@ -228,15 +228,7 @@ pub async fn list(
     State(state): State<AppState>,
     ApiQuery(q): ApiQuery<PageQuery>,
 ) -> ApiResult<Json<RecordingPage>> {
-    let limit = q.limit.unwrap_or(50);
-    if !(1..=500).contains(&limit) {
-        return Err(ApiError::new(
-            StatusCode::BAD_REQUEST,
-            "invalid_query",
-            "limit: must be 1 to 500",
-        ));
-    }
-    let offset = q.offset.unwrap_or(0);
+    let (limit, offset) = super::page_bounds(q.limit, q.offset)?;
     let (rows, total) = state.store.list_recordings(limit, offset).await?;
     Ok(Json(RecordingPage {
         items: rows.into_iter().map(Into::into).collect(),

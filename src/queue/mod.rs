@@ -328,7 +328,7 @@ impl Queue {
                     tracing::info!(job = %row.id, attempt = row.attempts, %worker, "job claimed");
                     self.changed(&row.id);
                     let id = row.id.clone();
-                    let attempts = row.attempts;
+                    let attempts = (row.attempts, row.max_attempts);
                     let (outcome, progress) = self.attempt(row, &worker).await;
                     self.record(&id, &worker, attempts, outcome, progress).await;
                     self.changed(&id);
@@ -470,7 +470,7 @@ impl Queue {
         &self,
         id: &str,
         worker: &str,
-        attempts: i64,
+        (attempts, max): (i64, i64),
         outcome: Outcome,
         progress: Progress,
     ) {
@@ -508,7 +508,6 @@ impl Queue {
                     .await
             }
             Outcome::Transient { code, detail } => {
-                let max = self.store.job(id).await.map_or(1, |j| j.max_attempts);
                 if attempts >= max {
                     self.store
                         .finish_unsuccessful(

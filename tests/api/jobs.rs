@@ -326,11 +326,20 @@ async fn the_event_stream_carries_progress_and_ends_with_the_final_state() {
         .filter(|(k, _)| k == "state")
         .map(|(_, j)| j["state"].as_str().unwrap())
         .collect();
+    // Each state event is a change, along queued → running → succeeded (the stream may
+    // join after the claim, never before the post).
+    let path = ["queued", "running", "succeeded"];
+    let at: Vec<usize> = states
+        .iter()
+        .map(|s| {
+            path.iter()
+                .position(|p| p == s)
+                .expect("a state on the path")
+        })
+        .collect();
+    assert!(at.windows(2).all(|w| w[0] < w[1]), "states {states:?}");
     assert_eq!(states.last(), Some(&"succeeded"), "{text}");
-    assert!(
-        states.contains(&"running") || states[0] != "queued",
-        "{text}"
-    );
+    assert!(states.contains(&"running"), "the run is seen: {states:?}");
     let done: Vec<u64> = events
         .iter()
         .filter(|(k, _)| k == "progress")

@@ -273,7 +273,9 @@ impl Weigh<'_> {
             // SAFETY: the CPU has AVX2, checked just above.
             return unsafe { self.run_avx2(x, y, vx, vy, w) };
         }
-        self.run_portable(x, y, vx, vy, w)
+        self.blocks(x, y, vx, vy, w, |prev, x, y, w| {
+            weigh_portable(self.map, self.params, prev, x, y, w)
+        })
     }
 
     #[cfg(target_arch = "x86_64")]
@@ -288,19 +290,6 @@ impl Weigh<'_> {
     ) -> Sums {
         self.blocks(x, y, vx, vy, w, |prev, x, y, w| {
             weigh_avx2(self.map, self.params, prev, x, y, w)
-        })
-    }
-
-    fn run_portable(
-        &self,
-        x: &mut [f32],
-        y: &mut [f32],
-        vx: &mut [f32],
-        vy: &mut [f32],
-        w: &mut [f32],
-    ) -> Sums {
-        self.blocks(x, y, vx, vy, w, |prev, x, y, w| {
-            weigh_portable(self.map, self.params, prev, x, y, w)
         })
     }
 
