@@ -1,6 +1,7 @@
 """Drives the real server with the client generated, unedited, from openapi/openapi.json:
 create a recording, upload two frames, seal it, read it back; then a recording of a still
-edge, a job on it (with an Idempotency-Key), its progress and its displacements."""
+edge, a job on it (with an Idempotency-Key), its progress, its displacements and its modal
+results (spectra, frequencies, report)."""
 
 import struct
 import sys
@@ -8,9 +9,21 @@ import time
 import zlib
 
 from hedpf_client import Client
-from hedpf_client.api.jobs import create as create_job, displacements, get as get_job
+from hedpf_client.api.jobs import create as create_job, get as get_job
+from hedpf_client.api.results import displacements, frequencies, report, spectra
 from hedpf_client.api.recordings import create, get, put_frame, seal
-from hedpf_client.models import CreateRecording, Displacements, Frame, Job, JobSpec, Recording, RoiSpec
+from hedpf_client.models import (
+    CreateRecording,
+    Displacements,
+    Frame,
+    Frequencies,
+    Job,
+    JobSpec,
+    Recording,
+    Report,
+    RoiSpec,
+    SeriesSpectrum,
+)
 from hedpf_client.types import File
 
 
@@ -54,7 +67,16 @@ def job_on_a_still_edge(client: Client) -> None:
     (series,) = out.series
     assert series.roi == "edge" and len(series.dx) == 6, series
     assert max(abs(v) for v in series.dx) < 0.2, series.dx  # Monte Carlo error ≈ 0.03 px at M = 2000
-    print(f"generated client: job {job.id} on a still edge, |dx| < 0.2 px over {len(series.dx)} frames")
+    spectra_out = spectra.sync(id=job.id, client=client)
+    assert len(spectra_out) == 2 and all(isinstance(s, SeriesSpectrum) for s in spectra_out), spectra_out
+    assert {s.direction.value for s in spectra_out} == {"x", "y"}, spectra_out
+    assert len(spectra_out[0].frequencies_hz) == 5, spectra_out[0]  # 6 frames padded to 8
+    freq = frequencies.sync(id=job.id, client=client)
+    assert isinstance(freq, Frequencies) and abs(freq.resolution_hz - 100.0 / 6) < 1e-9, freq
+    assert freq.peaks == [], freq.peaks  # a still edge has no resonance
+    rep = report.sync(id=job.id, client=client)
+    assert isinstance(rep, Report) and rep.modes == [] and len(rep.directions) == 1, rep
+    print(f"generated client: job {job.id} on a still edge, |dx| < 0.2 px over {len(series.dx)} frames; spectra, frequencies and report read")
 
 
 def main(base_url: str) -> None:

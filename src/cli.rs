@@ -29,8 +29,20 @@ impl Observer for StderrProgress {
     }
 }
 
-/// Parses `spec_json`, runs it over the frames in `frames`, returns the displacements JSON.
-pub fn run_job(spec_json: &str, frames: &Path, fps: f64, bit_depth: u8) -> anyhow::Result<String> {
+/// What `hedpf run` produces: the displacements document and the modal stage's.
+pub struct RunOutput {
+    pub displacements: String,
+    pub modal: crate::store::ModalDocuments,
+    pub frequencies: crate::modal::Frequencies,
+}
+
+/// Parses `spec_json`, runs it over the frames in `frames`, returns the results' JSON.
+pub fn run_job(
+    spec_json: &str,
+    frames: &Path,
+    fps: f64,
+    bit_depth: u8,
+) -> anyhow::Result<RunOutput> {
     let spec: JobSpec =
         serde_json::from_str(spec_json).context("the job spec is not valid JSON for a JobSpec")?;
     let mut source = FolderSource::open(frames, Limits::default())
@@ -68,7 +80,39 @@ pub fn run_job(spec_json: &str, frames: &Path, fps: f64, bit_depth: u8) -> anyho
         times.edges.as_secs_f64(),
         times.track.as_secs_f64()
     );
-    Ok(serde_json::to_string(&out)?)
+    let clock = std::time::Instant::now();
+    let modal = crate::queue::modal_documents(&job.modal, &out)?;
+    eprintln!("modal: {:.3} s", clock.elapsed().as_secs_f64());
+    Ok(RunOutput {
+        displacements: serde_json::to_string(&out)?,
+        frequencies: serde_json::from_str(&modal.frequencies)?,
+        modal,
+    })
+}
+
+/// The analytic and finite-element frequencies of the paper's Table 2 beam, as a table.
+pub fn beam_table(elements: usize, modes: usize) -> String {
+    let beam = crate::modal::beam::Beam::table2();
+    let analytic = beam.frequencies_hz(modes);
+    let fe = beam.finite_elements(elements);
+    let mut out = format!(
+        "Table 2 beam: L = {} m, E = {} GPa, ρ = {} kg/m³, A = {:.4e} m², I = {:.4e} m⁴\n\
+         mode  analytic Hz  FE ({elements} el.) Hz  FE − analytic\n",
+        beam.length_m,
+        beam.youngs_modulus_pa / 1e9,
+        beam.density_kg_m3,
+        beam.area_m2,
+        beam.second_moment_m4
+    );
+    for (k, a) in analytic.iter().enumerate() {
+        let f = fe.frequencies_hz.get(k).copied().unwrap_or(f64::NAN);
+        out += &format!(
+            "{:>4}  {a:>11.3}  {f:>17.3}  {:>+12.4} %\n",
+            k + 1,
+            100.0 * (f - a) / a
+        );
+    }
+    out
 }
 
 /// Extra edge-model manifests from `HEDPF_EDGE_MODELS` (paths separated by ':').

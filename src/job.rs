@@ -6,6 +6,10 @@ use std::collections::HashSet;
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
+use crate::modal::beam::{Beam, Section};
+use crate::modal::shapes::OdsMethod;
+use crate::modal::spectrum::SpectrumOptions;
+use crate::modal::{self, CantileverModel, Direction, ModalSpec};
 use crate::vision::track::particle_filter::FilterParams;
 
 /// A region of interest, in frame pixels (origin top-left).
@@ -17,6 +21,10 @@ pub struct RoiSpec {
     pub y: i64,
     pub width: i64,
     pub height: i64,
+    /// The direction the modal analysis reads for this ROI ("x" or "y"); by default the
+    /// one its edge pins down (the smaller mean uncertainty).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub direction: Option<Direction>,
 }
 
 /// A band to magnify (phase-based motion magnification).
@@ -53,6 +61,33 @@ pub struct Reference {
     pub series: Vec<ReferenceSeries>,
     #[serde(default)]
     pub mode_shapes: Vec<ReferenceShape>,
+    /// A cantilever whose analytic modes the ODS are compared with (MAC).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cantilever: Option<CantileverSpec>,
+}
+
+/// A clamped-free beam, as the paper's Table 2 describes one, and where the ROIs lie
+/// along it: `positions_m`, or `positions_px` (from the clamp) with `metres_per_px`.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct CantileverSpec {
+    pub length_m: f64,
+    pub youngs_modulus_pa: f64,
+    pub density_kg_m3: f64,
+    pub section: Section,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub positions_m: Option<Vec<f64>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub positions_px: Option<Vec<f64>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub metres_per_px: Option<f64>,
+    /// Elements of the finite-element check (default 20, as in Table 2).
+    #[serde(default = "default_elements")]
+    pub elements: i64,
+}
+
+fn default_elements() -> i64 {
+    20
 }
 
 /// What a lab station asks for.
@@ -77,6 +112,13 @@ pub struct JobSpec {
     pub max_modes: i64,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub reference: Option<Reference>,
+    /// How operational deflection shapes are read from the spectra: "real" (phase
+    /// aligned, the default) or "imag" (the paper's imaginary part).
+    #[serde(default)]
+    pub ods: OdsMethod,
+    /// Window, detrending and zero padding of the spectra.
+    #[serde(default)]
+    pub spectrum: SpectrumOptions,
     /// Particle-filter tuning beyond `particles` (σ_RGB, process noise, ...); defaults suit
     /// the built-in edge model.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -153,6 +195,7 @@ pub struct Job {
     pub fps: f64,
     pub frame_count: usize,
     pub reference: Reference,
+    pub modal: ModalSpec,
 }
 
 /// A spec field that is not acceptable, and why.
@@ -339,6 +382,7 @@ impl Job {
                 ));
             }
         }
+        let modal = modal_spec(spec)?;
         Ok(Job {
             rois,
             method,
@@ -349,8 +393,133 @@ impl Job {
             fps: recording.fps,
             frame_count: recording.frame_count,
             reference,
+            modal,
         })
     }
+}
+
+/// The modal stage's part of a job, checked: what it reads from `spec` alone (the
+/// recording's checks are [`Job::parse`]'s), so stored specs can be analysed again.
+pub fn modal_spec(spec: &JobSpec) -> Result<ModalSpec, SpecError> {
+    let options = spec.spectrum;
+    if ![1, 2, 4, 8, 16].contains(&options.zero_pad) {
+        return Err(reject("spectrum.zero_pad", "must be 1, 2, 4, 8 or 16"));
+    }
+    let reference = spec.reference.clone().unwrap_or_default();
+    let mut reference_series = Vec::new();
+    for (i, s) in reference.series.iter().enumerate() {
+        for (dir, values) in [(Direction::X, &s.dx), (Direction::Y, &s.dy)] {
+            if let Some(v) = values {
+                if v.iter().any(|x| !x.is_finite()) {
+                    let name = if dir == Direction::X { "dx" } else { "dy" };
+                    return Err(reject(
+                        format!("reference.series[{i}].{name}"),
+                        "values must be finite numbers",
+                    ));
+                }
+                reference_series.push(modal::ReferenceSeries {
+                    roi: s.roi.clone(),
+                    direction: dir,
+                    values: v.clone(),
+                });
+            }
+        }
+    }
+    for (i, s) in reference.mode_shapes.iter().enumerate() {
+        if s.shape.iter().any(|x| !x.is_finite()) || s.shape.iter().all(|x| *x == 0.0) {
+            return Err(reject(
+                format!("reference.mode_shapes[{i}].shape"),
+                "must be finite numbers, not all zero",
+            ));
+        }
+    }
+    let cantilever = match &reference.cantilever {
+        None => None,
+        Some(c) => Some(cantilever_model(c, spec.rois.len())?),
+    };
+    Ok(ModalSpec {
+        rois: spec.rois.iter().map(|r| r.name.clone()).collect(),
+        directions: spec.rois.iter().map(|r| r.direction).collect(),
+        bands: spec.bands.iter().map(|b| (b.low_hz, b.high_hz)).collect(),
+        max_modes: spec.max_modes.clamp(1, 64) as usize,
+        ods: spec.ods,
+        spectrum: options,
+        reference_series,
+        reference_shapes: reference.mode_shapes,
+        cantilever,
+    })
+}
+
+fn cantilever_model(c: &CantileverSpec, rois: usize) -> Result<CantileverModel, SpecError> {
+    let field = |f: &str| format!("reference.cantilever.{f}");
+    for (name, v) in [
+        ("length_m", c.length_m),
+        ("youngs_modulus_pa", c.youngs_modulus_pa),
+        ("density_kg_m3", c.density_kg_m3),
+    ] {
+        if !(v.is_finite() && v > 0.0) {
+            return Err(reject(field(name), "must be > 0"));
+        }
+    }
+    let (area_m2, second_moment_m4) = c
+        .section
+        .properties()
+        .map_err(|reason| reject(field("section"), reason))?;
+    let positions_m: Vec<f64> = match (&c.positions_m, &c.positions_px, c.metres_per_px) {
+        (Some(m), None, None) => m.clone(),
+        (None, Some(px), Some(scale)) if scale.is_finite() && scale > 0.0 => {
+            px.iter().map(|p| p * scale).collect()
+        }
+        (None, Some(_), _) => {
+            return Err(reject(
+                field("metres_per_px"),
+                "must be > 0 with positions_px",
+            ));
+        }
+        _ => {
+            return Err(reject(
+                field("positions_m"),
+                "give positions_m, or positions_px with metres_per_px",
+            ));
+        }
+    };
+    let name = if c.positions_m.is_some() {
+        "positions_m"
+    } else {
+        "positions_px"
+    };
+    if positions_m.len() != rois {
+        return Err(reject(
+            field(name),
+            format!("has {} positions for {rois} ROIs", positions_m.len()),
+        ));
+    }
+    if positions_m
+        .iter()
+        .any(|x| !(x.is_finite() && (0.0..=c.length_m).contains(x)))
+    {
+        return Err(reject(
+            field(name),
+            format!(
+                "every position must lie on the beam, 0 to {} m from the clamp",
+                c.length_m
+            ),
+        ));
+    }
+    if !(1..=200).contains(&c.elements) {
+        return Err(reject(field("elements"), "must be 1 to 200"));
+    }
+    Ok(CantileverModel {
+        beam: Beam {
+            length_m: c.length_m,
+            youngs_modulus_pa: c.youngs_modulus_pa,
+            density_kg_m3: c.density_kg_m3,
+            area_m2,
+            second_moment_m4,
+        },
+        positions_m,
+        elements: c.elements as usize,
+    })
 }
 
 #[cfg(test)]
@@ -395,6 +564,31 @@ mod tests {
             high_hz,
             alpha,
         }]
+    }
+
+    /// The Table 2 beam with `changes` merged in.
+    fn cantilever(changes: serde_json::Value) -> Reference {
+        let mut c = serde_json::json!({
+            "length_m": 1.32, "youngs_modulus_pa": 69e9, "density_kg_m3": 2700.0,
+            "section": { "shape": "tube", "width_m": 0.05, "height_m": 0.025, "wall_m": 0.003 }
+        });
+        for (k, v) in changes.as_object().unwrap() {
+            c[k] = v.clone();
+        }
+        serde_json::from_value(serde_json::json!({ "cantilever": c })).unwrap()
+    }
+
+    #[test]
+    fn a_cantilever_reference_gives_the_modal_stage_its_beam() {
+        let mut s = spec();
+        s.reference = Some(cantilever(
+            serde_json::json!({ "positions_px": [660.0], "metres_per_px": 1e-3 }),
+        ));
+        let job = parse(&s).unwrap();
+        let c = job.modal.cantilever.unwrap();
+        assert_eq!(c.positions_m, vec![0.66]);
+        assert_eq!(c.elements, 20);
+        assert_eq!(c.beam, Beam::table2());
     }
 
     #[test]
@@ -453,9 +647,46 @@ mod tests {
                             dy: None,
                         }],
                         mode_shapes: vec![],
+                        cantilever: None,
                     })
                 }),
                 "reference.series[0].dx",
+            ),
+            (Box::new(|s| s.spectrum.zero_pad = 3), "spectrum.zero_pad"),
+            (
+                Box::new(|s| {
+                    s.reference = Some(cantilever(serde_json::json!({ "positions_m": [0.1, 0.2] })))
+                }),
+                "reference.cantilever.positions_m",
+            ),
+            (
+                Box::new(|s| {
+                    s.reference = Some(cantilever(serde_json::json!({ "positions_m": [2.0] })))
+                }),
+                "reference.cantilever.positions_m",
+            ),
+            (
+                Box::new(|s| {
+                    s.reference = Some(cantilever(serde_json::json!({ "positions_px": [10.0] })))
+                }),
+                "reference.cantilever.metres_per_px",
+            ),
+            (
+                Box::new(|s| {
+                    s.reference = Some(cantilever(serde_json::json!({
+                        "positions_m": [0.5],
+                        "section": { "shape": "rectangle", "width_m": 0.02, "height_m": -1.0 }
+                    })))
+                }),
+                "reference.cantilever.section",
+            ),
+            (
+                Box::new(|s| {
+                    s.reference = Some(cantilever(
+                        serde_json::json!({ "positions_m": [0.5], "elements": 0 }),
+                    ))
+                }),
+                "reference.cantilever.elements",
             ),
         ];
         for (change, field) in cases {

@@ -44,6 +44,17 @@ enum Command {
         /// Significant bits of 16-bit frames (12 for a 12-bit camera).
         #[arg(long, default_value_t = 16)]
         bit_depth: u8,
+        /// Also write displacements.json, spectra.json, frequencies.json and report.json
+        /// (the service's result documents) into this folder.
+        #[arg(long)]
+        results: Option<PathBuf>,
+    },
+    /// The paper's Table 2 cantilever: analytic and finite-element bending frequencies.
+    Beam {
+        #[arg(long, default_value_t = 20)]
+        elements: usize,
+        #[arg(long, default_value_t = 4)]
+        modes: usize,
     },
     /// Write a synthetic video with known motion: PNG frames, truth.json and job.json.
     Synth {
@@ -126,6 +137,7 @@ async fn main() -> anyhow::Result<()> {
             frames,
             fps,
             bit_depth,
+            results,
         } => {
             let text = std::fs::read_to_string(&job)
                 .map_err(|e| anyhow::anyhow!("{}: {e}", job.display()))?;
@@ -133,7 +145,31 @@ async fn main() -> anyhow::Result<()> {
                 hedpf::cli::run_job(&text, &frames, fps, bit_depth)
             })
             .await??;
-            println!("{out}");
+            for p in &out.frequencies.peaks {
+                eprintln!(
+                    "resonance {:.4} Hz, amplitude {:.4} px, {:.0}× the noise floor",
+                    p.frequency_hz, p.amplitude, p.snr
+                );
+            }
+            if let Some(dir) = results {
+                std::fs::create_dir_all(&dir)?;
+                for (name, text) in [
+                    ("displacements.json", &out.displacements),
+                    ("spectra.json", &out.modal.spectra),
+                    ("frequencies.json", &out.modal.frequencies),
+                    ("report.json", &out.modal.report),
+                ] {
+                    std::fs::write(dir.join(name), text)?;
+                }
+            }
+            println!("{}", out.displacements);
+        }
+        Command::Beam { elements, modes } => {
+            anyhow::ensure!(
+                (1..=200).contains(&elements) && (1..=2 * elements).contains(&modes),
+                "--elements must be 1 to 200 and --modes 1 to twice the elements"
+            );
+            print!("{}", hedpf::cli::beam_table(elements, modes));
         }
         Command::Synth {
             kind,

@@ -306,23 +306,7 @@ impl Default for Cantilever {
     }
 }
 
-/// βL of the first clamped-free bending modes (roots of 1 + cos βL cosh βL = 0).
-pub const CANTILEVER_BETA_L: [f64; 6] = [
-    1.875_104_07,
-    4.694_091_13,
-    7.854_757_44,
-    10.995_540_73,
-    14.137_168_39,
-    17.278_759_53,
-];
-
-/// The k-th clamped-free mode shape at ξ = x/L ∈ [0, 1], normalised to 1 at the tip.
-pub fn cantilever_mode_shape(k: usize, xi: f64) -> f64 {
-    let b = CANTILEVER_BETA_L[k];
-    let sigma = (b.cosh() + b.cos()) / (b.sinh() + b.sin());
-    let raw = |z: f64| (b * z).cosh() - (b * z).cos() - sigma * ((b * z).sinh() - (b * z).sin());
-    raw(xi) / raw(1.0)
-}
+pub use crate::modal::beam::mode_shape as cantilever_mode_shape;
 
 impl Cantilever {
     /// Deflection (pixels, down positive) of the beam at `x` (pixels) and time `t`.
@@ -619,16 +603,6 @@ mod tests {
         };
         assert_eq!(beam.render(0), fresh.render(0));
         assert_ne!(beam.render(0), first);
-    }
-
-    #[test]
-    fn mode_shapes_are_zero_at_the_clamp_and_one_at_the_tip() {
-        for k in 0..4 {
-            assert!(cantilever_mode_shape(k, 0.0).abs() < 1e-12);
-            assert!((cantilever_mode_shape(k, 1.0) - 1.0).abs() < 1e-12);
-        }
-        // Mode 2 has its node at ξ ≈ 0.783 (a textbook value).
-        assert!(cantilever_mode_shape(1, 0.7834).abs() < 2e-3);
     }
 
     #[test]

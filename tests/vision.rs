@@ -132,32 +132,6 @@ fn the_same_seed_gives_bit_identical_series_on_one_and_two_threads() {
 }
 
 #[test]
-fn rois_along_one_edge_of_the_cantilever_follow_its_deflection() {
-    let beam = Cantilever {
-        frames: 300,
-        seed: 4,
-        ..Cantilever::default()
-    };
-    let truth = beam.truth();
-    let rois: Vec<usize> = (0..truth.rois.len()).collect();
-    // M = 20 000: the ROIs in the middle of the ranking move by a tenth of a pixel or
-    // less, where M = 5000 leaves Monte Carlo noise of about 0.02 px (median TRAC 0.988);
-    // four times the particles halve it.
-    let out = run(&beam, &job_for(&truth, &rois, 20_000, 0));
-    let mut tracs: Vec<f64> = out
-        .series
-        .iter()
-        .zip(&truth.rois)
-        .map(|(s, t)| trac(&s.dy, &t.dy))
-        .collect();
-    eprintln!("cantilever dy TRAC per ROI: {tracs:.4?}");
-    tracs.sort_by(f64::total_cmp);
-    let median = (tracs[7] + tracs[8]) / 2.0;
-    eprintln!("median {median:.4}");
-    assert!(median >= 0.99, "median TRAC {median}");
-}
-
-#[test]
 fn an_roi_over_both_edges_of_a_thin_beam_is_rejected_with_a_reason() {
     let beam = Cantilever {
         frames: 4,

@@ -1,5 +1,5 @@
 //! `/v1/jobs`: post a job (validated in one place, `Idempotency-Key`), read, list, cancel,
-//! follow by server-sent events, and fetch the displacements once it has succeeded.
+//! follow by server-sent events. Results are served by [`super::results`].
 
 use std::convert::Infallible;
 use std::time::Duration;
@@ -18,7 +18,6 @@ use super::AppState;
 use super::error::{ApiError, ApiResult, Problem};
 use super::extract::{ApiPath, ApiQuery};
 use crate::job::JobSpec;
-use crate::pipeline::Displacements;
 use crate::queue::Refusal;
 use crate::store::{JobRow, JobState, NewJob};
 
@@ -301,24 +300,6 @@ pub async fn cancel(
 ) -> ApiResult<(StatusCode, Json<Job>)> {
     let row = state.queue.cancel(&id).await?;
     Ok((StatusCode::ACCEPTED, Json(row.try_into()?)))
-}
-
-#[utoipa::path(
-    get, path = "/v1/jobs/{id}/displacements", tag = "jobs",
-    params(("id" = String, Path, description = "Job id")),
-    responses(
-        (status = 200, description = "One series per ROI and band", body = Displacements),
-        (status = 404, description = "Not found", body = Problem, content_type = "application/problem+json"),
-        (status = 409, description = "`job_not_finished`: the job has not succeeded", body = Problem, content_type = "application/problem+json"),
-    ),
-    security(("api_key" = []))
-)]
-pub async fn displacements(
-    State(state): State<AppState>,
-    ApiPath(id): ApiPath<String>,
-) -> ApiResult<Response> {
-    let text = state.store.displacements(&id).await?;
-    Ok(([(header::CONTENT_TYPE, "application/json")], text).into_response())
 }
 
 #[utoipa::path(

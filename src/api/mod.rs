@@ -8,6 +8,7 @@ pub mod extract;
 pub mod health;
 pub mod jobs;
 pub mod recordings;
+pub mod results;
 
 use std::sync::Arc;
 
@@ -43,13 +44,15 @@ pub struct AppState {
         health::healthz, health::readyz,
         recordings::create, recordings::list, recordings::get, recordings::delete,
         recordings::seal, recordings::put_frame, recordings::post_frames, recordings::get_frame,
-        jobs::create, jobs::list, jobs::get, jobs::cancel, jobs::events, jobs::displacements,
+        jobs::create, jobs::list, jobs::get, jobs::cancel, jobs::events,
+        results::displacements, results::spectra, results::frequencies, results::report,
     ),
     components(schemas(error::Problem)),
     modifiers(&BearerAuth),
     tags(
         (name = "recordings", description = "Uploaded image sequences"),
         (name = "jobs", description = "Analyses of sealed recordings, run by the worker pool"),
+        (name = "results", description = "What a succeeded job measured: displacements, spectra, resonances, deflection shapes and agreement figures"),
         (name = "service", description = "Probes"),
     )
 )]
@@ -105,7 +108,10 @@ pub fn router(state: AppState) -> Router {
         .route("/jobs/{id}", get(jobs::get))
         .route("/jobs/{id}/cancel", post(jobs::cancel))
         .route("/jobs/{id}/events", get(jobs::events))
-        .route("/jobs/{id}/displacements", get(jobs::displacements))
+        .route("/jobs/{id}/displacements", get(results::displacements))
+        .route("/jobs/{id}/spectra", get(results::spectra))
+        .route("/jobs/{id}/frequencies", get(results::frequencies))
+        .route("/jobs/{id}/report", get(results::report))
         .layer(axum::middleware::from_fn_with_state(
             keys,
             auth::require_key,

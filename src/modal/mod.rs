@@ -1,4 +1,439 @@
-//! Modal analysis over displacement series: agreement measures so far.
+//! Modal analysis over displacement series: spectra, the structure's resonances,
+//! operational deflection shapes, and the agreement measures MAC, TRAC and MSE against
+//! references (given series and shapes, or a cantilever's analytic modes). Pure
+//! functions of the job's modal options and its displacements; the queue stores what
+//! [`analyse`] returns in the same transaction as the job's success.
 
+pub mod beam;
 pub mod fit;
+pub mod peaks;
+pub mod shapes;
+pub mod spectrum;
 pub mod trac;
+
+use rustfft::FftPlanner;
+use rustfft::num_complex::Complex64;
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+
+use crate::job::ReferenceShape;
+use crate::pipeline::{Displacements, Series};
+use shapes::OdsMethod;
+use spectrum::{Prepared, SpectrumOptions};
+
+/// An axis of the image.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum Direction {
+    X,
+    Y,
+}
+
+impl Direction {
+    fn of(self, s: &Series) -> &[f64] {
+        match self {
+            Direction::X => &s.dx,
+            Direction::Y => &s.dy,
+        }
+    }
+
+    fn std_of(self, s: &Series) -> &[f64] {
+        match self {
+            Direction::X => &s.std_x,
+            Direction::Y => &s.std_y,
+        }
+    }
+}
+
+/// A reference series for one ROI (one value per frame).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReferenceSeries {
+    pub roi: String,
+    pub direction: Direction,
+    pub values: Vec<f64>,
+}
+
+/// A reference shape: one value per ROI.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct ReferenceMode {
+    /// "mode_shapes" (given in the job) or "cantilever" (the beam's analytic mode).
+    pub source: String,
+    pub frequency_hz: Option<f64>,
+    pub shape: Vec<f64>,
+}
+
+/// A validated cantilever reference: the beam, the ROIs' positions along it, and how
+/// many elements its finite-element check has.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CantileverModel {
+    pub beam: beam::Beam,
+    pub positions_m: Vec<f64>,
+    pub elements: usize,
+}
+
+/// What the modal stage needs from a job.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ModalSpec {
+    pub rois: Vec<String>,
+    /// Per ROI: the direction to analyse, when the job says; otherwise the one the ROI's
+    /// edge pins down (the smaller mean uncertainty).
+    pub directions: Vec<Option<Direction>>,
+    /// Per band index: its [low, high] Hz.
+    pub bands: Vec<(f64, f64)>,
+    pub max_modes: usize,
+    pub ods: OdsMethod,
+    pub spectrum: SpectrumOptions,
+    pub reference_series: Vec<ReferenceSeries>,
+    pub reference_shapes: Vec<ReferenceShape>,
+    pub cantilever: Option<CantileverModel>,
+}
+
+/// One series' spectrum, as served by `GET /v1/jobs/{id}/spectra`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct SeriesSpectrum {
+    pub roi: String,
+    pub band: Option<u32>,
+    pub direction: Direction,
+    pub frequencies_hz: Vec<f64>,
+    /// Single-sided amplitude (px), scaled by the window's coherent gain.
+    pub amplitude: Vec<f64>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct FrequencyPeak {
+    pub frequency_hz: f64,
+    /// The largest amplitude of any analysed series at this frequency, px.
+    pub amplitude: f64,
+    pub band: Option<u32>,
+    /// The average of the analysed series' normalised spectra here (0..1).
+    pub relative: f64,
+    /// `relative` over the average spectrum's median: height above the noise floor.
+    pub snr: f64,
+}
+
+/// `GET /v1/jobs/{id}/frequencies`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct Frequencies {
+    /// fps / frames: two resonances closer than about twice this cannot be told apart.
+    pub resolution_hz: f64,
+    /// Spacing of the spectra's bins (after zero padding).
+    pub bin_hz: f64,
+    pub window: spectrum::Window,
+    pub detrend: spectrum::Detrend,
+    /// Resonances of the whole structure, ascending, at most `max_modes`.
+    pub peaks: Vec<FrequencyPeak>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct ModeReport {
+    pub frequency_hz: f64,
+    pub band: Option<u32>,
+    /// Operational deflection shape, one value per ROI in ROI order, max |value| = 1.
+    pub ods: Vec<f64>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct MacReport {
+    /// `values[m][r]`: MAC of mode m's ODS with reference shape r.
+    pub values: Vec<Vec<f64>>,
+    /// The reference shapes, in column order.
+    pub reference: Vec<ReferenceMode>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct TracEntry {
+    pub roi: String,
+    pub band: Option<u32>,
+    pub direction: Direction,
+    pub trac: f64,
+    /// Mean squared difference of the mean-removed series, px².
+    pub mse: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct CantileverReport {
+    pub positions_m: Vec<f64>,
+    /// Euler–Bernoulli frequencies of the first `max_modes` bending modes.
+    pub analytic_hz: Vec<f64>,
+    pub finite_element: FiniteElementReport,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct FiniteElementReport {
+    pub elements: usize,
+    pub frequencies_hz: Vec<f64>,
+    /// (FE − analytic) / analytic, per mode.
+    pub relative_error: Vec<f64>,
+}
+
+/// `GET /v1/jobs/{id}/report`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct Report {
+    /// The direction analysed for each ROI (ROI order).
+    pub directions: Vec<Direction>,
+    pub ods_method: OdsMethod,
+    pub modes: Vec<ModeReport>,
+    pub mac: Option<MacReport>,
+    pub trac: Option<Vec<TracEntry>>,
+    pub cantilever: Option<CantileverReport>,
+}
+
+/// Everything the modal stage produces.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ModalResults {
+    pub spectra: Vec<SeriesSpectrum>,
+    pub frequencies: Frequencies,
+    pub report: Report,
+}
+
+/// The direction each ROI's series are analysed in: the job's choice, or the one with
+/// the smaller mean uncertainty (across an edge, not along it).
+fn directions(spec: &ModalSpec, series: &[Series]) -> Vec<Direction> {
+    spec.rois
+        .iter()
+        .zip(&spec.directions)
+        .map(|(name, given)| {
+            given.unwrap_or_else(|| {
+                let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+                series
+                    .iter()
+                    .find(|s| &s.roi == name)
+                    .map_or(Direction::Y, |s| {
+                        if mean(Direction::X.std_of(s)) < mean(Direction::Y.std_of(s)) {
+                            Direction::X
+                        } else {
+                            Direction::Y
+                        }
+                    })
+            })
+        })
+        .collect()
+}
+
+/// Spectra, resonances, shapes and agreement figures of `displacements`.
+pub fn analyse(spec: &ModalSpec, displacements: &Displacements) -> ModalResults {
+    let fps = displacements.fps;
+    let series = &displacements.series;
+    let n = series.first().map_or(0, |s| s.dx.len());
+    let options = spec.spectrum;
+    let fft_len = options.fft_len(n);
+    let bin_hz = fps / fft_len as f64;
+    let mut planner = FftPlanner::new();
+    let frequencies_hz: Vec<f64> = (0..=fft_len / 2).map(|k| k as f64 * bin_hz).collect();
+
+    let mut spectra = Vec::with_capacity(2 * series.len());
+    // Per series, both directions prepared; spectra served for both.
+    let mut prepared: Vec<[Prepared; 2]> = Vec::with_capacity(series.len());
+    let mut amplitudes: Vec<[Vec<f64>; 2]> = Vec::with_capacity(series.len());
+    for s in series {
+        let p = [Direction::X, Direction::Y].map(|d| Prepared::new(d.of(s), fps, &options));
+        let a = [0, 1].map(|i| p[i].spectrum(fft_len, &mut planner));
+        for (d, amp) in [Direction::X, Direction::Y].into_iter().zip(&a) {
+            spectra.push(SeriesSpectrum {
+                roi: s.roi.clone(),
+                band: s.band,
+                direction: d,
+                frequencies_hz: frequencies_hz.clone(),
+                amplitude: amp.clone(),
+            });
+        }
+        prepared.push(p);
+        amplitudes.push(a);
+    }
+
+    let dirs = directions(spec, series);
+    let roi_index = |name: &str| spec.rois.iter().position(|r| r == name);
+    let axis = |d: Direction| usize::from(d == Direction::Y);
+
+    // Resonances per band group (unmagnified series, then each band's).
+    let mut groups: Vec<Option<u32>> = series.iter().map(|s| s.band).collect();
+    groups.sort();
+    groups.dedup();
+    let mut found: Vec<(FrequencyPeak, Vec<usize>)> = Vec::new();
+    for band in groups {
+        let members: Vec<usize> = (0..series.len())
+            .filter(|&i| series[i].band == band && roi_index(&series[i].roi).is_some())
+            .collect();
+        let chosen = |i: usize| axis(dirs[roi_index(&series[i].roi).expect("member")]);
+        let group_prepared: Vec<Prepared> = members
+            .iter()
+            .map(|&i| prepared[i][chosen(i)].clone())
+            .collect();
+        let group_spectra: Vec<Vec<f64>> = members
+            .iter()
+            .map(|&i| amplitudes[i][chosen(i)].clone())
+            .collect();
+        let range = band
+            .and_then(|b| spec.bands.get(b as usize).copied())
+            .unwrap_or((0.0, fps / 2.0));
+        let group = peaks::Group {
+            prepared: &group_prepared,
+            spectra: &group_spectra,
+            fft_len,
+            window: options.window,
+        };
+        for p in peaks::find(&group, range, spec.max_modes) {
+            found.push((
+                FrequencyPeak {
+                    frequency_hz: p.frequency_hz,
+                    amplitude: p.amplitude,
+                    band,
+                    relative: p.relative,
+                    snr: p.snr,
+                },
+                members.clone(),
+            ));
+        }
+    }
+    // The strongest `max_modes` over all groups, ascending.
+    found.sort_by(|a, b| b.0.relative.total_cmp(&a.0.relative));
+    found.truncate(spec.max_modes);
+    found.sort_by(|a, b| a.0.frequency_hz.total_cmp(&b.0.frequency_hz));
+
+    let modes: Vec<ModeReport> = found
+        .iter()
+        .map(|(peak, members)| {
+            // One value per ROI, from the ROI's series in this group.
+            let z: Vec<Complex64> = spec
+                .rois
+                .iter()
+                .enumerate()
+                .map(|(r, name)| {
+                    members
+                        .iter()
+                        .find(|&&i| &series[i].roi == name)
+                        .map_or(Complex64::new(0.0, 0.0), |&i| {
+                            prepared[i][axis(dirs[r])].at(peak.frequency_hz)
+                        })
+                })
+                .collect();
+            ModeReport {
+                frequency_hz: peak.frequency_hz,
+                band: peak.band,
+                ods: shapes::ods(&z, spec.ods),
+            }
+        })
+        .collect();
+
+    let cantilever = spec.cantilever.as_ref().map(|c| {
+        let count = spec.max_modes;
+        let analytic_hz = c.beam.frequencies_hz(count);
+        let fe = c.beam.finite_elements(c.elements);
+        let fe_hz: Vec<f64> = fe.frequencies_hz.iter().take(count).copied().collect();
+        CantileverReport {
+            positions_m: c.positions_m.clone(),
+            finite_element: FiniteElementReport {
+                elements: fe.elements,
+                relative_error: fe_hz
+                    .iter()
+                    .zip(&analytic_hz)
+                    .map(|(f, a)| (f - a) / a)
+                    .collect(),
+                frequencies_hz: fe_hz,
+            },
+            analytic_hz,
+        }
+    });
+    let mut references: Vec<ReferenceMode> = spec
+        .reference_shapes
+        .iter()
+        .map(|s| ReferenceMode {
+            source: "mode_shapes".into(),
+            frequency_hz: s.frequency_hz,
+            shape: s.shape.clone(),
+        })
+        .collect();
+    if let Some(c) = &spec.cantilever {
+        for (k, f) in c
+            .beam
+            .frequencies_hz(spec.max_modes)
+            .into_iter()
+            .enumerate()
+        {
+            references.push(ReferenceMode {
+                source: "cantilever".into(),
+                frequency_hz: Some(f),
+                shape: c.beam.shape_at(k, &c.positions_m),
+            });
+        }
+    }
+    let mac = (!references.is_empty()).then(|| MacReport {
+        values: modes
+            .iter()
+            .map(|m| {
+                references
+                    .iter()
+                    .map(|r| shapes::mac_real(&m.ods, &r.shape))
+                    .collect()
+            })
+            .collect(),
+        reference: references,
+    });
+
+    let trac = (!spec.reference_series.is_empty()).then(|| {
+        let mut out = Vec::new();
+        for r in &spec.reference_series {
+            for s in series.iter().filter(|s| s.roi == r.roi) {
+                let ours = r.direction.of(s);
+                if ours.len() != r.values.len() {
+                    continue;
+                }
+                out.push(TracEntry {
+                    roi: r.roi.clone(),
+                    band: s.band,
+                    direction: r.direction,
+                    trac: trac::trac(ours, &r.values),
+                    mse: trac::mse(ours, &r.values),
+                });
+            }
+        }
+        out
+    });
+
+    ModalResults {
+        spectra,
+        frequencies: Frequencies {
+            resolution_hz: fps / n.max(1) as f64,
+            bin_hz,
+            window: options.window,
+            detrend: options.detrend,
+            peaks: found.into_iter().map(|(p, _)| p).collect(),
+        },
+        report: Report {
+            directions: dirs,
+            ods_method: spec.ods,
+            modes,
+            mac,
+            trac,
+            cantilever,
+        },
+    }
+}
+
+/// TRAC and MSE of two methods' series on the same recording, per ROI, band and
+/// direction they share.
+pub fn compare(a: &Displacements, b: &Displacements) -> Vec<TracEntry> {
+    let mut out = Vec::new();
+    for sa in &a.series {
+        let Some(sb) = b
+            .series
+            .iter()
+            .find(|s| s.roi == sa.roi && s.band == sa.band)
+        else {
+            continue;
+        };
+        for d in [Direction::X, Direction::Y] {
+            if d.of(sa).len() != d.of(sb).len() {
+                continue;
+            }
+            out.push(TracEntry {
+                roi: sa.roi.clone(),
+                band: sa.band,
+                direction: d,
+                trac: trac::trac(d.of(sa), d.of(sb)),
+                mse: trac::mse(d.of(sa), d.of(sb)),
+            });
+        }
+    }
+    out
+}

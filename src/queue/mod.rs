@@ -13,8 +13,12 @@ use tokio_util::sync::CancellationToken;
 
 use crate::config::{JobsConfig, Limits};
 use crate::job::{Job, JobLimits, JobSpec, Recording, SpecError};
+use crate::modal::{self, ModalSpec};
 use crate::pipeline::{self, FolderSource, Observer, PipelineError};
-use crate::store::{JobRow, JobState, Lease, Progress, RecordingState, Store, StoreError};
+use crate::store::{
+    JobRow, JobState, Lease, ModalDocuments, Progress, RecordingState, ResultDocuments, Store,
+    StoreError,
+};
 use crate::vision::edges::{EdgeModel, Registry};
 
 /// How often a running job's progress is written (and its lease renewed when due).
@@ -22,6 +26,19 @@ const PROGRESS_INTERVAL: Duration = Duration::from_millis(250);
 /// How long an idle worker sleeps before looking at the queue again (posting a job
 /// wakes it at once; this catches jobs whose backoff ended and other processes' jobs).
 const IDLE_POLL: Duration = Duration::from_secs(1);
+
+/// The modal stage over a job's displacements, as the documents the store keeps.
+pub fn modal_documents(
+    spec: &ModalSpec,
+    displacements: &pipeline::Displacements,
+) -> serde_json::Result<ModalDocuments> {
+    let results = modal::analyse(spec, displacements);
+    Ok(ModalDocuments {
+        spectra: serde_json::to_string(&results.spectra)?,
+        frequencies: serde_json::to_string(&results.frequencies)?,
+        report: serde_json::to_string(&results.report)?,
+    })
+}
 
 /// Why a job refused to be prepared.
 #[derive(Debug, thiserror::Error)]
@@ -106,7 +123,7 @@ impl JobObserver {
 
 /// How one attempt ended, as the queue records it.
 enum Outcome {
-    Succeeded(String),
+    Succeeded(Box<ResultDocuments>),
     Cancelled,
     /// Bad input: failed at once, no retry.
     Invalid {
@@ -400,7 +417,17 @@ impl Queue {
             let Prepared {
                 job, source, model, ..
             } = prepared;
-            pipeline::run(&job, &source, model.as_ref(), run_observer.as_ref())
+            let displacements =
+                pipeline::run(&job, &source, model.as_ref(), run_observer.as_ref())?;
+            let frames = job.frame_count;
+            run_observer.progress("modal", frames, frames);
+            let documents = (|| {
+                Ok::<_, serde_json::Error>(ResultDocuments {
+                    displacements: serde_json::to_string(&displacements)?,
+                    modal: modal_documents(&job.modal, &displacements)?,
+                })
+            })();
+            Ok(documents)
         });
 
         let lease_ms = (self.config.lease_secs * 1000.0) as i64;
@@ -447,8 +474,8 @@ impl Queue {
 
         let outcome = match (result, stop.get()) {
             (_, Stop::LeaseLost) => Outcome::Lost,
-            (Ok(Ok(displacements)), _) => match serde_json::to_string(&displacements) {
-                Ok(text) => Outcome::Succeeded(text),
+            (Ok(Ok(documents)), _) => match documents {
+                Ok(documents) => Outcome::Succeeded(Box::new(documents)),
                 Err(e) => Outcome::Transient {
                     code: "internal_error",
                     detail: e.to_string(),
@@ -479,7 +506,7 @@ impl Queue {
             ..progress.clone()
         };
         let result = match &outcome {
-            Outcome::Succeeded(text) => {
+            Outcome::Succeeded(documents) => {
                 let finished = Progress {
                     stage: "done".into(),
                     done: progress.total,
@@ -487,7 +514,7 @@ impl Queue {
                 };
                 match self
                     .store
-                    .finish_succeeded(id, worker, text, &finished)
+                    .finish_succeeded(id, worker, documents, &finished)
                     .await
                 {
                     // Not ours any more, or cancelled at the last moment.

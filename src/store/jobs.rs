@@ -85,6 +85,29 @@ pub struct NewJob {
 }
 
 /// Where a running job stands, as its worker reports it.
+/// The JSON documents a succeeded job keeps: displacements, and the modal stage's.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ResultDocuments {
+    pub displacements: String,
+    pub modal: ModalDocuments,
+}
+
+/// The modal stage's documents of a job.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ModalDocuments {
+    pub spectra: String,
+    pub frequencies: String,
+    pub report: String,
+}
+
+/// What a succeeded job has stored, with the spec it ran.
+#[derive(Debug, Clone)]
+pub struct StoredResults {
+    pub spec: String,
+    pub displacements: String,
+    pub modal: Option<ModalDocuments>,
+}
+
 #[derive(Debug, Clone, PartialEq, Eq, Default)]
 pub struct Progress {
     pub stage: String,
@@ -259,7 +282,7 @@ impl Store {
         &self,
         id: &str,
         worker: &str,
-        displacements: &str,
+        results: &ResultDocuments,
         progress: &Progress,
     ) -> Result<bool, StoreError> {
         let mut tx = self.pool.begin().await?;
@@ -281,11 +304,17 @@ impl Store {
             tx.rollback().await?;
             return Ok(false);
         }
-        sqlx::query("INSERT INTO job_results (job_id, displacements) VALUES (?, ?)")
-            .bind(id)
-            .bind(displacements)
-            .execute(&mut *tx)
-            .await?;
+        sqlx::query(
+            "INSERT INTO job_results (job_id, displacements, spectra, frequencies, report) \
+             VALUES (?, ?, ?, ?, ?)",
+        )
+        .bind(id)
+        .bind(&results.displacements)
+        .bind(&results.modal.spectra)
+        .bind(&results.modal.frequencies)
+        .bind(&results.modal.report)
+        .execute(&mut *tx)
+        .await?;
         tx.commit().await?;
         Ok(true)
     }
@@ -404,6 +433,12 @@ impl Store {
 
     /// The stored displacements document of a succeeded job.
     pub async fn displacements(&self, id: &str) -> Result<String, StoreError> {
+        Ok(self.results(id).await?.displacements)
+    }
+
+    /// A succeeded job's stored documents, and its spec. The modal documents are empty
+    /// for a job that succeeded before they were kept (see [`Store::keep_modal`]).
+    pub async fn results(&self, id: &str) -> Result<StoredResults, StoreError> {
         let job = self.job(id).await?;
         if job.state() != JobState::Succeeded {
             return Err(StoreError::JobNotFinished {
@@ -411,12 +446,46 @@ impl Store {
                 state: job.state().as_str(),
             });
         }
-        let (text,): (String,) =
-            sqlx::query_as("SELECT displacements FROM job_results WHERE job_id = ?")
-                .bind(id)
-                .fetch_one(&self.pool)
-                .await?;
-        Ok(text)
+        let (displacements, spectra, frequencies, report): (
+            String,
+            Option<String>,
+            Option<String>,
+            Option<String>,
+        ) = sqlx::query_as(
+            "SELECT displacements, spectra, frequencies, report FROM job_results WHERE job_id = ?",
+        )
+        .bind(id)
+        .fetch_one(&self.pool)
+        .await?;
+        let modal = match (spectra, frequencies, report) {
+            (Some(spectra), Some(frequencies), Some(report)) => Some(ModalDocuments {
+                spectra,
+                frequencies,
+                report,
+            }),
+            _ => None,
+        };
+        Ok(StoredResults {
+            spec: job.spec,
+            displacements,
+            modal,
+        })
+    }
+
+    /// Keeps modal documents computed after the fact for a job that has none; a job
+    /// that has them keeps its own.
+    pub async fn keep_modal(&self, id: &str, modal: &ModalDocuments) -> Result<(), StoreError> {
+        sqlx::query(
+            "UPDATE job_results SET spectra = ?, frequencies = ?, report = ? \
+             WHERE job_id = ? AND (spectra IS NULL OR frequencies IS NULL OR report IS NULL)",
+        )
+        .bind(&modal.spectra)
+        .bind(&modal.frequencies)
+        .bind(&modal.report)
+        .bind(id)
+        .execute(&self.pool)
+        .await?;
+        Ok(())
     }
 
     /// Jobs of a recording that are queued or running.

@@ -16,7 +16,10 @@ use sqlx::SqlitePool;
 use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
 
 pub use frame_files::{FrameFiles, TempFile};
-pub use jobs::{JobRow, JobState, Lease, NewJob, Progress, Swept, now_ms};
+pub use jobs::{
+    JobRow, JobState, Lease, ModalDocuments, NewJob, Progress, ResultDocuments, StoredResults,
+    Swept, now_ms,
+};
 pub use recordings::{
     FrameRow, NewFrame, NewRecording, PutOutcome, RecordingRow, RecordingState, StoreError,
 };

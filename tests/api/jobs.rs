@@ -399,13 +399,21 @@ async fn a_cancelled_job_stops_is_never_picked_up_again_and_serves_no_results() 
     );
     assert!(done < 600, "stopped early: {stopped}");
     for id in [&running, &queued] {
-        assert_problem(
-            app.get(&format!("/v1/jobs/{id}/displacements")).await,
-            StatusCode::CONFLICT,
-            "job_not_finished",
-        )
-        .await;
+        for what in ["displacements", "spectra", "frequencies", "report"] {
+            assert_problem(
+                app.get(&format!("/v1/jobs/{id}/{what}")).await,
+                StatusCode::CONFLICT,
+                "job_not_finished",
+            )
+            .await;
+        }
     }
+    assert_problem(
+        app.get("/v1/jobs/no-such-job/report").await,
+        StatusCode::NOT_FOUND,
+        "job_not_found",
+    )
+    .await;
     // Cancelling again is harmless; a finished job cannot be cancelled.
     assert_eq!(
         cancel(running.clone()).await.unwrap().status(),

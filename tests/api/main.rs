@@ -9,4 +9,5 @@ mod limits;
 mod openapi;
 mod photron;
 mod recordings;
+mod results;
 mod tar_uploads;

@@ -1,0 +1,109 @@
+//! A succeeded job's results: the displacements, and the modal stage's spectra,
+//! resonances and report. Each is served as stored, byte for byte; a job that succeeded
+//! before the modal documents were kept gets them computed from its stored
+//! displacements and spec on first request, and keeps them.
+
+use axum::extract::State;
+use axum::http::header;
+use axum::response::{IntoResponse, Response};
+
+use super::AppState;
+use super::error::{ApiError, ApiResult, Problem};
+use super::extract::ApiPath;
+use crate::job::JobSpec;
+use crate::modal::{Frequencies, Report, SeriesSpectrum};
+use crate::pipeline::Displacements;
+use crate::store::ModalDocuments;
+
+fn json(text: String) -> Response {
+    ([(header::CONTENT_TYPE, "application/json")], text).into_response()
+}
+
+#[utoipa::path(
+    get, path = "/v1/jobs/{id}/displacements", tag = "results",
+    params(("id" = String, Path, description = "Job id")),
+    responses(
+        (status = 200, description = "One series per ROI and band", body = Displacements),
+        (status = 404, description = "Not found", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "`job_not_finished`: the job has not succeeded", body = Problem, content_type = "application/problem+json"),
+    ),
+    security(("api_key" = []))
+)]
+pub async fn displacements(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<String>,
+) -> ApiResult<Response> {
+    Ok(json(state.store.displacements(&id).await?))
+}
+
+/// The modal documents of job `id`, computed and kept first if the job has none.
+async fn modal(state: &AppState, id: &str) -> Result<ModalDocuments, ApiError> {
+    let stored = state.store.results(id).await?;
+    if let Some(modal) = stored.modal {
+        return Ok(modal);
+    }
+    let documents = tokio::task::spawn_blocking(move || {
+        let spec: JobSpec = serde_json::from_str(&stored.spec)
+            .map_err(|e| format!("the stored spec cannot be read: {e}"))?;
+        let modal_spec = crate::job::modal_spec(&spec).map_err(|e| e.to_string())?;
+        let displacements: Displacements = serde_json::from_str(&stored.displacements)
+            .map_err(|e| format!("the stored displacements cannot be read: {e}"))?;
+        crate::queue::modal_documents(&modal_spec, &displacements).map_err(|e| e.to_string())
+    })
+    .await
+    .map_err(ApiError::internal)?
+    .map_err(ApiError::internal)?;
+    state.store.keep_modal(id, &documents).await?;
+    Ok(documents)
+}
+
+#[utoipa::path(
+    get, path = "/v1/jobs/{id}/spectra", tag = "results",
+    params(("id" = String, Path, description = "Job id")),
+    responses(
+        (status = 200, description = "The amplitude spectrum of each series: per ROI, band and direction (x and y). Trend removed, windowed and zero padded as the job's `spectrum` says (default: linear detrend, Hann, next power of two); amplitudes in px, scaled by the window's coherent gain.", body = Vec<SeriesSpectrum>),
+        (status = 404, description = "Not found", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "`job_not_finished`: the job has not succeeded", body = Problem, content_type = "application/problem+json"),
+    ),
+    security(("api_key" = []))
+)]
+pub async fn spectra(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<String>,
+) -> ApiResult<Response> {
+    Ok(json(modal(&state, &id).await?.spectra))
+}
+
+#[utoipa::path(
+    get, path = "/v1/jobs/{id}/frequencies", tag = "results",
+    params(("id" = String, Path, description = "Job id")),
+    responses(
+        (status = 200, description = "The structure's resonances from all ROIs together (the average of the ROIs' normalised spectra in the direction each ROI measures), interpolated between bins and refined on the continuous transform; ascending, at most `max_modes`, each at least 5× the average spectrum's median.", body = Frequencies),
+        (status = 404, description = "Not found", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "`job_not_finished`: the job has not succeeded", body = Problem, content_type = "application/problem+json"),
+    ),
+    security(("api_key" = []))
+)]
+pub async fn frequencies(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<String>,
+) -> ApiResult<Response> {
+    Ok(json(modal(&state, &id).await?.frequencies))
+}
+
+#[utoipa::path(
+    get, path = "/v1/jobs/{id}/report", tag = "results",
+    params(("id" = String, Path, description = "Job id")),
+    responses(
+        (status = 200, description = "Operational deflection shapes at each resonance (one value per ROI, max |value| = 1), MAC against the reference shapes (the job's `reference.mode_shapes`, then a `reference.cantilever`'s analytic modes), TRAC and MSE against the job's reference series, and the cantilever's analytic and finite-element frequencies.", body = Report),
+        (status = 404, description = "Not found", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "`job_not_finished`: the job has not succeeded", body = Problem, content_type = "application/problem+json"),
+    ),
+    security(("api_key" = []))
+)]
+pub async fn report(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<String>,
+) -> ApiResult<Response> {
+    Ok(json(modal(&state, &id).await?.report))
+}

@@ -1,0 +1,285 @@
+//! Resonances of a structure from the spectra of all its series together: the average of
+//! the series' spectra, each normalised to its own largest value, so that a point that
+//! moves little counts as much as one that moves a lot. Peaks are picked on that average
+//! (above the noise floor, and above the side lobes of larger peaks), placed between bins
+//! by a parabola through the log magnitudes, and then refined on the continuous
+//! transform: the frequency at which the same normalised average is largest.
+
+use super::spectrum::{Prepared, Window};
+
+/// A peak must stand this many times above the median of the averaged spectrum.
+pub const MIN_SNR: f64 = 5.0;
+
+/// A resonance found in a group of series.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Peak {
+    pub frequency_hz: f64,
+    /// The largest amplitude any one series has at this frequency (its units, px).
+    pub amplitude: f64,
+    /// The averaged normalised spectrum here (1 when every series peaks here alone).
+    pub relative: f64,
+    /// `relative` over the averaged spectrum's median: how far above the noise floor.
+    pub snr: f64,
+}
+
+/// What [`find`] works on: the series' prepared samples and their amplitude spectra on
+/// the bins of one transform length.
+pub struct Group<'a> {
+    pub prepared: &'a [Prepared],
+    pub spectra: &'a [Vec<f64>],
+    pub fft_len: usize,
+    pub window: Window,
+}
+
+impl Group<'_> {
+    fn bin_hz(&self) -> f64 {
+        self.fps() / self.fft_len as f64
+    }
+
+    fn fps(&self) -> f64 {
+        self.prepared.first().map_or(1.0, |p| p.fps)
+    }
+
+    /// Samples per series.
+    fn len(&self) -> usize {
+        self.prepared.first().map_or(0, |p| p.samples.len())
+    }
+}
+
+/// At most `max` resonances in [low_hz, high_hz], ascending.
+pub fn find(group: &Group, (low_hz, high_hz): (f64, f64), max: usize) -> Vec<Peak> {
+    let bins = group.fft_len / 2 + 1;
+    let bin_hz = group.bin_hz();
+    // Below the window's main lobe (two cycles in the record for Hann) lies what is left
+    // of the trend, not a resonance.
+    let record_bin_hz = group.fps() / group.len().max(1) as f64;
+    let lowest = low_hz.max(group.window.main_lobe_bins() * record_bin_hz);
+    let lo = ((lowest / bin_hz).ceil() as usize).max(1);
+    let hi = ((high_hz / bin_hz).floor() as usize).min(bins.saturating_sub(2));
+    if group.spectra.is_empty() || lo + 2 > hi || group.len() < 4 {
+        return Vec::new();
+    }
+    // Each series normalised to its largest value in the range.
+    let weights: Vec<f64> = group
+        .spectra
+        .iter()
+        .map(|s| {
+            let top = s[lo..=hi].iter().copied().fold(0.0, f64::max);
+            if top > 0.0 { 1.0 / top } else { 0.0 }
+        })
+        .collect();
+    let used = weights.iter().filter(|w| **w > 0.0).count().max(1) as f64;
+    let average: Vec<f64> = (0..bins)
+        .map(|k| {
+            group
+                .spectra
+                .iter()
+                .zip(&weights)
+                .map(|(s, w)| s[k] * w)
+                .sum::<f64>()
+                / used
+        })
+        .collect();
+    let mut in_range = average[lo..=hi].to_vec();
+    in_range.sort_by(f64::total_cmp);
+    let floor = in_range[in_range.len() / 2].max(f64::MIN_POSITIVE);
+
+    let mut candidates: Vec<usize> = (lo..=hi)
+        .filter(|&k| average[k] > average[k - 1] && average[k] >= average[k + 1])
+        .filter(|&k| average[k] >= MIN_SNR * floor)
+        .collect();
+    candidates.sort_by(|&a, &b| average[b].total_cmp(&average[a]));
+    // Record bins per transform bin: side lobes are spaced by the record's length.
+    let per_bin = group.len() as f64 / group.fft_len as f64;
+    let mut accepted: Vec<usize> = Vec::new();
+    for c in candidates {
+        if accepted.len() == max {
+            break;
+        }
+        // A real tone leaks from its frequency and from its mirror image at −f.
+        let leaked = accepted.iter().any(|&p| {
+            let d = (c as f64 - p as f64) * per_bin;
+            let mirror = (c + p) as f64 * per_bin;
+            let w = group.window;
+            average[c] <= 2.0 * average[p] * (w.leakage(d) + w.leakage(mirror))
+        });
+        if !leaked {
+            accepted.push(c);
+        }
+    }
+
+    let objective = |f: f64| {
+        group
+            .prepared
+            .iter()
+            .zip(&weights)
+            .map(|(p, w)| w * p.amplitude_at(f))
+            .sum::<f64>()
+            / used
+    };
+    let mut peaks: Vec<Peak> = accepted
+        .into_iter()
+        .map(|k| {
+            let start = (k as f64 + log_parabolic(&average, k)) * bin_hz;
+            let f = golden_max(&objective, start - bin_hz, start + bin_hz);
+            let relative = objective(f);
+            Peak {
+                frequency_hz: f,
+                amplitude: group
+                    .prepared
+                    .iter()
+                    .map(|p| p.amplitude_at(f))
+                    .fold(0.0, f64::max),
+                relative,
+                snr: relative / floor,
+            }
+        })
+        .collect();
+    peaks.sort_by(|a, b| a.frequency_hz.total_cmp(&b.frequency_hz));
+    peaks
+}
+
+/// The offset (bins, within ±½) of the vertex of the parabola through the log magnitudes
+/// of bins k − 1, k, k + 1.
+pub fn log_parabolic(s: &[f64], k: usize) -> f64 {
+    let ln = |v: f64| v.max(f64::MIN_POSITIVE).ln();
+    let (a, b, c) = (ln(s[k - 1]), ln(s[k]), ln(s[k + 1]));
+    let denom = a - 2.0 * b + c;
+    if denom >= 0.0 {
+        return 0.0;
+    }
+    (0.5 * (a - c) / denom).clamp(-0.5, 0.5)
+}
+
+/// The maximiser of a unimodal `f` on [a, b], by golden-section search to 1e-9 of the
+/// interval.
+fn golden_max(f: &dyn Fn(f64) -> f64, mut a: f64, mut b: f64) -> f64 {
+    let r = (5f64.sqrt() - 1.0) / 2.0;
+    let tol = 1e-9 * (b - a).abs().max(1e-12);
+    let mut x1 = b - r * (b - a);
+    let mut x2 = a + r * (b - a);
+    let (mut f1, mut f2) = (f(x1), f(x2));
+    while (b - a).abs() > tol {
+        if f1 < f2 {
+            a = x1;
+            x1 = x2;
+            f1 = f2;
+            x2 = a + r * (b - a);
+            f2 = f(x2);
+        } else {
+            b = x2;
+            x2 = x1;
+            f2 = f1;
+            x1 = b - r * (b - a);
+            f1 = f(x1);
+        }
+    }
+    0.5 * (a + b)
+}
+
+#[cfg(test)]
+mod tests {
+    use std::f64::consts::TAU;
+
+    use rustfft::FftPlanner;
+
+    use super::super::spectrum::{Detrend, SpectrumOptions};
+    use super::*;
+
+    fn analyse(series: &[Vec<f64>], fps: f64, options: SpectrumOptions, max: usize) -> Vec<Peak> {
+        let prepared: Vec<Prepared> = series
+            .iter()
+            .map(|s| Prepared::new(s, fps, &options))
+            .collect();
+        let fft_len = options.fft_len(series[0].len());
+        let mut planner = FftPlanner::new();
+        let spectra: Vec<Vec<f64>> = prepared
+            .iter()
+            .map(|p| p.spectrum(fft_len, &mut planner))
+            .collect();
+        let group = Group {
+            prepared: &prepared,
+            spectra: &spectra,
+            fft_len,
+            window: options.window,
+        };
+        find(&group, (0.0, fps / 2.0), max)
+    }
+
+    fn tone(n: usize, fps: f64, parts: &[(f64, f64, f64)], noise: f64, seed: u64) -> Vec<f64> {
+        let s = crate::rng::Stream::new(seed, 9);
+        (0..n)
+            .map(|i| {
+                let t = i as f64 / fps;
+                parts
+                    .iter()
+                    .map(|(f, a, p)| a * (TAU * f * t + p).sin())
+                    .sum::<f64>()
+                    + noise * s.normal(i as u64)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_pure_tone_between_two_bins_is_placed_within_a_hundredth_of_a_bin() {
+        // 1024 samples at 1024 fps: bins of 1 Hz, no zero padding.
+        let options = SpectrumOptions {
+            detrend: Detrend::Mean,
+            ..SpectrumOptions::default()
+        };
+        for f in [100.37, 100.5, 57.91, 211.02] {
+            let v = tone(1024, 1024.0, &[(f, 1.0, 0.4)], 0.0, 0);
+            let peaks = analyse(std::slice::from_ref(&v), 1024.0, options, 1);
+            let err = (peaks[0].frequency_hz - f).abs();
+            assert!(
+                err < 0.01,
+                "{f} Hz found at {} ({err} bins off)",
+                peaks[0].frequency_hz
+            );
+            assert!((peaks[0].amplitude - 1.0).abs() < 1e-3);
+            // The parabola alone, before refinement, is within a tenth of a bin.
+            let p = Prepared::new(&v, 1024.0, &options);
+            let s = p.spectrum(1024, &mut FftPlanner::new());
+            let k = f.round() as usize;
+            let k = if s[k + 1] > s[k] {
+                k + 1
+            } else if s[k - 1] > s[k] {
+                k - 1
+            } else {
+                k
+            };
+            assert!((k as f64 + log_parabolic(&s, k) - f).abs() < 0.1);
+        }
+    }
+
+    #[test]
+    fn tones_of_several_series_are_found_and_side_lobes_and_noise_are_not() {
+        let fps = 1500.0;
+        // Three "ROIs" seeing three modes with different participation, plus noise.
+        let series: Vec<Vec<f64>> = (0..3)
+            .map(|r| {
+                let a = [0.5, 0.1 * (r as f64 - 1.0), 0.02 + 0.01 * r as f64];
+                tone(
+                    1500,
+                    fps,
+                    &[(14.95, a[0], 0.0), (93.1, a[1], 0.7), (261.7, a[2], 1.9)],
+                    0.005,
+                    r,
+                )
+            })
+            .collect();
+        // Asking for more than there are finds only the three.
+        let peaks = analyse(&series, fps, SpectrumOptions::default(), 8);
+        let found: Vec<f64> = peaks.iter().map(|p| p.frequency_hz).collect();
+        assert_eq!(found.len(), 3, "{found:?}");
+        for (f, want) in found.iter().zip([14.95, 93.1, 261.7]) {
+            assert!((f - want).abs() / want < 2e-4, "{f} vs {want}");
+        }
+        assert!((peaks[0].amplitude - 0.5).abs() < 0.01);
+        assert!(peaks.iter().all(|p| p.snr > MIN_SNR));
+        // Asking for fewer keeps the strongest, ascending.
+        let two = analyse(&series, fps, SpectrumOptions::default(), 2);
+        assert_eq!(two.len(), 2);
+        assert!(two[0].frequency_hz < two[1].frequency_hz);
+    }
+}

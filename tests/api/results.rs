@@ -1,0 +1,180 @@
+//! Results over HTTP: spectra, resonances and the report of a job on the synthetic
+//! square, checked against its truth (409 before success is in `jobs.rs`); a job stored
+//! without modal documents (as by an earlier version) gets them on first request.
+
+use hedpf::synth::{Scene, Square};
+use reqwest::StatusCode;
+use serde_json::{Value, json};
+
+use crate::helpers::{TestApp, job_spec, spawn_app, spawn_on};
+
+fn square() -> Square {
+    Square {
+        noise_sigma: 2.0,
+        amplitude_px: 1.0,
+        frequency_hz: 5.0,
+        fps: 250.0,
+        frames: 250,
+        seed: 12,
+        ..Square::default()
+    }
+}
+
+async fn get_json(app: &TestApp, path: &str) -> Value {
+    let response = app.get(path).await;
+    assert_eq!(response.status(), StatusCode::OK, "{path}");
+    assert_eq!(response.headers()["content-type"], "application/json");
+    response.json().await.unwrap()
+}
+
+#[tokio::test]
+async fn spectra_frequencies_and_report_of_the_square_match_its_truth() {
+    let app = spawn_app().await;
+    let scene = square();
+    let truth = scene.truth();
+    let recording = app.upload_scene(&scene).await;
+    let mut spec = job_spec(&recording, &truth, &[0, 1], 5000);
+    spec["max_modes"] = json!(2);
+    spec["reference"] = json!({
+        "series": [
+            { "roi": truth.rois[0].name, "dx": truth.rois[0].dx },
+            { "roi": truth.rois[1].name, "dy": truth.rois[1].dy },
+        ],
+        // The square moves diagonally: both edges in phase, equally.
+        "mode_shapes": [ { "frequency_hz": 5.0, "shape": [1.0, 1.0] } ],
+    });
+    let id = app.submit(&spec).await["id"].as_str().unwrap().to_owned();
+    let done = app.wait_finished(&id).await;
+    assert_eq!(done["state"], "succeeded", "{done}");
+
+    let spectra = get_json(&app, &format!("/v1/jobs/{id}/spectra")).await;
+    let spectra = spectra.as_array().expect("one entry per series");
+    assert_eq!(spectra.len(), 4, "two ROIs, x and y each");
+    for s in spectra {
+        let f = s["frequencies_hz"].as_array().unwrap();
+        let a = s["amplitude"].as_array().unwrap();
+        // 250 samples padded to 256: 129 bins of 250/256 Hz.
+        assert_eq!((f.len(), a.len()), (129, 129));
+        assert!((f[1].as_f64().unwrap() - 250.0 / 256.0).abs() < 1e-12);
+        assert_eq!(s["band"], Value::Null);
+    }
+    // In the direction each edge measures, the spectrum peaks at 5 Hz with about 1 px.
+    for (roi, direction) in [("right_edge", "x"), ("bottom_edge", "y")] {
+        let s = spectra
+            .iter()
+            .find(|s| s["roi"] == roi && s["direction"] == direction)
+            .unwrap();
+        let a: Vec<f64> = s["amplitude"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect();
+        let k = (0..a.len()).max_by(|&i, &j| a[i].total_cmp(&a[j])).unwrap();
+        assert_eq!(k, 5, "{roi}: peak at bin {k}");
+        assert!(a[k] > 0.8 && a[k] < 1.05, "{roi}: {}", a[k]);
+    }
+
+    let frequencies = get_json(&app, &format!("/v1/jobs/{id}/frequencies")).await;
+    eprintln!("frequencies: {frequencies}");
+    assert_eq!(frequencies["resolution_hz"], 1.0);
+    let peaks = frequencies["peaks"].as_array().unwrap();
+    assert_eq!(
+        peaks.len(),
+        1,
+        "one tone, no side lobes or noise: {peaks:?}"
+    );
+    let f = peaks[0]["frequency_hz"].as_f64().unwrap();
+    assert!((f - 5.0).abs() / 5.0 < 5e-4, "{f}");
+    let amplitude = peaks[0]["amplitude"].as_f64().unwrap();
+    assert!((amplitude - 1.0).abs() < 0.03, "{amplitude}");
+    assert_eq!(peaks[0]["band"], Value::Null);
+
+    let report = get_json(&app, &format!("/v1/jobs/{id}/report")).await;
+    eprintln!("report: {report}");
+    assert_eq!(report["directions"], json!(["x", "y"]));
+    assert_eq!(report["ods_method"], "real");
+    let ods: Vec<f64> = report["modes"][0]["ods"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    assert!(ods.iter().all(|v| (v - 1.0).abs() < 0.03), "{ods:?}");
+    let mac = report["mac"]["values"][0][0].as_f64().unwrap();
+    assert!(mac > 0.999, "{mac}");
+    assert_eq!(report["mac"]["reference"][0]["source"], "mode_shapes");
+    let trac = report["trac"].as_array().unwrap();
+    assert_eq!(trac.len(), 2);
+    for t in trac {
+        assert!(t["trac"].as_f64().unwrap() > 0.999, "{t}");
+        assert!(t["mse"].as_f64().unwrap() < 4e-4, "{t}");
+    }
+    assert_eq!(report["cantilever"], Value::Null);
+}
+
+#[tokio::test]
+async fn a_job_stored_without_modal_documents_gets_them_on_first_request() {
+    let app = spawn_app().await;
+    let scene = Square {
+        frames: 100,
+        ..square()
+    };
+    let recording = app.upload_scene(&scene).await;
+    let id = app
+        .submit(&job_spec(&recording, &scene.truth(), &[0, 1], 1000))
+        .await["id"]
+        .as_str()
+        .unwrap()
+        .to_owned();
+    assert_eq!(app.wait_finished(&id).await["state"], "succeeded");
+    let before = app
+        .get(&format!("/v1/jobs/{id}/report"))
+        .await
+        .text()
+        .await
+        .unwrap();
+    let dir = app.stop().await;
+
+    // As a job finished before the modal stage existed: displacements only.
+    let db = dir.path().join("hedpf.sqlite");
+    let pool = sqlx::SqlitePool::connect(&format!("sqlite://{}", db.display()))
+        .await
+        .unwrap();
+    let cleared = sqlx::query(
+        "UPDATE job_results SET spectra = NULL, frequencies = NULL, report = NULL WHERE job_id = ?",
+    )
+    .bind(&id)
+    .execute(&pool)
+    .await
+    .unwrap();
+    assert_eq!(cleared.rows_affected(), 1);
+    pool.close().await;
+
+    let app = spawn_on(dir, |_| {}).await;
+    let after = app
+        .get(&format!("/v1/jobs/{id}/report"))
+        .await
+        .text()
+        .await
+        .unwrap();
+    assert_eq!(after, before, "the same analysis of the same stored series");
+    let spectra = get_json(&app, &format!("/v1/jobs/{id}/spectra")).await;
+    assert_eq!(spectra.as_array().unwrap().len(), 4);
+    let dir = app.stop().await;
+    let pool = sqlx::SqlitePool::connect(&format!(
+        "sqlite://{}",
+        dir.path().join("hedpf.sqlite").display()
+    ))
+    .await
+    .unwrap();
+    let (kept,): (i64,) = sqlx::query_as(
+        "SELECT COUNT(*) FROM job_results WHERE job_id = ? AND spectra IS NOT NULL \
+         AND frequencies IS NOT NULL AND report IS NOT NULL",
+    )
+    .bind(&id)
+    .fetch_one(&pool)
+    .await
+    .unwrap();
+    assert_eq!(kept, 1, "computed once, then kept");
+}

@@ -1,0 +1,205 @@
+//! The modal stage end to end on the synthetic cantilever (the paper's four bending
+//! modes, 1500 fps, 1 s, 16 ROIs along the beam's top edge): resonances, deflection
+//! shapes and series against the truth the scene was rendered from.
+
+use hedpf::job::{Job, JobLimits, JobSpec, Recording};
+use hedpf::modal::shapes::{OdsMethod, mac_real};
+use hedpf::modal::{self, Direction};
+use hedpf::pipeline::{self, SceneSource};
+use hedpf::synth::{Cantilever, Scene, cantilever_mode_shape};
+use hedpf::vision::edges::{OnnxEdgeModel, builtin_manifest_path};
+
+#[test]
+fn the_cantilever_s_modes_are_found_to_a_hundredth_of_a_percent_with_their_shapes() {
+    let beam = Cantilever {
+        seed: 4,
+        ..Cantilever::default()
+    };
+    let truth = beam.truth();
+    assert_eq!(
+        (truth.frame_count, truth.fps, truth.rois.len()),
+        (1500, 1500.0, 16)
+    );
+    // The true shape at each ROI: the mode's mean deflection over the ROI's columns.
+    let true_shapes: Vec<Vec<f64>> = (0..beam.modes.len())
+        .map(|k| {
+            truth
+                .rois
+                .iter()
+                .map(|r| {
+                    (0..r.width)
+                        .map(|c| {
+                            let x = r.x as f64 + c as f64 + 0.5;
+                            cantilever_mode_shape(k, (x - beam.clamp_x) / beam.length_px)
+                        })
+                        .sum::<f64>()
+                        / r.width as f64
+                })
+                .collect()
+        })
+        .collect();
+    // The beam as a lab would describe it: 1 px = 1 mm, ROI centres from the clamp.
+    let positions_px: Vec<f64> = truth
+        .rois
+        .iter()
+        .map(|r| r.x as f64 + r.width as f64 / 2.0 - beam.clamp_x)
+        .collect();
+    let spec: JobSpec = serde_json::from_value(serde_json::json!({
+        "rois": truth.rois.iter().map(|r| serde_json::json!({
+            "name": r.name, "x": r.x, "y": r.y, "width": r.width, "height": r.height
+        })).collect::<Vec<_>>(),
+        // M = 20 000: the ROIs near the clamp move by a tenth of a pixel or less, where
+        // M = 5000 leaves Monte Carlo noise of about 0.02 px.
+        "particles": 20_000,
+        "reference": {
+            "series": truth.rois.iter().map(|r| serde_json::json!({ "roi": r.name, "dy": r.dy })).collect::<Vec<_>>(),
+            "mode_shapes": beam.modes.iter().zip(&true_shapes).map(|(m, s)| serde_json::json!({
+                "frequency_hz": m.frequency_hz, "shape": s
+            })).collect::<Vec<_>>(),
+            "cantilever": {
+                "length_m": beam.length_px * 1e-3,
+                "youngs_modulus_pa": 69e9,
+                "density_kg_m3": 2700.0,
+                "section": { "shape": "tube", "width_m": 0.05, "height_m": 0.025, "wall_m": 0.003 },
+                "positions_px": positions_px,
+                "metres_per_px": 1e-3
+            }
+        }
+    }))
+    .unwrap();
+    let recording = Recording {
+        width: truth.width,
+        height: truth.height,
+        fps: truth.fps,
+        frame_count: truth.frame_count,
+    };
+    let job = Job::parse(&spec, recording, |m| m == "builtin", &JobLimits::default()).unwrap();
+    let model = OnnxEdgeModel::load(&builtin_manifest_path(), 2).expect("the built-in model loads");
+    let displacements =
+        pipeline::run(&job, &SceneSource(&beam), &model, &pipeline::Quiet).expect("the job runs");
+    let clock = std::time::Instant::now();
+    let results = modal::analyse(&job.modal, &displacements);
+    eprintln!("modal stage: {:.1} ms", clock.elapsed().as_secs_f64() * 1e3);
+
+    // Every ROI is read across its edge.
+    assert!(results.report.directions.iter().all(|d| *d == Direction::Y));
+
+    // Series: median TRAC against the truth.
+    let report = &results.report;
+    let mut tracs: Vec<f64> = report
+        .trac
+        .as_ref()
+        .expect("reference series give TRAC")
+        .iter()
+        .map(|t| t.trac)
+        .collect();
+    assert_eq!(tracs.len(), 16);
+    eprintln!("dy TRAC per ROI: {tracs:.4?}");
+    tracs.sort_by(f64::total_cmp);
+    let median = (tracs[7] + tracs[8]) / 2.0;
+    eprintln!("median TRAC {median:.4}");
+    assert!(median >= 0.99, "median TRAC {median}");
+
+    // Resonances: all four, each within 0.05 % of the truth.
+    let peaks = &results.frequencies.peaks;
+    let found: Vec<f64> = peaks.iter().map(|p| p.frequency_hz).collect();
+    eprintln!("resonances {found:?}");
+    assert_eq!(found.len(), 4, "{found:?}");
+    for (f, m) in found.iter().zip(&beam.modes) {
+        let rel = (f - m.frequency_hz).abs() / m.frequency_hz;
+        eprintln!(
+            "{:.2} Hz: found {f:.4} ({:.4} %)",
+            m.frequency_hz,
+            100.0 * rel
+        );
+        assert!(rel < 5e-4, "{f} vs {}", m.frequency_hz);
+    }
+    assert!((results.frequencies.resolution_hz - 1.0).abs() < 1e-12);
+
+    // Shapes: the default ODS against the true shapes; the columns of the MAC matrix are
+    // the given shapes (0..4), then the cantilever's analytic modes (4..8).
+    let mac = report.mac.as_ref().expect("reference shapes give MAC");
+    assert_eq!(mac.values.len(), 4);
+    assert_eq!(mac.reference.len(), 8);
+    for (k, row) in mac.values.iter().enumerate() {
+        eprintln!(
+            "mode {k}: MAC vs true {:.5}, vs analytic {:.5}",
+            row[k],
+            row[4 + k]
+        );
+    }
+    // The tracked series carry gain errors of their own (per ROI, 0.7–1.3 of the true
+    // amplitude where an ROI moves by a tenth of a pixel or less; see the README), which
+    // the shapes of the weaker modes inherit: measured MAC 0.997, 0.986, 0.973, 0.954.
+    let floor = [0.99, 0.98, 0.965, 0.945];
+    for (k, row) in mac.values.iter().enumerate() {
+        assert!(row[k] >= floor[k], "mode {k}: MAC {}", row[k]);
+        assert!(
+            row[4 + k] >= floor[k],
+            "mode {k}: MAC vs the analytic shape {}",
+            row[4 + k]
+        );
+        // And it tells the modes apart.
+        for (j, v) in row[..4].iter().enumerate() {
+            if j != k {
+                assert!(*v < 0.5, "mode {k} looks like mode {j}: {v}");
+            }
+        }
+        let peak = report.modes[k]
+            .ods
+            .iter()
+            .fold(0.0f64, |m, v| m.max(v.abs()));
+        assert!((peak - 1.0).abs() < 1e-12);
+    }
+
+    // The modal stage itself, on the true series: shapes and frequencies as rendered.
+    let exact = pipeline::Displacements {
+        series: displacements
+            .series
+            .iter()
+            .zip(&truth.rois)
+            .map(|(s, t)| pipeline::Series {
+                dy: t.dy.clone(),
+                ..s.clone()
+            })
+            .collect(),
+        ..displacements.clone()
+    };
+    let ideal = modal::analyse(&job.modal, &exact);
+    let ideal_mac = ideal.report.mac.as_ref().unwrap();
+    for (k, m) in beam.modes.iter().enumerate() {
+        let f = ideal.frequencies.peaks[k].frequency_hz;
+        assert!(
+            (f - m.frequency_hz).abs() / m.frequency_hz < 1e-4,
+            "true series: {f}"
+        );
+        let v = ideal_mac.values[k][k];
+        eprintln!("true series, mode {k}: {f:.4} Hz, MAC {v:.6}");
+        assert!(v > 0.9999, "true series, mode {k}: MAC {v}");
+    }
+    let c = report.cantilever.as_ref().expect("a cantilever reference");
+    assert!(
+        c.finite_element
+            .relative_error
+            .iter()
+            .all(|e| e.abs() < 5e-3)
+    );
+
+    // The paper's imaginary part, for comparison (it may collapse where a mode's
+    // response is in phase with the window).
+    let imag = modal::analyse(
+        &modal::ModalSpec {
+            ods: OdsMethod::Imag,
+            ..job.modal.clone()
+        },
+        &displacements,
+    );
+    let imag_macs: Vec<f64> = imag
+        .report
+        .modes
+        .iter()
+        .zip(&true_shapes)
+        .map(|(m, s)| mac_real(&m.ods, s))
+        .collect();
+    eprintln!("imaginary-part ODS MAC vs true: {imag_macs:.4?}");
+}
