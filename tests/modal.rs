@@ -129,7 +129,7 @@ fn the_cantilever_s_modes_are_found_to_a_hundredth_of_a_percent_with_their_shape
         );
     }
     // The tracked series carry gain errors of their own (per ROI, 0.7–1.3 of the true
-    // amplitude where an ROI moves by a tenth of a pixel or less; see the README), which
+    // amplitude, 0.3 near a node, where an ROI moves by a tenth of a pixel or less), which
     // the shapes of the weaker modes inherit: measured MAC 0.997, 0.986, 0.973, 0.954.
     let floor = [0.99, 0.98, 0.965, 0.945];
     for (k, row) in mac.values.iter().enumerate() {
