@@ -8,7 +8,7 @@
 mod common;
 
 use std::io::Write;
-use std::process::{Command, Stdio};
+
 use std::time::{Duration, Instant};
 
 use hedpf::config::Limits;
@@ -74,22 +74,8 @@ fn main() -> anyhow::Result<()> {
         / 1e6
         / start.elapsed().as_secs_f64();
 
-    let port = std::net::TcpListener::bind("127.0.0.1:0")?
-        .local_addr()?
-        .port();
     let data_dir = work.path().join("data");
-    let mut server = Command::new(env!("CARGO_BIN_EXE_hedpf"))
-        .args([
-            "serve",
-            "--bind",
-            &format!("127.0.0.1:{port}"),
-            "--data-dir",
-        ])
-        .arg(&data_dir)
-        .env("HEDPF_LOG", "warn")
-        .stdout(Stdio::null())
-        .spawn()?;
-    let base = format!("http://127.0.0.1:{port}");
+    let (mut server, base) = common::spawn_server(&data_dir)?;
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()?;

@@ -7,7 +7,7 @@
 mod common;
 
 use std::path::Path;
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 use hedpf::synth::{Cantilever, Scene, Square};
@@ -233,21 +233,7 @@ fn main() -> anyhow::Result<()> {
         let (decode, edges, track) = stage_times(&stderr);
         let accuracy = median_trac(&serde_json::from_str(&stdout)?, &truth);
 
-        let port = std::net::TcpListener::bind("127.0.0.1:0")?
-            .local_addr()?
-            .port();
-        let base = format!("http://127.0.0.1:{port}");
-        let mut server = Command::new(env!("CARGO_BIN_EXE_hedpf"))
-            .args([
-                "serve",
-                "--bind",
-                &format!("127.0.0.1:{port}"),
-                "--data-dir",
-            ])
-            .arg(work.path().join("data"))
-            .env("HEDPF_LOG", "warn")
-            .stdout(Stdio::null())
-            .spawn()?;
+        let (mut server, base) = common::spawn_server(&work.path().join("data"))?;
         let runtime = tokio::runtime::Builder::new_current_thread()
             .enable_all()
             .build()?;

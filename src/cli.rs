@@ -33,10 +33,10 @@ impl Observer for StderrProgress {
 pub struct RunOutput {
     pub displacements: String,
     pub modal: crate::store::ModalDocuments,
-    pub frequencies: crate::modal::Frequencies,
 }
 
-/// Parses `spec_json`, runs it over the frames in `frames`, returns the results' JSON.
+/// Parses `spec_json`, runs it over the frames in `frames`, returns the results' JSON;
+/// stage times and the resonances go to stderr.
 pub fn run_job(
     spec_json: &str,
     frames: &Path,
@@ -81,12 +81,17 @@ pub fn run_job(
         times.track.as_secs_f64()
     );
     let clock = std::time::Instant::now();
-    let modal = crate::queue::modal_documents(&job.modal, &out)?;
+    let modal = crate::modal::analyse(&job.modal, &out);
     eprintln!("modal: {:.3} s", clock.elapsed().as_secs_f64());
+    for p in &modal.frequencies.peaks {
+        eprintln!(
+            "resonance {:.4} Hz, amplitude {:.4} px, {:.0}× the noise floor",
+            p.frequency_hz, p.amplitude, p.snr
+        );
+    }
     Ok(RunOutput {
         displacements: serde_json::to_string(&out)?,
-        frequencies: serde_json::from_str(&modal.frequencies)?,
-        modal,
+        modal: crate::queue::documents(&modal)?,
     })
 }
 

@@ -191,10 +191,8 @@ pub struct Job {
     pub filter: FilterParams,
     pub seed: u64,
     pub edge_model: String,
-    pub max_modes: usize,
     pub fps: f64,
     pub frame_count: usize,
-    pub reference: Reference,
     pub modal: ModalSpec,
 }
 
@@ -334,9 +332,6 @@ impl Job {
                 format!("no edge model named {:?} is registered", spec.edge_model),
             ));
         }
-        if !(1..=64).contains(&spec.max_modes) {
-            return Err(reject("max_modes", "must be 1 to 64"));
-        }
         if recording.frame_count < 2 {
             return Err(reject(
                 "recording_id",
@@ -351,14 +346,10 @@ impl Job {
         if !(filter.position_noise_px >= 0.0 && filter.velocity_noise_px >= 0.0) {
             return Err(reject("filter", "process noise must be ≥ 0"));
         }
-        let reference = spec.reference.clone().unwrap_or_default();
-        for (i, s) in reference.series.iter().enumerate() {
-            if !names.contains(s.roi.as_str()) {
-                return Err(reject(
-                    format!("reference.series[{i}].roi"),
-                    format!("no ROI named {:?}", s.roi),
-                ));
-            }
+        let modal = modal_spec(spec)?;
+        // What only the recording can tell: one reference value per frame.
+        let series = spec.reference.iter().flat_map(|r| r.series.iter());
+        for (i, s) in series.enumerate() {
             for (dir, values) in [("dx", &s.dx), ("dy", &s.dy)] {
                 if let Some(v) = values
                     && v.len() != recording.frame_count
@@ -374,25 +365,14 @@ impl Job {
                 }
             }
         }
-        for (i, s) in reference.mode_shapes.iter().enumerate() {
-            if s.shape.len() != rois.len() {
-                return Err(reject(
-                    format!("reference.mode_shapes[{i}].shape"),
-                    format!("has {} values for {} ROIs", s.shape.len(), rois.len()),
-                ));
-            }
-        }
-        let modal = modal_spec(spec)?;
         Ok(Job {
             rois,
             method,
             filter,
             seed: spec.seed,
             edge_model: spec.edge_model.clone(),
-            max_modes: spec.max_modes as usize,
             fps: recording.fps,
             frame_count: recording.frame_count,
-            reference,
             modal,
         })
     }
@@ -401,6 +381,9 @@ impl Job {
 /// The modal stage's part of a job, checked: what it reads from `spec` alone (the
 /// recording's checks are [`Job::parse`]'s), so stored specs can be analysed again.
 pub fn modal_spec(spec: &JobSpec) -> Result<ModalSpec, SpecError> {
+    if !(1..=64).contains(&spec.max_modes) {
+        return Err(reject("max_modes", "must be 1 to 64"));
+    }
     let options = spec.spectrum;
     if ![1, 2, 4, 8, 16].contains(&options.zero_pad) {
         return Err(reject("spectrum.zero_pad", "must be 1, 2, 4, 8 or 16"));
@@ -408,6 +391,12 @@ pub fn modal_spec(spec: &JobSpec) -> Result<ModalSpec, SpecError> {
     let reference = spec.reference.clone().unwrap_or_default();
     let mut reference_series = Vec::new();
     for (i, s) in reference.series.iter().enumerate() {
+        if !spec.rois.iter().any(|r| r.name == s.roi) {
+            return Err(reject(
+                format!("reference.series[{i}].roi"),
+                format!("no ROI named {:?}", s.roi),
+            ));
+        }
         for (dir, values) in [(Direction::X, &s.dx), (Direction::Y, &s.dy)] {
             if let Some(v) = values {
                 if v.iter().any(|x| !x.is_finite()) {
@@ -426,6 +415,12 @@ pub fn modal_spec(spec: &JobSpec) -> Result<ModalSpec, SpecError> {
         }
     }
     for (i, s) in reference.mode_shapes.iter().enumerate() {
+        if s.shape.len() != spec.rois.len() {
+            return Err(reject(
+                format!("reference.mode_shapes[{i}].shape"),
+                format!("has {} values for {} ROIs", s.shape.len(), spec.rois.len()),
+            ));
+        }
         if s.shape.iter().any(|x| !x.is_finite()) || s.shape.iter().all(|x| *x == 0.0) {
             return Err(reject(
                 format!("reference.mode_shapes[{i}].shape"),
@@ -441,7 +436,7 @@ pub fn modal_spec(spec: &JobSpec) -> Result<ModalSpec, SpecError> {
         rois: spec.rois.iter().map(|r| r.name.clone()).collect(),
         directions: spec.rois.iter().map(|r| r.direction).collect(),
         bands: spec.bands.iter().map(|b| (b.low_hz, b.high_hz)).collect(),
-        max_modes: spec.max_modes.clamp(1, 64) as usize,
+        max_modes: spec.max_modes as usize,
         ods: spec.ods,
         spectrum: options,
         reference_series,
@@ -552,7 +547,7 @@ mod tests {
         assert_eq!(job.method, Method::HedPf);
         assert_eq!(job.filter.particles, 5000);
         assert_eq!(job.edge_model, "builtin");
-        assert_eq!(job.max_modes, 4);
+        assert_eq!(job.modal.max_modes, 4);
         assert_eq!(job.seed, 0);
     }
 

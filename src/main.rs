@@ -145,12 +145,6 @@ async fn main() -> anyhow::Result<()> {
                 hedpf::cli::run_job(&text, &frames, fps, bit_depth)
             })
             .await??;
-            for p in &out.frequencies.peaks {
-                eprintln!(
-                    "resonance {:.4} Hz, amplitude {:.4} px, {:.0}× the noise floor",
-                    p.frequency_hz, p.amplitude, p.snr
-                );
-            }
             if let Some(dir) = results {
                 std::fs::create_dir_all(&dir)?;
                 for (name, text) in [

@@ -13,7 +13,7 @@ use super::extract::ApiPath;
 use crate::job::JobSpec;
 use crate::modal::{Frequencies, Report, SeriesSpectrum};
 use crate::pipeline::Displacements;
-use crate::store::ModalDocuments;
+use crate::store::ModalPart;
 
 fn json(text: String) -> Response {
     ([(header::CONTENT_TYPE, "application/json")], text).into_response()
@@ -36,25 +36,37 @@ pub async fn displacements(
     Ok(json(state.store.displacements(&id).await?))
 }
 
-/// The modal documents of job `id`, computed and kept first if the job has none.
-async fn modal(state: &AppState, id: &str) -> Result<ModalDocuments, ApiError> {
-    let stored = state.store.results(id).await?;
-    if let Some(modal) = stored.modal {
-        return Ok(modal);
+/// One modal document of job `id`: as stored, or, for a job that has none, computed
+/// from its stored displacements and spec and kept.
+async fn modal(state: &AppState, id: &str, part: ModalPart) -> Result<String, ApiError> {
+    if let Some(text) = state.store.modal_document(id, part).await? {
+        return Ok(text);
     }
-    let documents = tokio::task::spawn_blocking(move || {
-        let spec: JobSpec = serde_json::from_str(&stored.spec)
-            .map_err(|e| format!("the stored spec cannot be read: {e}"))?;
-        let modal_spec = crate::job::modal_spec(&spec).map_err(|e| e.to_string())?;
-        let displacements: Displacements = serde_json::from_str(&stored.displacements)
-            .map_err(|e| format!("the stored displacements cannot be read: {e}"))?;
-        crate::queue::modal_documents(&modal_spec, &displacements).map_err(|e| e.to_string())
+    let stored = state.store.results(id).await?;
+    let documents = match stored.modal {
+        Some(documents) => documents,
+        None => {
+            let documents = tokio::task::spawn_blocking(move || {
+                let spec: JobSpec = serde_json::from_str(&stored.spec)
+                    .map_err(|e| format!("the stored spec cannot be read: {e}"))?;
+                let modal_spec = crate::job::modal_spec(&spec).map_err(|e| e.to_string())?;
+                let displacements: Displacements = serde_json::from_str(&stored.displacements)
+                    .map_err(|e| format!("the stored displacements cannot be read: {e}"))?;
+                crate::queue::modal_documents(&modal_spec, &displacements)
+                    .map_err(|e| e.to_string())
+            })
+            .await
+            .map_err(ApiError::internal)?
+            .map_err(ApiError::internal)?;
+            state.store.keep_modal(id, &documents).await?;
+            documents
+        }
+    };
+    Ok(match part {
+        ModalPart::Spectra => documents.spectra,
+        ModalPart::Frequencies => documents.frequencies,
+        ModalPart::Report => documents.report,
     })
-    .await
-    .map_err(ApiError::internal)?
-    .map_err(ApiError::internal)?;
-    state.store.keep_modal(id, &documents).await?;
-    Ok(documents)
 }
 
 #[utoipa::path(
@@ -71,7 +83,7 @@ pub async fn spectra(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<String>,
 ) -> ApiResult<Response> {
-    Ok(json(modal(&state, &id).await?.spectra))
+    Ok(json(modal(&state, &id, ModalPart::Spectra).await?))
 }
 
 #[utoipa::path(
@@ -88,7 +100,7 @@ pub async fn frequencies(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<String>,
 ) -> ApiResult<Response> {
-    Ok(json(modal(&state, &id).await?.frequencies))
+    Ok(json(modal(&state, &id, ModalPart::Frequencies).await?))
 }
 
 #[utoipa::path(
@@ -105,5 +117,5 @@ pub async fn report(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<String>,
 ) -> ApiResult<Response> {
-    Ok(json(modal(&state, &id).await?.report))
+    Ok(json(modal(&state, &id, ModalPart::Report).await?))
 }

@@ -105,7 +105,9 @@ pub struct FrequencyPeak {
     /// The largest amplitude of any analysed series at this frequency, px.
     pub amplitude: f64,
     pub band: Option<u32>,
-    /// The average of the analysed series' normalised spectra here (0..1).
+    /// The average of the analysed series' spectra here, each normalised to its largest
+    /// bin: about 1 where every series peaks alone (a peak between bins can read a little
+    /// above 1), less where some series hardly take part.
     pub relative: f64,
     /// `relative` over the average spectrum's median: height above the noise floor.
     pub snr: f64,
@@ -255,13 +257,11 @@ pub fn analyse(spec: &ModalSpec, displacements: &Displacements) -> ModalResults 
             .filter(|&i| series[i].band == band && roi_index(&series[i].roi).is_some())
             .collect();
         let chosen = |i: usize| axis(dirs[roi_index(&series[i].roi).expect("member")]);
-        let group_prepared: Vec<Prepared> = members
+        let group_prepared: Vec<&Prepared> =
+            members.iter().map(|&i| &prepared[i][chosen(i)]).collect();
+        let group_spectra: Vec<&[f64]> = members
             .iter()
-            .map(|&i| prepared[i][chosen(i)].clone())
-            .collect();
-        let group_spectra: Vec<Vec<f64>> = members
-            .iter()
-            .map(|&i| amplitudes[i][chosen(i)].clone())
+            .map(|&i| amplitudes[i][chosen(i)].as_slice())
             .collect();
         let range = band
             .and_then(|b| spec.bands.get(b as usize).copied())

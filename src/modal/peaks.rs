@@ -16,7 +16,8 @@ pub struct Peak {
     pub frequency_hz: f64,
     /// The largest amplitude any one series has at this frequency (its units, px).
     pub amplitude: f64,
-    /// The averaged normalised spectrum here (1 when every series peaks here alone).
+    /// The averaged normalised spectrum here (about 1 when every series peaks here alone;
+    /// normalised by bins, so a peak between bins can read a little above 1).
     pub relative: f64,
     /// `relative` over the averaged spectrum's median: how far above the noise floor.
     pub snr: f64,
@@ -25,8 +26,8 @@ pub struct Peak {
 /// What [`find`] works on: the series' prepared samples and their amplitude spectra on
 /// the bins of one transform length.
 pub struct Group<'a> {
-    pub prepared: &'a [Prepared],
-    pub spectra: &'a [Vec<f64>],
+    pub prepared: &'a [&'a Prepared],
+    pub spectra: &'a [&'a [f64]],
     pub fft_len: usize,
     pub window: Window,
 }
@@ -198,8 +199,8 @@ mod tests {
             .map(|p| p.spectrum(fft_len, &mut planner))
             .collect();
         let group = Group {
-            prepared: &prepared,
-            spectra: &spectra,
+            prepared: &prepared.iter().collect::<Vec<_>>(),
+            spectra: &spectra.iter().map(Vec::as_slice).collect::<Vec<_>>(),
             fft_len,
             window: options.window,
         };
@@ -221,7 +222,7 @@ mod tests {
     }
 
     #[test]
-    fn a_pure_tone_between_two_bins_is_placed_within_a_hundredth_of_a_bin() {
+    fn a_pure_tone_between_two_bins_is_placed_to_a_hundred_thousandth_of_a_bin() {
         // 1024 samples at 1024 fps: bins of 1 Hz, no zero padding.
         let options = SpectrumOptions {
             detrend: Detrend::Mean,
@@ -236,8 +237,8 @@ mod tests {
                 "{f} Hz found at {} ({err} bins off)",
                 peaks[0].frequency_hz
             );
-            assert!((peaks[0].amplitude - 1.0).abs() < 1e-3);
-            // The parabola alone, before refinement, is within a tenth of a bin.
+            assert!((peaks[0].amplitude - 1.0).abs() < 1e-5);
+            // The parabola alone, before refinement: within 0.02 bin (measured 0.014).
             let p = Prepared::new(&v, 1024.0, &options);
             let s = p.spectrum(1024, &mut FftPlanner::new());
             let k = f.round() as usize;
@@ -248,7 +249,7 @@ mod tests {
             } else {
                 k
             };
-            assert!((k as f64 + log_parabolic(&s, k) - f).abs() < 0.1);
+            assert!((k as f64 + log_parabolic(&s, k) - f).abs() < 0.02);
         }
     }
 
@@ -273,9 +274,11 @@ mod tests {
         let found: Vec<f64> = peaks.iter().map(|p| p.frequency_hz).collect();
         assert_eq!(found.len(), 3, "{found:?}");
         for (f, want) in found.iter().zip([14.95, 93.1, 261.7]) {
-            assert!((f - want).abs() / want < 2e-4, "{f} vs {want}");
+            // Noise of 0.005 px leaves a standard error of about 1e-5 (measured ≤ 1.3e-5).
+            assert!((f - want).abs() / want < 1e-4, "{f} vs {want}");
         }
-        assert!((peaks[0].amplitude - 0.5).abs() < 0.01);
+        // Standard error of the amplitude ≈ 2e-4 px (measured 1e-4).
+        assert!((peaks[0].amplitude - 0.5).abs() < 1e-3);
         assert!(peaks.iter().all(|p| p.snr > MIN_SNR));
         // Asking for fewer keeps the strongest, ascending.
         let two = analyse(&series, fps, SpectrumOptions::default(), 2);

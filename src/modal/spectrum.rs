@@ -247,8 +247,10 @@ mod tests {
             })
             .collect();
         let p = Prepared::new(&v, fps, &SpectrumOptions::default());
+        // What is left: the line's projection on the tone and the mirror image's leakage
+        // (measured 3.8e-6).
         assert!(
-            (p.amplitude_at(12.3) - 0.4).abs() < 2e-3,
+            (p.amplitude_at(12.3) - 0.4).abs() < 2e-5,
             "{}",
             p.amplitude_at(12.3)
         );
@@ -258,7 +260,7 @@ mod tests {
             .collect();
         let p = Prepared::new(&on_bin, 1024.0, &SpectrumOptions::default());
         let s = p.spectrum(1024, &mut FftPlanner::new());
-        assert!((s[64] - 0.4).abs() < 1e-3, "{}", s[64]);
+        assert!((s[64] - 0.4).abs() < 1e-6, "{}", s[64]);
     }
 
     #[test]

@@ -32,7 +32,11 @@ pub fn modal_documents(
     spec: &ModalSpec,
     displacements: &pipeline::Displacements,
 ) -> serde_json::Result<ModalDocuments> {
-    let results = modal::analyse(spec, displacements);
+    documents(&modal::analyse(spec, displacements))
+}
+
+/// The modal stage's results as the documents the store keeps.
+pub fn documents(results: &modal::ModalResults) -> serde_json::Result<ModalDocuments> {
     Ok(ModalDocuments {
         spectra: serde_json::to_string(&results.spectra)?,
         frequencies: serde_json::to_string(&results.frequencies)?,

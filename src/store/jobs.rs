@@ -92,6 +92,14 @@ pub struct ResultDocuments {
     pub modal: ModalDocuments,
 }
 
+/// Which of the modal documents.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ModalPart {
+    Spectra,
+    Frequencies,
+    Report,
+}
+
 /// The modal stage's documents of a job.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ModalDocuments {
@@ -431,14 +439,8 @@ impl Store {
             .collect())
     }
 
-    /// The stored displacements document of a succeeded job.
-    pub async fn displacements(&self, id: &str) -> Result<String, StoreError> {
-        Ok(self.results(id).await?.displacements)
-    }
-
-    /// A succeeded job's stored documents, and its spec. The modal documents are empty
-    /// for a job that succeeded before they were kept (see [`Store::keep_modal`]).
-    pub async fn results(&self, id: &str) -> Result<StoredResults, StoreError> {
+    /// Job `id`, if it has succeeded.
+    async fn succeeded_job(&self, id: &str) -> Result<JobRow, StoreError> {
         let job = self.job(id).await?;
         if job.state() != JobState::Succeeded {
             return Err(StoreError::JobNotFinished {
@@ -446,6 +448,43 @@ impl Store {
                 state: job.state().as_str(),
             });
         }
+        Ok(job)
+    }
+
+    /// The stored displacements document of a succeeded job (alone: the spectra beside
+    /// it are far larger).
+    pub async fn displacements(&self, id: &str) -> Result<String, StoreError> {
+        self.succeeded_job(id).await?;
+        let (text,): (String,) =
+            sqlx::query_as("SELECT displacements FROM job_results WHERE job_id = ?")
+                .bind(id)
+                .fetch_one(&self.pool)
+                .await?;
+        Ok(text)
+    }
+
+    /// One modal document of a succeeded job, as stored; `None` for a job that succeeded
+    /// before they were kept.
+    pub async fn modal_document(
+        &self,
+        id: &str,
+        part: ModalPart,
+    ) -> Result<Option<String>, StoreError> {
+        self.succeeded_job(id).await?;
+        let query = match part {
+            ModalPart::Spectra => "SELECT spectra FROM job_results WHERE job_id = ?",
+            ModalPart::Frequencies => "SELECT frequencies FROM job_results WHERE job_id = ?",
+            ModalPart::Report => "SELECT report FROM job_results WHERE job_id = ?",
+        };
+        let (text,): (Option<String>,) =
+            sqlx::query_as(query).bind(id).fetch_one(&self.pool).await?;
+        Ok(text)
+    }
+
+    /// A succeeded job's stored documents, and its spec. The modal documents are empty
+    /// for a job that succeeded before they were kept (see [`Store::keep_modal`]).
+    pub async fn results(&self, id: &str) -> Result<StoredResults, StoreError> {
+        let job = self.succeeded_job(id).await?;
         let (displacements, spectra, frequencies, report): (
             String,
             Option<String>,

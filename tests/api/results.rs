@@ -87,7 +87,8 @@ async fn spectra_frequencies_and_report_of_the_square_match_its_truth() {
     let f = peaks[0]["frequency_hz"].as_f64().unwrap();
     assert!((f - 5.0).abs() / 5.0 < 5e-4, "{f}");
     let amplitude = peaks[0]["amplitude"].as_f64().unwrap();
-    assert!((amplitude - 1.0).abs() < 0.03, "{amplitude}");
+    // Measured +0.5 %; the tracker's own amplitude error on this scene is +0.2–0.4 %.
+    assert!((amplitude - 1.0).abs() < 0.015, "{amplitude}");
     assert_eq!(peaks[0]["band"], Value::Null);
 
     let report = get_json(&app, &format!("/v1/jobs/{id}/report")).await;
@@ -100,9 +101,9 @@ async fn spectra_frequencies_and_report_of_the_square_match_its_truth() {
         .iter()
         .map(|v| v.as_f64().unwrap())
         .collect();
-    assert!(ods.iter().all(|v| (v - 1.0).abs() < 0.03), "{ods:?}");
+    assert!(ods.iter().all(|v| (v - 1.0).abs() < 0.01), "{ods:?}");
     let mac = report["mac"]["values"][0][0].as_f64().unwrap();
-    assert!(mac > 0.999, "{mac}");
+    assert!(mac > 0.9999, "{mac}");
     assert_eq!(report["mac"]["reference"][0]["source"], "mode_shapes");
     let trac = report["trac"].as_array().unwrap();
     assert_eq!(trac.len(), 2);
