@@ -10,9 +10,10 @@ import zlib
 
 from hedpf_client import Client
 from hedpf_client.api.jobs import create as create_job, get as get_job
-from hedpf_client.api.results import displacements, frequencies, report, spectra
+from hedpf_client.api.results import displacements, frequencies, magnified, report, spectra
 from hedpf_client.api.recordings import create, get, put_frame, seal
 from hedpf_client.models import (
+    BandSpec,
     CreateRecording,
     Displacements,
     Frame,
@@ -77,6 +78,26 @@ def job_on_a_still_edge(client: Client) -> None:
     rep = report.sync(id=job.id, client=client)
     assert isinstance(rep, Report) and rep.modes == [] and len(rep.directions) == 1, rep
     print(f"generated client: job {job.id} on a still edge, |dx| < 0.2 px over {len(series.dx)} frames; spectra, frequencies and report read")
+
+    banded = JobSpec(
+        recording_id=rec.id,
+        rois=[RoiSpec(name="edge", x=16, y=8, width=32, height=16)],
+        particles=2000,
+        bands=[BandSpec(low_hz=10.0, high_hz=20.0, alpha=5.0)],
+    )
+    job = create_job.sync(client=client, body=banded)
+    assert isinstance(job, Job), job
+    deadline = time.monotonic() + 60
+    while job.state.value not in ("succeeded", "failed", "cancelled"):
+        assert time.monotonic() < deadline, job
+        time.sleep(0.1)
+        job = get_job.sync(id=job.id, client=client)
+    assert job.state.value == "succeeded", job
+    out = displacements.sync(id=job.id, client=client)
+    assert [s.band for s in out.series] == [None, 0], out.series
+    strip = magnified.sync_detailed(id=job.id, client=client, band=0, roi="edge")
+    assert strip.status_code == 200 and strip.content.startswith(b"\x89PNG"), strip.status_code
+    print(f"generated client: job {job.id} magnified band 0: two series and a {len(strip.content)}-byte preview strip")
 
 
 def main(base_url: str) -> None:

@@ -295,6 +295,7 @@ fn main() -> anyhow::Result<()> {
     let point_frames = (job.rois.len() * beam.frames) as f64;
     let (edges, track) = (times.edges.as_secs_f64(), times.track.as_secs_f64());
     let mut tracs: Vec<f64> = out
+        .displacements
         .series
         .iter()
         .zip(&truth.rois)

@@ -60,6 +60,7 @@ fn main() {
         fps: truth.fps,
         units: "px".into(),
         series,
+        magnification: Vec::new(),
     };
     let spec: JobSpec = serde_json::from_value(serde_json::json!({
         "rois": truth.rois.iter().map(|r| serde_json::json!({

@@ -33,6 +33,7 @@ impl Observer for StderrProgress {
 pub struct RunOutput {
     pub displacements: String,
     pub modal: crate::store::ModalDocuments,
+    pub previews: Vec<pipeline::Preview>,
 }
 
 /// Parses `spec_json`, runs it over the frames in `frames`, returns the results' JSON;
@@ -75,13 +76,19 @@ pub fn run_job(
     };
     let (out, times) = pipeline::run_timed(&job, &source, model.as_ref(), &progress)?;
     eprintln!(
-        "stage times: decode {:.2} s, edges {:.2} s, track {:.2} s",
+        "stage times: decode {:.2} s, magnify {:.2} s, edges {:.2} s, track {:.2} s",
         times.decode.as_secs_f64(),
+        times.magnify.as_secs_f64(),
         times.edges.as_secs_f64(),
         times.track.as_secs_f64()
     );
     let clock = std::time::Instant::now();
-    let modal = crate::modal::analyse(&job.modal, &out);
+    for m in &out.displacements.magnification {
+        if let Some(w) = &m.warning {
+            eprintln!("band {} ROI {}: {w}", m.band, m.roi);
+        }
+    }
+    let modal = crate::modal::analyse(&job.modal, &out.displacements);
     eprintln!("modal: {:.3} s", clock.elapsed().as_secs_f64());
     for p in &modal.frequencies.peaks {
         eprintln!(
@@ -90,8 +97,9 @@ pub fn run_job(
         );
     }
     Ok(RunOutput {
-        displacements: serde_json::to_string(&out)?,
+        displacements: serde_json::to_string(&out.displacements)?,
         modal: crate::queue::documents(&modal)?,
+        previews: out.previews,
     })
 }
 

@@ -39,6 +39,8 @@ pub struct JobsConfig {
     pub max_particles: usize,
     /// ROIs in one job.
     pub max_rois: usize,
+    /// Magnified bands in one job (each costs a pyramid per ROI and frame).
+    pub max_bands: usize,
 }
 
 impl Default for JobsConfig {
@@ -51,6 +53,7 @@ impl Default for JobsConfig {
             shutdown_grace_secs: 30.0,
             max_particles: 100_000,
             max_rois: 256,
+            max_bands: 8,
         }
     }
 }
@@ -188,6 +191,7 @@ impl Config {
             ("HEDPF_WORKERS", &mut jobs.workers),
             ("HEDPF_MAX_PARTICLES", &mut jobs.max_particles),
             ("HEDPF_MAX_ROIS", &mut jobs.max_rois),
+            ("HEDPF_MAX_BANDS", &mut jobs.max_bands),
         ] {
             if let Some(v) = env(name) {
                 *slot = parse_env(name, v)?;

@@ -10,6 +10,7 @@ use crate::modal::beam::{Beam, Section};
 use crate::modal::shapes::OdsMethod;
 use crate::modal::spectrum::SpectrumOptions;
 use crate::modal::{self, CantileverModel, Direction, ModalSpec};
+use crate::vision::pmm;
 use crate::vision::track::particle_filter::FilterParams;
 
 /// A region of interest, in frame pixels (origin top-left).
@@ -124,6 +125,27 @@ pub struct JobSpec {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     #[schema(value_type = Option<Object>)]
     pub filter: Option<FilterParams>,
+    /// How `bands` are magnified: pyramid spacing and orientations, phase smoothing,
+    /// attenuation of other frequencies, band-pass order.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub magnification: Option<pmm::Options>,
+    /// Which frames the magnified preview strips show (`GET /v1/jobs/{id}/magnified`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub preview: Option<PreviewSpec>,
+}
+
+/// Frames of the preview strips: `frames` frames from `start_frame`, `stride` apart. By
+/// default 8 frames that span one period of each band's centre frequency, from the
+/// middle of the recording (after the band-pass has settled).
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, ToSchema, PartialEq, Eq)]
+#[serde(deny_unknown_fields)]
+pub struct PreviewSpec {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub start_frame: Option<i64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub frames: Option<i64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stride: Option<i64>,
 }
 
 fn default_method() -> String {
@@ -155,6 +177,8 @@ pub struct JobLimits {
     pub max_rois: usize,
     /// Smallest ROI side the method can work with, pixels.
     pub min_roi_side: u32,
+    /// Most bands a job may magnify (each costs a pyramid per ROI and frame).
+    pub max_bands: usize,
 }
 
 impl Default for JobLimits {
@@ -164,6 +188,7 @@ impl Default for JobLimits {
             max_particles: 100_000,
             max_rois: 256,
             min_roi_side: 8,
+            max_bands: 8,
         }
     }
 }
@@ -183,10 +208,22 @@ pub struct Roi {
     pub height: u32,
 }
 
+/// A validated band to magnify, with the frames its preview strip shows.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Band {
+    pub low_hz: f64,
+    pub high_hz: f64,
+    pub alpha: f64,
+    pub preview_frames: Vec<usize>,
+}
+
 /// A validated job.
 #[derive(Debug, Clone)]
 pub struct Job {
     pub rois: Vec<Roi>,
+    /// Bands to magnify; each gives its own series beside the unmagnified ones.
+    pub bands: Vec<Band>,
+    pub magnification: pmm::Options,
     pub method: Method,
     pub filter: FilterParams,
     pub seed: u64,
@@ -256,12 +293,30 @@ impl Job {
                 return Err(reject(field("alpha"), "must be ≥ 0"));
             }
         }
-        if !spec.bands.is_empty() {
+        if spec.bands.len() > limits.max_bands {
             return Err(reject(
                 "bands",
-                "motion magnification is not available in this version; omit bands or send []",
+                format!("give at most {} bands", limits.max_bands),
             ));
         }
+        let magnification = magnification_options(spec)?;
+        let bands = spec
+            .bands
+            .iter()
+            .map(|b| {
+                Ok(Band {
+                    low_hz: b.low_hz,
+                    high_hz: b.high_hz,
+                    alpha: b.alpha,
+                    preview_frames: preview_frames(
+                        spec.preview.unwrap_or_default(),
+                        b,
+                        recording.fps,
+                        recording.frame_count,
+                    )?,
+                })
+            })
+            .collect::<Result<Vec<_>, SpecError>>()?;
         if spec.rois.is_empty() || spec.rois.len() > limits.max_rois {
             return Err(reject(
                 "rois",
@@ -367,6 +422,8 @@ impl Job {
         }
         Ok(Job {
             rois,
+            bands,
+            magnification,
             method,
             filter,
             seed: spec.seed,
@@ -376,6 +433,69 @@ impl Job {
             modal,
         })
     }
+}
+
+/// The `magnification` options, checked.
+fn magnification_options(spec: &JobSpec) -> Result<pmm::Options, SpecError> {
+    let o = spec.magnification.unwrap_or_default();
+    let field = |f: &str| format!("magnification.{f}");
+    if ![4, 8].contains(&o.orientations) {
+        return Err(reject(field("orientations"), "must be 4 or 8"));
+    }
+    if let Some(l) = o.levels
+        && !(1..=12).contains(&l)
+    {
+        return Err(reject(field("levels"), "must be 1 to 12"));
+    }
+    if !(o.sigma.is_finite() && (0.0..=16.0).contains(&o.sigma)) {
+        return Err(reject(field("sigma"), "must be 0 to 16 px"));
+    }
+    if !(1..=8).contains(&o.filter_order) {
+        return Err(reject(field("filter_order"), "must be 1 to 8"));
+    }
+    Ok(o)
+}
+
+/// The frames a band's preview strip shows, checked against the recording.
+fn preview_frames(
+    p: PreviewSpec,
+    band: &BandSpec,
+    fps: f64,
+    frame_count: usize,
+) -> Result<Vec<usize>, SpecError> {
+    let mut count = p.frames.unwrap_or(8);
+    if !(1..=32).contains(&count) {
+        return Err(reject("preview.frames", "must be 1 to 32"));
+    }
+    let centre = (band.low_hz * band.high_hz).sqrt();
+    let stride = match p.stride {
+        Some(s) if s >= 1 => s,
+        Some(_) => return Err(reject("preview.stride", "must be ≥ 1")),
+        None => ((fps / (centre * count as f64)).round() as i64).max(1),
+    };
+    let n = frame_count as i64;
+    if p.frames.is_none() {
+        // A short recording gets a shorter strip.
+        count = count.min((n - 1) / stride + 1);
+    }
+    let span = (count - 1) * stride;
+    let start = match p.start_frame {
+        Some(s) if s >= 0 && s + span < n => s,
+        Some(s) => {
+            return Err(reject(
+                "preview.start_frame",
+                format!("{s} + {span} (frames × stride) is not inside the recording's {n} frames"),
+            ));
+        }
+        None if span < n => (n / 2).min(n - 1 - span),
+        None => {
+            return Err(reject(
+                "preview.frames",
+                format!("{count} frames {stride} apart do not fit the recording's {n} frames"),
+            ));
+        }
+    };
+    Ok((0..count).map(|k| (start + k * stride) as usize).collect())
 }
 
 /// The modal stage's part of a job, checked: what it reads from `spec` alone (the
@@ -551,6 +671,25 @@ mod tests {
         assert_eq!(job.seed, 0);
     }
 
+    #[test]
+    fn a_band_preview_spans_one_period_of_its_centre_from_mid_recording() {
+        let mut s = spec();
+        // Centre √(4·9) = 6 Hz at 100 fps: 16.7 frames a period, 8 frames 2 apart.
+        s.bands = band(4.0, 9.0, 10.0);
+        let job = parse(&s).unwrap();
+        assert_eq!(
+            job.bands[0].preview_frames,
+            vec![25, 27, 29, 31, 33, 35, 37, 39]
+        );
+        assert_eq!(job.magnification, pmm::Options::default());
+        s.preview = Some(PreviewSpec {
+            start_frame: Some(0),
+            frames: Some(3),
+            stride: Some(1),
+        });
+        assert_eq!(parse(&s).unwrap().bands[0].preview_frames, vec![0, 1, 2]);
+    }
+
     type Change = Box<dyn Fn(&mut JobSpec)>;
 
     fn band(low_hz: f64, high_hz: f64, alpha: f64) -> Vec<BandSpec> {
@@ -600,14 +739,38 @@ mod tests {
             (Box::new(|s| s.edge_model = "nope".into()), "edge_model"),
             (Box::new(|s| s.max_modes = 0), "max_modes"),
             (
-                Box::new(|s| {
-                    s.bands = vec![BandSpec {
-                        low_hz: 1.0,
-                        high_hz: 2.0,
-                        alpha: 5.0,
-                    }]
-                }),
+                Box::new(|s| s.bands = vec![band(1.0, 2.0, 5.0)[0].clone(); 9]),
                 "bands",
+            ),
+            (
+                Box::new(|s| {
+                    s.bands = band(1.0, 2.0, 5.0);
+                    s.magnification = Some(pmm::Options {
+                        filter_order: 0,
+                        ..pmm::Options::default()
+                    })
+                }),
+                "magnification.filter_order",
+            ),
+            (
+                Box::new(|s| {
+                    s.bands = band(1.0, 2.0, 5.0);
+                    s.magnification = Some(pmm::Options {
+                        sigma: -1.0,
+                        ..pmm::Options::default()
+                    })
+                }),
+                "magnification.sigma",
+            ),
+            (
+                Box::new(|s| {
+                    s.bands = band(1.0, 2.0, 5.0);
+                    s.preview = Some(PreviewSpec {
+                        frames: Some(40),
+                        ..PreviewSpec::default()
+                    })
+                }),
+                "preview.frames",
             ),
             (
                 Box::new(|s| s.bands = band(0.0, 2.0, 5.0)),

@@ -44,7 +44,8 @@ enum Command {
         /// Significant bits of 16-bit frames (12 for a 12-bit camera).
         #[arg(long, default_value_t = 16)]
         bit_depth: u8,
-        /// Also write displacements.json, spectra.json, frequencies.json and report.json
+        /// Also write displacements.json, spectra.json, frequencies.json, report.json and
+        /// each magnified band's preview strip (magnified-band{B}-{ROI}.png)
         /// (the service's result documents) into this folder.
         #[arg(long)]
         results: Option<PathBuf>,
@@ -154,6 +155,12 @@ async fn main() -> anyhow::Result<()> {
                     ("report.json", &out.modal.report),
                 ] {
                     std::fs::write(dir.join(name), text)?;
+                }
+                for p in &out.previews {
+                    std::fs::write(
+                        dir.join(format!("magnified-band{}-{}.png", p.band, p.roi)),
+                        &p.png,
+                    )?;
                 }
             }
             println!("{}", out.displacements);

@@ -14,13 +14,20 @@ use utoipa::ToSchema;
 use crate::config::Limits;
 use crate::ingest::decode::{self, Pixels};
 use crate::ingest::{Label, natural_order};
-use crate::job::{Job, Roi};
+use crate::job::{Band, Job, Roi};
 use crate::rng::{NormalTable, Stream};
 use crate::vision::edges::{CropBatch, EdgeError, EdgeModel};
+use crate::vision::pmm::pyramid::fast_size;
+use crate::vision::pmm::{LevelReport, Magnifier};
 use crate::vision::track::particle_filter::{EdgeView, ParticleFilter};
 
 /// Frames handled per batch: edges for all ROIs of these frames in one model run.
 const CHUNK_FRAMES: usize = 16;
+
+/// Pixels around each crop that magnification sees and then drops: the pyramid's
+/// filters are periodic, and this keeps the wrap-around away from what the edge model
+/// reads.
+const PMM_MARGIN: usize = 16;
 
 #[derive(Debug, thiserror::Error)]
 pub enum PipelineError {
@@ -222,6 +229,75 @@ pub struct Displacements {
     pub fps: f64,
     pub units: String,
     pub series: Vec<Series>,
+    /// Per magnified band and ROI, what each pyramid level carried (absent without bands).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub magnification: Vec<MagnificationReport>,
+}
+
+/// How one band's magnification of one ROI went.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema, PartialEq)]
+pub struct MagnificationReport {
+    pub band: u32,
+    pub roi: String,
+    pub low_hz: f64,
+    pub high_hz: f64,
+    pub alpha: f64,
+    pub levels: Vec<LevelReport>,
+    /// Set when some level could not carry the magnified motion (more than 1 % of its
+    /// amplitude clipped at α·δ = λ/2): that level's detail lags, and ghosts appear.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub warning: Option<String>,
+}
+
+impl MagnificationReport {
+    fn new(band: u32, roi: &str, b: &Band, levels: Vec<LevelReport>) -> Self {
+        let clipped: Vec<String> = levels
+            .iter()
+            .filter(|l| l.clipped_fraction > 0.01)
+            .map(|l| {
+                format!(
+                    "level {} (λ {} px, carries ≤ {:.3} px) {:.0} %",
+                    l.level,
+                    l.wavelength_px,
+                    l.max_motion_px.unwrap_or(f64::INFINITY),
+                    100.0 * l.clipped_fraction
+                )
+            })
+            .collect();
+        let warning = (!clipped.is_empty()).then(|| {
+            format!(
+                "α = {} is more than these levels can carry; the share of their amplitude clipped at α·δ = λ/2: {}. Their detail lags the magnified motion (ghosting); lower α or the band's motion",
+                b.alpha,
+                clipped.join(", ")
+            )
+        });
+        Self {
+            band,
+            roi: roi.to_owned(),
+            low_hz: b.low_hz,
+            high_hz: b.high_hz,
+            alpha: b.alpha,
+            levels,
+            warning,
+        }
+    }
+}
+
+/// A strip of one band's frames for one ROI, as PNG: the crops the edge model sees,
+/// original on top, magnified below, frames left to right.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Preview {
+    pub band: u32,
+    pub roi: String,
+    pub frames: Vec<usize>,
+    pub png: Vec<u8>,
+}
+
+/// What a run produces.
+#[derive(Debug, Clone)]
+pub struct Output {
+    pub displacements: Displacements,
+    pub previews: Vec<Preview>,
 }
 
 /// Where one ROI's crop lies in the frame and in the shared batch canvas.
@@ -299,6 +375,7 @@ fn strong_peaks(profile: &[f32]) -> Vec<usize> {
 #[derive(Debug, Clone, Copy, Default)]
 pub struct StageTimes {
     pub decode: std::time::Duration,
+    pub magnify: std::time::Duration,
     pub edges: std::time::Duration,
     pub track: std::time::Duration,
 }
@@ -347,12 +424,24 @@ impl Layout {
                 crop_into(f, w, self.canvas_h, self.canvas_w, &mut pixels);
             }
         }
-        model.edges(&CropBatch {
-            count: frames.len() * self.windows.len(),
+        model.edges(&self.batch(frames.len() * self.windows.len(), pixels))
+    }
+
+    fn batch(&self, count: usize, pixels: Vec<f32>) -> CropBatch {
+        CropBatch {
+            count,
             height: self.canvas_h,
             width: self.canvas_w,
             pixels,
-        })
+        }
+    }
+
+    /// The region magnification works on: the canvas plus [`PMM_MARGIN`] on every side,
+    /// grown to a fast FFT size; returns (height, width, rows above, columns left).
+    fn region(&self) -> (usize, usize, usize, usize) {
+        let h = fast_size(self.canvas_h + 2 * PMM_MARGIN);
+        let w = fast_size(self.canvas_w + 2 * PMM_MARGIN);
+        (h, w, (h - self.canvas_h) / 2, (w - self.canvas_w) / 2)
     }
 
     /// Rejects ROIs whose first edge map cannot be tracked (see [`check_single_edge`]).
@@ -389,40 +478,153 @@ pub fn run(
     source: &dyn FrameSource,
     model: &dyn EdgeModel,
     observer: &dyn Observer,
-) -> Result<Displacements, PipelineError> {
+) -> Result<Output, PipelineError> {
     run_timed(job, source, model, observer).map(|(d, _)| d)
 }
 
+/// One band's magnification of one ROI as the frames go by, and the preview it keeps.
+struct Magnified {
+    band: u32,
+    roi: usize,
+    magnifier: Magnifier,
+    region: Vec<f32>,
+    out: Vec<f32>,
+    original: Vec<Vec<f32>>,
+    magnified: Vec<Vec<f32>>,
+}
+
+/// Magnifies `frames` (frame indices from `start`) for one band and ROI, returning the
+/// magnified canvases, frame after frame.
+fn magnify_chunk(
+    m: &mut Magnified,
+    job: &Job,
+    layout: &Layout,
+    frames: &[GrayImage],
+    start: usize,
+    observer: &dyn Observer,
+) -> Vec<f32> {
+    let (rh, rw, top, left) = layout.region();
+    let w = &layout.windows[m.roi];
+    let window = Window {
+        x0: w.x0 - left as i64,
+        y0: w.y0 - top as i64,
+    };
+    let (ch, cw) = (layout.canvas_h, layout.canvas_w);
+    let mut canvases = Vec::with_capacity(frames.len() * ch * cw);
+    for (f, frame) in frames.iter().enumerate() {
+        if observer.cancelled() {
+            break;
+        }
+        m.region.clear();
+        crop_into(frame, &window, rh, rw, &mut m.region);
+        m.magnifier.push(&m.region, &mut m.out);
+        let at = canvases.len();
+        for y in 0..ch {
+            let row = &m.out[(top + y) * rw + left..(top + y) * rw + left + cw];
+            canvases.extend(row.iter().map(|v| v.clamp(0.0, 255.0)));
+        }
+        if job.bands[m.band as usize]
+            .preview_frames
+            .contains(&(start + f))
+        {
+            let mut original = Vec::with_capacity(ch * cw);
+            for y in 0..ch {
+                original.extend_from_slice(
+                    &m.region[(top + y) * rw + left..(top + y) * rw + left + cw],
+                );
+            }
+            m.original.push(original);
+            m.magnified.push(canvases[at..].to_vec());
+        }
+    }
+    canvases
+}
+
+/// The preview strip as PNG: originals above, magnified below, 2 px gaps.
+fn preview_png(m: &Magnified, frames: &[usize], ch: usize, cw: usize) -> Vec<u8> {
+    let n = m.original.len().max(1);
+    let gap = 2;
+    let (w, h) = (n * cw + (n - 1) * gap, 2 * ch + gap);
+    let mut img = image::GrayImage::from_pixel(w as u32, h as u32, image::Luma([128]));
+    for (k, (o, g)) in m.original.iter().zip(&m.magnified).enumerate() {
+        for (row0, plane) in [(0, o), (ch + gap, g)] {
+            for y in 0..ch {
+                for x in 0..cw {
+                    let v = plane[y * cw + x].round().clamp(0.0, 255.0) as u8;
+                    img.put_pixel(
+                        (k * (cw + gap) + x) as u32,
+                        (row0 + y) as u32,
+                        image::Luma([v]),
+                    );
+                }
+            }
+        }
+    }
+    let _ = frames;
+    let mut png = Vec::new();
+    image::DynamicImage::ImageLuma8(img)
+        .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+        .expect("encoding a PNG in memory does not fail");
+    png
+}
+
 /// As [`run`], also returning the time spent per stage. Cancellation is checked before
-/// each frame is decoded and before each frame is tracked.
+/// each frame is decoded, magnified and tracked.
+///
+/// Every ROI is tracked unmagnified (band null) and, for each of the job's bands, on
+/// its magnified crops: series are ROI-major within each band, unmagnified first.
 pub fn run_timed(
     job: &Job,
     source: &dyn FrameSource,
     model: &dyn EdgeModel,
     observer: &dyn Observer,
-) -> Result<(Displacements, StageTimes), PipelineError> {
+) -> Result<(Output, StageTimes), PipelineError> {
     let mut times = StageTimes::default();
     let n = source.len().min(job.frame_count);
     let layout = Layout::new(job, model);
     let (map_w, map_h, offset) = (layout.map_w, layout.map_h, layout.offset);
     let rois = job.rois.len();
+    let tracks = rois * (1 + job.bands.len());
     let normals = Arc::new(NormalTable::new());
-    let mut filters: Vec<ParticleFilter> = job
-        .rois
-        .iter()
-        .enumerate()
-        .map(|(i, r)| {
+    // Track t follows ROI t % rois; t < rois unmagnified (their seeds as before bands
+    // existed), then band (t / rois − 1).
+    let mut filters: Vec<ParticleFilter> = (0..tracks)
+        .map(|t| {
+            let r = &job.rois[t % rois];
             ParticleFilter::new(
                 job.filter,
                 r.width as usize,
                 r.height as usize,
-                Stream::new(job.seed, i as u64),
+                Stream::new(job.seed, t as u64),
                 normals.clone(),
             )
         })
         .collect();
+    let (rh, rw, _, _) = layout.region();
+    let mut magnified: Vec<Magnified> = job
+        .bands
+        .iter()
+        .enumerate()
+        .flat_map(|(b, band)| (0..rois).map(move |r| (b, band, r)))
+        .map(|(b, band, r)| Magnified {
+            band: b as u32,
+            roi: r,
+            magnifier: Magnifier::new(
+                rh,
+                rw,
+                job.fps,
+                (band.low_hz, band.high_hz, band.alpha),
+                &job.magnification,
+            ),
+            region: Vec::with_capacity(rh * rw),
+            out: Vec::with_capacity(rh * rw),
+            original: Vec::new(),
+            magnified: Vec::new(),
+        })
+        .collect();
     let mut estimates: Vec<Vec<crate::vision::track::particle_filter::Estimate>> =
-        vec![Vec::with_capacity(n); rois];
+        vec![Vec::with_capacity(n); tracks];
+    let plane = layout.canvas_w * layout.canvas_h;
 
     for start in (0..n).step_by(CHUNK_FRAMES) {
         let end = (start + CHUNK_FRAMES).min(n);
@@ -441,35 +643,58 @@ pub fn run_timed(
         if observer.cancelled() {
             return Err(PipelineError::Cancelled);
         }
+        let clock = std::time::Instant::now();
+        let canvases: Vec<Vec<f32>> = if magnified.is_empty() {
+            Vec::new()
+        } else {
+            observer.progress("magnify", start, n);
+            magnified
+                .par_iter_mut()
+                .map(|m| magnify_chunk(m, job, &layout, &frames, start, observer))
+                .collect()
+        };
+        if observer.cancelled() {
+            return Err(PipelineError::Cancelled);
+        }
+        times.magnify += clock.elapsed();
         observer.progress("edges", start, n);
         let clock = std::time::Instant::now();
-        let edges = layout.edges(&frames, model)?;
+        let mut pixels = Vec::with_capacity(frames.len() * tracks * plane);
+        for (f, frame) in frames.iter().enumerate() {
+            for w in &layout.windows {
+                crop_into(frame, w, layout.canvas_h, layout.canvas_w, &mut pixels);
+            }
+            for c in &canvases {
+                pixels.extend_from_slice(&c[f * plane..(f + 1) * plane]);
+            }
+        }
+        let edges = model.edges(&layout.batch(frames.len() * tracks, pixels))?;
         if start == 0 {
             layout.check_first(job, &edges)?;
         }
         times.edges += clock.elapsed();
         observer.progress("track", start, n);
         let clock = std::time::Instant::now();
-        // Each ROI's filter walks the chunk's frames (ROIs in parallel), looking for a
-        // cancel before every frame.
+        // Each track's filter walks the chunk's frames (tracks in parallel), looking for
+        // a cancel before every frame.
         filters
             .par_iter_mut()
             .zip(estimates.par_iter_mut())
             .enumerate()
-            .for_each(|(r, (filter, out))| {
+            .for_each(|(t, (filter, out))| {
                 for f in 0..frames.len() {
                     if observer.cancelled() {
                         return;
                     }
                     let view = EdgeView {
-                        data: edges.crop(f * rois + r),
+                        data: edges.crop(f * tracks + t),
                         width: map_w,
                         height: map_h,
                         roi_x: offset,
                         roi_y: offset,
                     };
                     out.push(filter.step(&view));
-                    if r == 0 {
+                    if t == 0 {
                         observer.progress("track", start + f + 1, n);
                     }
                 }
@@ -481,15 +706,14 @@ pub fn run_timed(
     }
     observer.progress("track", n, n);
 
-    let series = job
-        .rois
-        .iter()
-        .zip(estimates)
-        .map(|(roi, est)| {
+    let series = estimates
+        .into_iter()
+        .enumerate()
+        .map(|(t, est)| {
             let (x0, y0) = est.first().map_or((0.0, 0.0), |e| (e.x, e.y));
             Series {
-                roi: roi.name.clone(),
-                band: None,
+                roi: job.rois[t % rois].name.clone(),
+                band: (t >= rois).then(|| (t / rois - 1) as u32),
                 dx: est.iter().map(|e| e.x - x0).collect(),
                 dy: est.iter().map(|e| e.y - y0).collect(),
                 std_x: est.iter().map(|e| e.std_x()).collect(),
@@ -500,11 +724,43 @@ pub fn run_timed(
             }
         })
         .collect();
+    let magnification = magnified
+        .iter()
+        .map(|m| {
+            MagnificationReport::new(
+                m.band,
+                &job.rois[m.roi].name,
+                &job.bands[m.band as usize],
+                m.magnifier.report(),
+            )
+        })
+        .collect();
+    let previews = magnified
+        .iter()
+        .map(|m| {
+            let frames = job.bands[m.band as usize]
+                .preview_frames
+                .iter()
+                .copied()
+                .filter(|&f| f < n)
+                .collect::<Vec<_>>();
+            Preview {
+                band: m.band,
+                roi: job.rois[m.roi].name.clone(),
+                png: preview_png(m, &frames, layout.canvas_h, layout.canvas_w),
+                frames,
+            }
+        })
+        .collect();
     Ok((
-        Displacements {
-            fps: job.fps,
-            units: "px".into(),
-            series,
+        Output {
+            displacements: Displacements {
+                fps: job.fps,
+                units: "px".into(),
+                series,
+                magnification,
+            },
+            previews,
         },
         times,
     ))

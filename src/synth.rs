@@ -84,6 +84,19 @@ pub struct Square {
     pub foreground: f64,
     pub noise_sigma: f64,
     pub seed: u64,
+    /// More sinusoids added to the motion (e.g. a second mode).
+    pub tones: Vec<Tone>,
+    /// Whether the square also moves in y (the paper's diagonal motion); false = x only.
+    pub moves_y: bool,
+}
+
+/// One more sinusoid of a synthetic motion.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
+pub struct Tone {
+    pub amplitude_px: f64,
+    pub frequency_hz: f64,
+    #[serde(default)]
+    pub phase_rad: f64,
 }
 
 impl Default for Square {
@@ -101,15 +114,23 @@ impl Default for Square {
             foreground: 200.0,
             noise_sigma: 2.0,
             seed: 0,
+            tones: Vec::new(),
+            moves_y: true,
         }
     }
 }
 
 impl Square {
-    /// Offset of the square from its rest position at frame `i`, both axes.
+    /// Offset of the square from its rest position at frame `i` (x; y too if it moves).
     pub fn offset(&self, i: usize) -> f64 {
         let t = i as f64 / self.fps;
-        self.amplitude_px * (std::f64::consts::TAU * self.frequency_hz * t + self.phase_rad).sin()
+        let tone = |a: f64, f: f64, p: f64| a * (std::f64::consts::TAU * f * t + p).sin();
+        tone(self.amplitude_px, self.frequency_hz, self.phase_rad)
+            + self
+                .tones
+                .iter()
+                .map(|k| tone(k.amplitude_px, k.frequency_hz, k.phase_rad))
+                .sum::<f64>()
     }
 
     /// Left/top edge of the square at rest.
@@ -138,7 +159,7 @@ impl Scene for Square {
     fn render(&self, index: usize) -> GrayFrame {
         let d = self.offset(index);
         let (x0, y0) = self.rest_min();
-        let (x0, y0) = (x0 + d, y0 + d);
+        let (x0, y0) = (x0 + d, y0 + if self.moves_y { d } else { 0.0 });
         let (x1, y1) = (x0 + self.side, y0 + self.side);
         let noise = Stream::new(self.seed, 0x5155).child(index as u64);
         let cover_x: Vec<f64> = (0..self.width)
@@ -164,6 +185,11 @@ impl Scene for Square {
         let (x0, y0) = self.rest_min();
         let d0 = self.offset(0);
         let series: Vec<f64> = (0..self.frames).map(|i| self.offset(i) - d0).collect();
+        let series_y = if self.moves_y {
+            series.clone()
+        } else {
+            vec![0.0; self.frames]
+        };
         let (right, bottom) = (x0 + self.side, y0 + self.side);
         let half = 20u32;
         let span = (self.side * 0.45) as u32;
@@ -187,7 +213,7 @@ impl Scene for Square {
                     height: span,
                     direction: "x".into(),
                     dx: series.clone(),
-                    dy: series.clone(),
+                    dy: series_y.clone(),
                 },
                 TruthRoi {
                     name: "bottom_edge".into(),
@@ -196,8 +222,8 @@ impl Scene for Square {
                     width: span,
                     height: 2 * half,
                     direction: "y".into(),
-                    dx: series.clone(),
-                    dy: series,
+                    dx: series,
+                    dy: series_y,
                 },
             ],
         }

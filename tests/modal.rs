@@ -75,8 +75,9 @@ fn the_cantilever_s_modes_are_found_to_a_hundredth_of_a_percent_with_their_shape
     };
     let job = Job::parse(&spec, recording, |m| m == "builtin", &JobLimits::default()).unwrap();
     let model = OnnxEdgeModel::load(&builtin_manifest_path(), 2).expect("the built-in model loads");
-    let displacements =
-        pipeline::run(&job, &SceneSource(&beam), &model, &pipeline::Quiet).expect("the job runs");
+    let displacements = pipeline::run(&job, &SceneSource(&beam), &model, &pipeline::Quiet)
+        .expect("the job runs")
+        .displacements;
     let clock = std::time::Instant::now();
     let results = modal::analyse(&job.modal, &displacements);
     eprintln!("modal stage: {:.1} ms", clock.elapsed().as_secs_f64() * 1e3);

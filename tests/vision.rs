@@ -31,7 +31,9 @@ fn job_for(truth: &Truth, rois: &[usize], particles: usize, seed: u64) -> Job {
 }
 
 fn run(scene: &dyn Scene, job: &Job) -> Displacements {
-    pipeline::run(job, &SceneSource(scene), &builtin(), &pipeline::Quiet).expect("the job runs")
+    pipeline::run(job, &SceneSource(scene), &builtin(), &pipeline::Quiet)
+        .expect("the job runs")
+        .displacements
 }
 
 #[test]
@@ -198,5 +200,137 @@ fn a_cancel_stops_the_pipeline_before_the_next_frame() {
         assert!(matches!(result, Err(pipeline::PipelineError::Cancelled)));
         let furthest = observer.furthest.into_inner();
         assert_eq!(furthest, at, "no frame was tracked after the cancel");
+    }
+}
+
+/// A job over `truth`'s ROIs `rois` with extra spec members (bands, magnification).
+fn job_with(truth: &Truth, rois: &[usize], extra: serde_json::Value) -> Job {
+    let mut spec = serde_json::json!({
+        "rois": rois.iter().map(|&i| {
+            let r = &truth.rois[i];
+            serde_json::json!({ "name": r.name, "x": r.x, "y": r.y, "width": r.width, "height": r.height })
+        }).collect::<Vec<_>>(),
+        "particles": 5000,
+    });
+    for (k, v) in extra.as_object().unwrap() {
+        spec[k] = v.clone();
+    }
+    let spec: JobSpec = serde_json::from_value(spec).unwrap();
+    let rec = Recording {
+        width: truth.width,
+        height: truth.height,
+        fps: truth.fps,
+        frame_count: truth.frame_count,
+    };
+    Job::parse(&spec, rec, |m| m == "builtin", &JobLimits::default()).unwrap()
+}
+
+#[test]
+fn magnifying_a_band_multiplies_its_tone_by_one_plus_alpha_and_leaves_the_other() {
+    // 0.3 px at 5 Hz plus 0.3 px at 12 Hz in x; band 4–6 Hz, α = 10. Tracked by HED-PF on
+    // the magnified crops, the 5 Hz amplitude should be 11× the true one (within 15 %),
+    // the 12 Hz one unchanged (within 15 %). Amplitudes are read after the band-pass has
+    // settled (the first 2 s dropped; 4 s left hold whole periods of both tones).
+    let square = Square {
+        width: 200,
+        height: 200,
+        side: 110.0,
+        amplitude_px: 0.3,
+        frequency_hz: 5.0,
+        tones: vec![hedpf::synth::Tone {
+            amplitude_px: 0.3,
+            frequency_hz: 12.0,
+            phase_rad: 0.0,
+        }],
+        moves_y: false,
+        fps: 50.0,
+        frames: 300,
+        noise_sigma: 2.0,
+        seed: 5,
+        ..Square::default()
+    };
+    let truth = square.truth();
+    let alpha = 10.0;
+    let job = job_with(
+        &truth,
+        &[0],
+        serde_json::json!({ "bands": [{ "low_hz": 4.0, "high_hz": 6.0, "alpha": alpha }] }),
+    );
+    let out = pipeline::run(&job, &SceneSource(&square), &builtin(), &pipeline::Quiet)
+        .expect("the job runs");
+    let d = &out.displacements;
+    assert_eq!(d.series.len(), 2);
+    assert_eq!((d.series[0].band, d.series[1].band), (None, Some(0)));
+    let settled = 100;
+    let amp = |s: &[f64], f: f64| amplitude_at(&s[settled..], f, 50.0);
+    let plain = &d.series[0].dx;
+    let magnified = &d.series[1].dx;
+    let (g5, g12) = (amp(magnified, 5.0) / 0.3, amp(magnified, 12.0) / 0.3);
+    eprintln!(
+        "unmagnified: 5 Hz {:.4} px, 12 Hz {:.4} px; magnified: 5 Hz ×{g5:.3} (want {}), 12 Hz ×{g12:.3}",
+        amp(plain, 5.0),
+        amp(plain, 12.0),
+        1.0 + alpha
+    );
+    assert!(
+        (g5 / (1.0 + alpha) - 1.0).abs() <= 0.15,
+        "5 Hz grew ×{g5:.3}, expected ×{}",
+        1.0 + alpha
+    );
+    assert!((g12 - 1.0).abs() <= 0.15, "12 Hz changed ×{g12:.3}");
+    // Resonances: 5 Hz from the band's series, 12 Hz (outside the band) from the plain.
+    let modal = hedpf::modal::analyse(&job.modal, d);
+    let peaks: Vec<(Option<u32>, f64)> = modal
+        .frequencies
+        .peaks
+        .iter()
+        .map(|p| (p.band, p.frequency_hz))
+        .collect();
+    eprintln!("resonances {peaks:?}");
+    assert!(
+        peaks
+            .iter()
+            .any(|&(b, f)| b == Some(0) && (f - 5.0).abs() < 0.05)
+    );
+    assert!(
+        peaks
+            .iter()
+            .any(|&(b, f)| b.is_none() && (f - 12.0).abs() < 0.05)
+    );
+    assert_eq!(out.previews.len(), 1);
+    assert_eq!(out.previews[0].frames.len(), 8);
+}
+
+#[test]
+fn alpha_zero_leaves_the_square_unchanged_within_one_gray_level() {
+    use hedpf::vision::pmm::pyramid::Spacing;
+    use hedpf::vision::pmm::{Magnifier, Options};
+    let square = Square {
+        width: 160,
+        height: 120,
+        side: 70.0,
+        frames: 30,
+        seed: 4,
+        ..Square::default()
+    };
+    for (pyramid, orientations) in [(Spacing::Octave, 4), (Spacing::HalfOctave, 8)] {
+        let options = Options {
+            pyramid,
+            orientations,
+            ..Options::default()
+        };
+        let mut m = Magnifier::new(120, 160, square.fps, (4.0, 6.0, 0.0), &options);
+        let mut out = Vec::new();
+        let mut worst = 0f32;
+        for i in 0..square.frames {
+            let frame: Vec<f32> = square.render(i).pixels.iter().map(|&p| p as f32).collect();
+            m.push(&frame, &mut out);
+            worst = frame
+                .iter()
+                .zip(&out)
+                .fold(worst, |w, (a, b)| w.max((a - b).abs()));
+        }
+        eprintln!("{pyramid:?} × {orientations}: largest change {worst:.5} gray levels");
+        assert!(worst <= 1.0, "{pyramid:?}: {worst}");
     }
 }

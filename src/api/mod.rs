@@ -46,6 +46,7 @@ pub struct AppState {
         recordings::seal, recordings::put_frame, recordings::post_frames, recordings::get_frame,
         jobs::create, jobs::list, jobs::get, jobs::cancel, jobs::events,
         results::displacements, results::spectra, results::frequencies, results::report,
+        results::magnified,
     ),
     components(schemas(error::Problem)),
     modifiers(&BearerAuth),
@@ -112,6 +113,7 @@ pub fn router(state: AppState) -> Router {
         .route("/jobs/{id}/spectra", get(results::spectra))
         .route("/jobs/{id}/frequencies", get(results::frequencies))
         .route("/jobs/{id}/report", get(results::report))
+        .route("/jobs/{id}/magnified", get(results::magnified))
         .layer(axum::middleware::from_fn_with_state(
             keys,
             auth::require_key,

@@ -4,12 +4,15 @@
 //! displacements and spec on first request, and keeps them.
 
 use axum::extract::State;
+use axum::http::StatusCode;
 use axum::http::header;
 use axum::response::{IntoResponse, Response};
+use serde::Deserialize;
+use utoipa::IntoParams;
 
 use super::AppState;
 use super::error::{ApiError, ApiResult, Problem};
-use super::extract::ApiPath;
+use super::extract::{ApiPath, ApiQuery};
 use crate::job::JobSpec;
 use crate::modal::{Frequencies, Report, SeriesSpectrum};
 use crate::pipeline::Displacements;
@@ -118,4 +121,63 @@ pub async fn report(
     ApiPath(id): ApiPath<String>,
 ) -> ApiResult<Response> {
     Ok(json(modal(&state, &id, ModalPart::Report).await?))
+}
+
+#[derive(Debug, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
+pub struct MagnifiedQuery {
+    /// Index into the job's `bands` (default 0).
+    pub band: Option<u32>,
+    /// ROI name (default: the job's first ROI).
+    pub roi: Option<String>,
+}
+
+#[utoipa::path(
+    get, path = "/v1/jobs/{id}/magnified", tag = "results",
+    params(("id" = String, Path, description = "Job id"), MagnifiedQuery),
+    responses(
+        (status = 200, description = "A strip of one band's frames for one ROI, as the edge model saw them (the ROI plus the model's padding): originals on top, magnified below, frames left to right. Which frames: the job's `preview` (default 8 frames over one period of the band's centre frequency, from mid-recording); the `X-Frames` header lists them. Here the ghosting of phase-based magnification at large α·δ can be looked at.", body = super::recordings::ImageBytes, content_type = "image/png"),
+        (status = 404, description = "`job_not_found`, or `preview_not_found`: the job has no such band or ROI (or magnified none)", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "`job_not_finished`: the job has not succeeded", body = Problem, content_type = "application/problem+json"),
+    ),
+    security(("api_key" = []))
+)]
+pub async fn magnified(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<String>,
+    ApiQuery(q): ApiQuery<MagnifiedQuery>,
+) -> ApiResult<Response> {
+    let band = q.band.unwrap_or(0);
+    let roi = match q.roi {
+        Some(roi) => roi,
+        None => {
+            let job = state.store.job(&id).await?;
+            let spec: JobSpec = serde_json::from_str(&job.spec).map_err(ApiError::internal)?;
+            spec.rois
+                .first()
+                .map(|r| r.name.clone())
+                .unwrap_or_default()
+        }
+    };
+    let preview = state.store.preview(&id, band, &roi).await?.ok_or_else(|| {
+        ApiError::new(
+            StatusCode::NOT_FOUND,
+            "preview_not_found",
+            format!("job {id} has no magnified preview for band {band} and ROI {roi:?}"),
+        )
+    })?;
+    let frames = preview
+        .frames
+        .iter()
+        .map(usize::to_string)
+        .collect::<Vec<_>>()
+        .join(",");
+    Ok((
+        [
+            (header::CONTENT_TYPE, "image/png".to_owned()),
+            (header::HeaderName::from_static("x-frames"), frames),
+        ],
+        preview.png,
+    )
+        .into_response())
 }

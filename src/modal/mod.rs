@@ -247,10 +247,17 @@ pub fn analyse(spec: &ModalSpec, displacements: &Displacements) -> ModalResults 
     let roi_index = |name: &str| spec.rois.iter().position(|r| r == name);
     let axis = |d: Direction| usize::from(d == Direction::Y);
 
-    // Resonances per band group (unmagnified series, then each band's).
+    // Resonances per band group: each magnified band's series find the modes in their
+    // band, the unmagnified series those outside every band (inside one, the band's
+    // series report it).
     let mut groups: Vec<Option<u32>> = series.iter().map(|s| s.band).collect();
     groups.sort();
     groups.dedup();
+    let magnified: Vec<(f64, f64)> = groups
+        .iter()
+        .filter_map(|b| b.and_then(|b| spec.bands.get(b as usize).copied()))
+        .collect();
+    let in_a_band = |f: f64| magnified.iter().any(|&(lo, hi)| (lo..=hi).contains(&f));
     let mut found: Vec<(FrequencyPeak, Vec<usize>)> = Vec::new();
     for band in groups {
         let members: Vec<usize> = (0..series.len())
@@ -273,6 +280,9 @@ pub fn analyse(spec: &ModalSpec, displacements: &Displacements) -> ModalResults 
             window: options.window,
         };
         for p in peaks::find(&group, range, spec.max_modes) {
+            if band.is_none() && in_a_band(p.frequency_hz) {
+                continue;
+            }
             found.push((
                 FrequencyPeak {
                     frequency_hz: p.frequency_hz,

@@ -17,7 +17,7 @@ use crate::modal::{self, ModalSpec};
 use crate::pipeline::{self, FolderSource, Observer, PipelineError};
 use crate::store::{
     JobRow, JobState, Lease, ModalDocuments, Progress, RecordingState, ResultDocuments, Store,
-    StoreError,
+    StoreError, StoredPreview,
 };
 use crate::vision::edges::{EdgeModel, Registry};
 
@@ -182,6 +182,7 @@ impl Queue {
         JobLimits {
             max_particles: self.config.max_particles,
             max_rois: self.config.max_rois,
+            max_bands: self.config.max_bands,
             ..JobLimits::default()
         }
     }
@@ -421,14 +422,25 @@ impl Queue {
             let Prepared {
                 job, source, model, ..
             } = prepared;
-            let displacements =
-                pipeline::run(&job, &source, model.as_ref(), run_observer.as_ref())?;
+            let pipeline::Output {
+                displacements,
+                previews,
+            } = pipeline::run(&job, &source, model.as_ref(), run_observer.as_ref())?;
             let frames = job.frame_count;
             run_observer.progress("modal", frames, frames);
             let documents = (|| {
                 Ok::<_, serde_json::Error>(ResultDocuments {
                     displacements: serde_json::to_string(&displacements)?,
                     modal: modal_documents(&job.modal, &displacements)?,
+                    previews: previews
+                        .into_iter()
+                        .map(|p| StoredPreview {
+                            band: p.band,
+                            roi: p.roi,
+                            frames: p.frames,
+                            png: p.png,
+                        })
+                        .collect(),
                 })
             })();
             Ok(documents)

@@ -84,12 +84,23 @@ pub struct NewJob {
     pub frames: u64,
 }
 
-/// Where a running job stands, as its worker reports it.
-/// The JSON documents a succeeded job keeps: displacements, and the modal stage's.
+/// The JSON documents a succeeded job keeps: displacements, and the modal stage's; and
+/// the PNG preview strips of its magnified bands.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ResultDocuments {
     pub displacements: String,
     pub modal: ModalDocuments,
+    pub previews: Vec<StoredPreview>,
+}
+
+/// One band's preview strip for one ROI.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StoredPreview {
+    pub band: u32,
+    pub roi: String,
+    /// The frame indices shown, left to right.
+    pub frames: Vec<usize>,
+    pub png: Vec<u8>,
 }
 
 /// Which of the modal documents.
@@ -323,6 +334,18 @@ impl Store {
         .bind(&results.modal.report)
         .execute(&mut *tx)
         .await?;
+        for p in &results.previews {
+            sqlx::query(
+                "INSERT INTO job_previews (job_id, band, roi, frames, png) VALUES (?, ?, ?, ?, ?)",
+            )
+            .bind(id)
+            .bind(p.band as i64)
+            .bind(&p.roi)
+            .bind(serde_json::to_string(&p.frames).expect("a list of numbers serialises"))
+            .bind(&p.png)
+            .execute(&mut *tx)
+            .await?;
+        }
         tx.commit().await?;
         Ok(true)
     }
@@ -461,6 +484,30 @@ impl Store {
                 .fetch_one(&self.pool)
                 .await?;
         Ok(text)
+    }
+
+    /// A succeeded job's preview strip for `band` and `roi`; `None` where it has none.
+    pub async fn preview(
+        &self,
+        id: &str,
+        band: u32,
+        roi: &str,
+    ) -> Result<Option<StoredPreview>, StoreError> {
+        self.succeeded_job(id).await?;
+        let row: Option<(String, Vec<u8>)> = sqlx::query_as(
+            "SELECT frames, png FROM job_previews WHERE job_id = ? AND band = ? AND roi = ?",
+        )
+        .bind(id)
+        .bind(band as i64)
+        .bind(roi)
+        .fetch_optional(&self.pool)
+        .await?;
+        Ok(row.map(|(frames, png)| StoredPreview {
+            band,
+            roi: roi.to_owned(),
+            frames: serde_json::from_str(&frames).unwrap_or_default(),
+            png,
+        }))
     }
 
     /// One modal document of a succeeded job, as stored; `None` for a job that succeeded

@@ -18,7 +18,7 @@ use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, S
 pub use frame_files::{FrameFiles, TempFile};
 pub use jobs::{
     JobRow, JobState, Lease, ModalDocuments, ModalPart, NewJob, Progress, ResultDocuments,
-    StoredResults, Swept, now_ms,
+    StoredPreview, StoredResults, Swept, now_ms,
 };
 pub use recordings::{
     FrameRow, NewFrame, NewRecording, PutOutcome, RecordingRow, RecordingState, StoreError,

@@ -2,4 +2,5 @@
 //! tracking (the 2-D particle filter). No I/O beyond reading model files.
 
 pub mod edges;
+pub mod pmm;
 pub mod track;

@@ -148,8 +148,28 @@ async fn each_invalid_spec_field_is_named_in_a_422() {
             "bands[0].alpha",
         ),
         (
-            Box::new(|s| s["bands"] = json!([{ "low_hz": 4, "high_hz": 6, "alpha": 5 }])),
+            Box::new(|s| {
+                s["bands"] = json!(vec![json!({ "low_hz": 4, "high_hz": 6, "alpha": 5 }); 9])
+            }),
             "bands",
+        ),
+        (
+            Box::new(|s| {
+                s["bands"] = json!([{ "low_hz": 4, "high_hz": 6, "alpha": 5 }]);
+                s["magnification"] = json!({ "orientations": 6 });
+            }),
+            "magnification.orientations",
+        ),
+        (
+            Box::new(|s| s["magnification"] = json!({ "pyramid": "third_octave" })),
+            "magnification.pyramid",
+        ),
+        (
+            Box::new(|s| {
+                s["bands"] = json!([{ "low_hz": 4, "high_hz": 6, "alpha": 5 }]);
+                s["preview"] = json!({ "start_frame": 0, "frames": 8, "stride": 1000 });
+            }),
+            "preview.start_frame",
         ),
         (
             Box::new(|s| {

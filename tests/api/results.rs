@@ -6,7 +6,7 @@ use hedpf::synth::{Scene, Square};
 use reqwest::StatusCode;
 use serde_json::{Value, json};
 
-use crate::helpers::{TestApp, job_spec, spawn_app, spawn_on};
+use crate::helpers::{TestApp, assert_problem, job_spec, spawn_app, spawn_on};
 
 fn square() -> Square {
     Square {
@@ -178,4 +178,104 @@ async fn a_job_stored_without_modal_documents_gets_them_on_first_request() {
     .await
     .unwrap();
     assert_eq!(kept, 1, "computed once, then kept");
+}
+
+/// Gray levels of row `y` of a preview strip's crop `k` (top half = original, bottom
+/// half = magnified).
+fn strip_row(png: &[u8], crops: usize, k: usize, magnified: bool, y: usize) -> Vec<u8> {
+    let img = image::load_from_memory(png).unwrap().to_luma8();
+    let gap = 2;
+    let cw = (img.width() as usize - (crops - 1) * gap) / crops;
+    let ch = (img.height() as usize - gap) / 2;
+    let row0 = if magnified { ch + gap } else { 0 };
+    (0..cw)
+        .map(|x| img.get_pixel((k * (cw + gap) + x) as u32, (row0 + y) as u32)[0])
+        .collect()
+}
+
+#[tokio::test]
+async fn the_papers_magnified_square_ghosts_and_the_job_reports_its_trac() {
+    // Fig. 5: a 220 px square in a 400 px frame, 2 px peak to peak at 5 Hz, α = 20.
+    let app = spawn_app().await;
+    let scene = square();
+    let truth = scene.truth();
+    let recording = app.upload_scene(&scene).await;
+    let mut spec = job_spec(&recording, &truth, &[0, 1], 3000);
+    // The magnified edge swings ±21 px: the ROIs are 80 px across the edge.
+    spec["rois"][0]["x"] = json!(truth.rois[0].x - 20);
+    spec["rois"][0]["width"] = json!(80);
+    spec["rois"][1]["y"] = json!(truth.rois[1].y - 20);
+    spec["rois"][1]["height"] = json!(80);
+    spec["bands"] = json!([{ "low_hz": 3.0, "high_hz": 7.0, "alpha": 20.0 }]);
+    let clean: Vec<f64> = (0..scene.frames)
+        .map(|i| (std::f64::consts::TAU * 5.0 * i as f64 / scene.fps).sin())
+        .collect();
+    spec["reference"] = json!({ "series": [
+        { "roi": truth.rois[0].name, "dx": clean },
+        { "roi": truth.rois[1].name, "dy": clean },
+    ] });
+    let id = app.submit(&spec).await["id"].as_str().unwrap().to_owned();
+    let done = app.wait_finished(&id).await;
+    assert_eq!(done["state"], "succeeded", "{done}");
+
+    let d = app.displacements(&id).await;
+    assert_eq!(d.series.len(), 4, "two ROIs, unmagnified and band 0");
+    assert_eq!(d.magnification.len(), 2);
+    for m in &d.magnification {
+        // 1 px at α = 20 is beyond the finest levels (λ 4 px carries 0.1 px): reported.
+        assert!(m.levels[0].clipped_fraction > 0.1, "{m:?}");
+        assert!(m.warning.as_deref().unwrap().contains("level 0"), "{m:?}");
+    }
+    let report = get_json(&app, &format!("/v1/jobs/{id}/report")).await;
+    let trac = report["trac"]
+        .as_array()
+        .expect("TRAC against the clean sinusoid");
+    assert_eq!(trac.len(), 4);
+    for t in trac {
+        let v = t["trac"].as_f64().unwrap();
+        eprintln!(
+            "TRAC {} band {} {}: {v:.4}",
+            t["roi"], t["band"], t["direction"]
+        );
+        assert!((0.0..=1.0).contains(&v));
+        if t["band"].is_null() {
+            assert!(v >= 0.99, "unmagnified TRAC {v}");
+        }
+    }
+
+    // The preview strip: 8 frames over one period from mid-recording, originals above.
+    let response = app
+        .get(&format!("/v1/jobs/{id}/magnified?band=0&roi=right_edge"))
+        .await;
+    assert_eq!(response.status(), StatusCode::OK);
+    assert_eq!(response.headers()["content-type"], "image/png");
+    let frames: Vec<usize> = response.headers()["x-frames"]
+        .to_str()
+        .unwrap()
+        .split(',')
+        .map(|f| f.parse().unwrap())
+        .collect();
+    assert_eq!(frames, vec![125, 132, 139, 146, 153, 160, 167, 174]);
+    let png = response.bytes().await.unwrap();
+    // Ghosting: across the moving edge the magnified crops hold a wide band of
+    // intermediate grays (detail left behind); the originals a pixel or two.
+    let between = |row: &[u8]| row.iter().filter(|&&v| v > 40 + 24 && v < 200 - 24).count();
+    let (mut original, mut magnified) = (0, 0);
+    for k in 0..frames.len() {
+        original = original.max(between(&strip_row(&png, frames.len(), k, false, 62)));
+        magnified = magnified.max(between(&strip_row(&png, frames.len(), k, true, 62)));
+    }
+    eprintln!("intermediate pixels across the edge: original {original}, magnified {magnified}");
+    assert!(
+        original <= 3 && magnified >= 3 * original.max(2),
+        "{original} vs {magnified}"
+    );
+
+    for (query, code) in [
+        ("band=1&roi=right_edge", "preview_not_found"),
+        ("band=0&roi=nowhere", "preview_not_found"),
+    ] {
+        let r = app.get(&format!("/v1/jobs/{id}/magnified?{query}")).await;
+        assert_problem(r, StatusCode::NOT_FOUND, code).await;
+    }
 }
