@@ -10,10 +10,12 @@ import zlib
 
 from hedpf_client import Client
 from hedpf_client.api.jobs import create as create_job, get as get_job
-from hedpf_client.api.results import displacements, frequencies, magnified, report, spectra
+from hedpf_client.api.results import create as compare, displacements, frequencies, magnified, report, spectra
 from hedpf_client.api.recordings import create, get, put_frame, seal
 from hedpf_client.models import (
     BandSpec,
+    Comparison,
+    ComparisonRequest,
     CreateRecording,
     Displacements,
     Frame,
@@ -78,6 +80,7 @@ def job_on_a_still_edge(client: Client) -> None:
     rep = report.sync(id=job.id, client=client)
     assert isinstance(rep, Report) and rep.modes == [] and len(rep.directions) == 1, rep
     print(f"generated client: job {job.id} on a still edge, |dx| < 0.2 px over {len(series.dx)} frames; spectra, frequencies and report read")
+    still_job = job.id
 
     banded = JobSpec(
         recording_id=rec.id,
@@ -98,6 +101,10 @@ def job_on_a_still_edge(client: Client) -> None:
     strip = magnified.sync_detailed(id=job.id, client=client, band=0, roi="edge")
     assert strip.status_code == 200 and strip.content.startswith(b"\x89PNG"), strip.status_code
     print(f"generated client: job {job.id} magnified band 0: two series and a {len(strip.content)}-byte preview strip")
+    cmp = compare.sync(client=client, body=ComparisonRequest(job_a=still_job, job_b=job.id))
+    assert isinstance(cmp, Comparison) and cmp.recording_id == rec.id, cmp
+    assert {(e.roi, e.direction.value) for e in cmp.entries} == {("edge", "x"), ("edge", "y")}, cmp.entries
+    print(f"generated client: compared jobs {still_job} and {job.id}: {len(cmp.entries)} entries")
 
 
 def main(base_url: str) -> None:

@@ -53,6 +53,8 @@ fn main() {
                 spread_x: vec![5.0; n],
                 spread_y: vec![0.1; n],
                 ess: vec![1000.0; n],
+                quality: Vec::new(),
+                dropouts: Vec::new(),
             }
         })
         .collect();

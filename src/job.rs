@@ -12,6 +12,9 @@ use crate::modal::spectrum::SpectrumOptions;
 use crate::modal::{self, CantileverModel, Direction, ModalSpec};
 use crate::vision::pmm;
 use crate::vision::track::particle_filter::FilterParams;
+use crate::vision::track::pme::PmeOptions;
+use crate::vision::track::template::TemplateOptions;
+use crate::vision::track::threshold::ThresholdOptions;
 
 /// A region of interest, in frame pixels (origin top-left).
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema, PartialEq, Eq)]
@@ -132,6 +135,15 @@ pub struct JobSpec {
     /// Which frames the magnified preview strips show (`GET /v1/jobs/{id}/magnified`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub preview: Option<PreviewSpec>,
+    /// `method: "pme"`: the Gabor kernel's wavelength and σ.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pme: Option<PmeOptions>,
+    /// `method: "threshold"`: the thresholding rule and centroid weighting.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub threshold: Option<ThresholdOptions>,
+    /// `method: "template"`: the integer search radius.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub template: Option<TemplateOptions>,
 }
 
 /// Frames of the preview strips: `frames` frames from `start_frame`, `stride` apart. By
@@ -193,9 +205,29 @@ impl Default for JobLimits {
     }
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub enum Method {
     HedPf,
+    Pme(PmeOptions),
+    Threshold(ThresholdOptions),
+    Template(TemplateOptions),
+}
+
+impl Method {
+    /// Whether the method tracks edge maps (HED-PF, thresholding) rather than gray crops.
+    pub fn uses_edges(&self) -> bool {
+        matches!(self, Method::HedPf | Method::Threshold(_))
+    }
+
+    /// Pixels the method reads around an ROI of this size beyond the edge model's
+    /// padding: the Gabor kernel's half-width, or room for the template to move.
+    pub fn extra_padding(&self, width: u32, height: u32) -> u32 {
+        match self {
+            Method::HedPf | Method::Threshold(_) => 0,
+            Method::Pme(o) => (o.radius(width as usize).max(o.radius(height as usize)) + 1) as u32,
+            Method::Template(o) => 2 * o.search_px as u32 + 3,
+        }
+    }
 }
 
 /// A validated ROI: inside the frame, at least the minimum size.
@@ -258,14 +290,27 @@ impl Job {
     ) -> Result<Job, SpecError> {
         let method = match spec.method.as_str() {
             "hed-pf" => Method::HedPf,
-            "pme" | "threshold" | "template" => {
-                return Err(reject(
-                    "method",
-                    format!(
-                        "{:?} is part of the API but not available in this version; use \"hed-pf\"",
-                        spec.method
-                    ),
-                ));
+            "pme" => {
+                let o = spec.pme.unwrap_or_default();
+                if let Some(l) = o.wavelength_px
+                    && !(l.is_finite() && (3.0..=256.0).contains(&l))
+                {
+                    return Err(reject("pme.wavelength_px", "must be 3 to 256 px"));
+                }
+                if let Some(s) = o.sigma_px
+                    && !(s.is_finite() && (0.5..=64.0).contains(&s))
+                {
+                    return Err(reject("pme.sigma_px", "must be 0.5 to 64 px"));
+                }
+                Method::Pme(o)
+            }
+            "threshold" => Method::Threshold(spec.threshold.unwrap_or_default()),
+            "template" => {
+                let o = spec.template.unwrap_or_default();
+                if !(1..=32).contains(&o.search_px) {
+                    return Err(reject("template.search_px", "must be 1 to 32 px"));
+                }
+                Method::Template(o)
             }
             other => {
                 return Err(reject(
@@ -274,6 +319,29 @@ impl Job {
                 ));
             }
         };
+        for (name, given, used) in [
+            ("pme", spec.pme.is_some(), matches!(method, Method::Pme(_))),
+            (
+                "threshold",
+                spec.threshold.is_some(),
+                matches!(method, Method::Threshold(_)),
+            ),
+            (
+                "template",
+                spec.template.is_some(),
+                matches!(method, Method::Template(_)),
+            ),
+        ] {
+            if given && !used {
+                return Err(reject(
+                    name,
+                    format!(
+                        "options for method {name:?}, but the job's method is {:?}",
+                        spec.method
+                    ),
+                ));
+            }
+        }
         let nyquist = recording.fps / 2.0;
         for (i, b) in spec.bands.iter().enumerate() {
             let field = |f: &str| format!("bands[{i}].{f}");
@@ -662,6 +730,25 @@ mod tests {
     }
 
     #[test]
+    fn every_method_of_the_contract_parses_with_its_options() {
+        for (name, want) in [
+            ("hed-pf", Method::HedPf),
+            ("pme", Method::Pme(PmeOptions::default())),
+            ("threshold", Method::Threshold(ThresholdOptions::default())),
+            ("template", Method::Template(TemplateOptions::default())),
+        ] {
+            let mut s = spec();
+            s.method = name.into();
+            assert_eq!(parse(&s).unwrap().method, want, "{name}");
+        }
+        // The template's room to move is padding around the ROI.
+        assert_eq!(
+            Method::Template(TemplateOptions::default()).extra_padding(40, 40),
+            15
+        );
+    }
+
+    #[test]
     fn defaults_follow_the_contract() {
         let job = parse(&spec()).unwrap();
         assert_eq!(job.method, Method::HedPf);
@@ -751,6 +838,27 @@ mod tests {
                     })
                 }),
                 "magnification.filter_order",
+            ),
+            (
+                Box::new(|s| {
+                    s.method = "pme".into();
+                    s.pme = Some(PmeOptions {
+                        wavelength_px: Some(1.0),
+                        sigma_px: None,
+                    })
+                }),
+                "pme.wavelength_px",
+            ),
+            (
+                Box::new(|s| {
+                    s.method = "template".into();
+                    s.template = Some(TemplateOptions { search_px: 0 })
+                }),
+                "template.search_px",
+            ),
+            (
+                Box::new(|s| s.template = Some(TemplateOptions::default())),
+                "template",
             ),
             (
                 Box::new(|s| {

@@ -14,12 +14,16 @@ use utoipa::ToSchema;
 use crate::config::Limits;
 use crate::ingest::decode::{self, Pixels};
 use crate::ingest::{Label, natural_order};
-use crate::job::{Band, Job, Roi};
+use crate::job::{Band, Job, Method, Roi};
 use crate::rng::{NormalTable, Stream};
 use crate::vision::edges::{CropBatch, EdgeError, EdgeModel};
 use crate::vision::pmm::pyramid::fast_size;
 use crate::vision::pmm::{LevelReport, Magnifier};
 use crate::vision::track::particle_filter::{EdgeView, ParticleFilter};
+use crate::vision::track::pme::Pme;
+use crate::vision::track::template::Template;
+use crate::vision::track::threshold::Threshold;
+use crate::vision::track::{GrayView, Measurement, Tracker};
 
 /// Frames handled per batch: edges for all ROIs of these frames in one model run.
 const CHUNK_FRAMES: usize = 16;
@@ -213,15 +217,27 @@ pub struct Series {
     /// Displacement from the first frame's estimate, px, one per frame.
     pub dx: Vec<f64>,
     pub dy: Vec<f64>,
-    /// Standard error of each estimate: the cloud's weighted standard deviation (eq. 24)
-    /// over √ESS.
+    /// Standard error of each estimate: for HED-PF the cloud's weighted standard
+    /// deviation (eq. 24) over √ESS; for the baselines their own (PME: the phase fit's
+    /// residual; thresholding: the edge pixels' spread over √lines; template: the
+    /// Gauss–Newton covariance).
     pub std_x: Vec<f64>,
     pub std_y: Vec<f64>,
-    /// The cloud's weighted standard deviation itself (eq. 24), px.
+    /// HED-PF: the cloud's weighted standard deviation itself (eq. 24), px.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub spread_x: Vec<f64>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub spread_y: Vec<f64>,
-    /// Effective sample size of the cloud, per frame.
+    /// HED-PF: effective sample size of the cloud, per frame.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub ess: Vec<f64>,
+    /// Template matching: the ZNCC of each frame's final match (1 = perfect).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub quality: Vec<f64>,
+    /// Thresholding: per frame, the lines across the edge with no edge pixel (the pixel
+    /// dropouts of the paper's Fig. 6(b)).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub dropouts: Vec<u32>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema, PartialEq)]
@@ -384,6 +400,8 @@ pub struct StageTimes {
 /// canvas size so that a frame's crops form one batch. The model's maps are the canvas
 /// less its output margin; the ROI starts `offset` pixels into them.
 struct Layout {
+    /// Pixels around every ROI in its crop.
+    pad: usize,
     canvas_w: usize,
     canvas_h: usize,
     map_w: usize,
@@ -394,11 +412,18 @@ struct Layout {
 
 impl Layout {
     fn new(job: &Job, model: &dyn EdgeModel) -> Self {
-        let pad = model.crop_padding() as usize;
+        let extra = job
+            .rois
+            .iter()
+            .map(|r| job.method.extra_padding(r.width, r.height))
+            .max()
+            .unwrap_or(0);
+        let pad = (model.crop_padding() + extra) as usize;
         let margin = (model.output_margin() as usize).min(pad);
         let side = |f: fn(&Roi) -> u32| job.rois.iter().map(|r| f(r) as usize).max().unwrap_or(0);
         let (canvas_w, canvas_h) = (side(|r| r.width) + 2 * pad, side(|r| r.height) + 2 * pad);
         Self {
+            pad,
             canvas_w,
             canvas_h,
             map_w: canvas_w - 2 * margin,
@@ -468,6 +493,9 @@ pub fn preflight(
 ) -> Result<(), PipelineError> {
     let layout = Layout::new(job, model);
     let first = source.frame(0)?;
+    if !job.method.uses_edges() {
+        return Ok(());
+    }
     let edges = layout.edges(std::slice::from_ref(&first), model)?;
     layout.check_first(job, &edges)
 }
@@ -588,16 +616,22 @@ pub fn run_timed(
     let normals = Arc::new(NormalTable::new());
     // Track t follows ROI t % rois; t < rois unmagnified (their seeds as before bands
     // existed), then band (t / rois − 1).
-    let mut filters: Vec<ParticleFilter> = (0..tracks)
+    let mut trackers: Vec<Tracker> = (0..tracks)
         .map(|t| {
             let r = &job.rois[t % rois];
-            ParticleFilter::new(
-                job.filter,
-                r.width as usize,
-                r.height as usize,
-                Stream::new(job.seed, t as u64),
-                normals.clone(),
-            )
+            let (w, h) = (r.width as usize, r.height as usize);
+            match job.method {
+                Method::HedPf => Tracker::HedPf(ParticleFilter::new(
+                    job.filter,
+                    w,
+                    h,
+                    Stream::new(job.seed, t as u64),
+                    normals.clone(),
+                )),
+                Method::Pme(o) => Tracker::Pme(Pme::new(&o, w, h)),
+                Method::Threshold(o) => Tracker::Threshold(Threshold::new(o, w, h)),
+                Method::Template(o) => Tracker::Template(Template::new(o, w, h)),
+            }
         })
         .collect();
     let (rh, rw, _, _) = layout.region();
@@ -622,8 +656,9 @@ pub fn run_timed(
             magnified: Vec::new(),
         })
         .collect();
-    let mut estimates: Vec<Vec<crate::vision::track::particle_filter::Estimate>> =
-        vec![Vec::with_capacity(n); tracks];
+    let mut estimates: Vec<Vec<Measurement>> = vec![Vec::with_capacity(n); tracks];
+    let uses_edges = job.method.uses_edges();
+    let pad = layout.pad;
     let plane = layout.canvas_w * layout.canvas_h;
 
     for start in (0..n).step_by(CHUNK_FRAMES) {
@@ -668,32 +703,45 @@ pub fn run_timed(
                 pixels.extend_from_slice(&c[f * plane..(f + 1) * plane]);
             }
         }
-        let edges = model.edges(&layout.batch(frames.len() * tracks, pixels))?;
-        if start == 0 {
-            layout.check_first(job, &edges)?;
-        }
+        let batch = layout.batch(frames.len() * tracks, pixels);
+        let edges = if uses_edges {
+            let edges = model.edges(&batch)?;
+            if start == 0 {
+                layout.check_first(job, &edges)?;
+            }
+            Some(edges)
+        } else {
+            None
+        };
         times.edges += clock.elapsed();
         observer.progress("track", start, n);
         let clock = std::time::Instant::now();
         // Each track's filter walks the chunk's frames (tracks in parallel), looking for
         // a cancel before every frame.
-        filters
+        trackers
             .par_iter_mut()
             .zip(estimates.par_iter_mut())
             .enumerate()
-            .for_each(|(t, (filter, out))| {
+            .for_each(|(t, (tracker, out))| {
                 for f in 0..frames.len() {
                     if observer.cancelled() {
                         return;
                     }
-                    let view = EdgeView {
-                        data: edges.crop(f * tracks + t),
+                    let view = edges.as_ref().map(|e| EdgeView {
+                        data: e.crop(f * tracks + t),
                         width: map_w,
                         height: map_h,
                         roi_x: offset,
                         roi_y: offset,
+                    });
+                    let gray = GrayView {
+                        data: batch.crop(f * tracks + t),
+                        width: layout.canvas_w,
+                        height: layout.canvas_h,
+                        roi_x: pad,
+                        roi_y: pad,
                     };
-                    out.push(filter.step(&view));
+                    out.push(tracker.step(&gray, view.as_ref()));
                     if t == 0 {
                         observer.progress("track", start + f + 1, n);
                     }
@@ -716,11 +764,13 @@ pub fn run_timed(
                 band: (t >= rois).then(|| (t / rois - 1) as u32),
                 dx: est.iter().map(|e| e.x - x0).collect(),
                 dy: est.iter().map(|e| e.y - y0).collect(),
-                std_x: est.iter().map(|e| e.std_x()).collect(),
-                std_y: est.iter().map(|e| e.std_y()).collect(),
-                spread_x: est.iter().map(|e| e.spread_x).collect(),
-                spread_y: est.iter().map(|e| e.spread_y).collect(),
-                ess: est.iter().map(|e| e.ess).collect(),
+                std_x: est.iter().map(|e| e.std_x).collect(),
+                std_y: est.iter().map(|e| e.std_y).collect(),
+                spread_x: est.iter().filter_map(|e| e.spread.map(|s| s.0)).collect(),
+                spread_y: est.iter().filter_map(|e| e.spread.map(|s| s.1)).collect(),
+                ess: est.iter().filter_map(|e| e.ess).collect(),
+                quality: est.iter().filter_map(|e| e.quality).collect(),
+                dropouts: est.iter().filter_map(|e| e.dropouts).collect(),
             }
         })
         .collect();

@@ -88,6 +88,12 @@ pub struct Square {
     pub tones: Vec<Tone>,
     /// Whether the square also moves in y (the paper's diagonal motion); false = x only.
     pub moves_y: bool,
+    /// Speckle on the square (for subset tracking): the contrast of a random pattern of
+    /// Gaussian dots that moves with it, as a fraction of foreground − background; 0 = a
+    /// plain square.
+    pub speckle: f64,
+    /// Radius (σ) of the speckle dots, px.
+    pub speckle_px: f64,
 }
 
 /// One more sinusoid of a synthetic motion.
@@ -116,6 +122,8 @@ impl Default for Square {
             seed: 0,
             tones: Vec::new(),
             moves_y: true,
+            speckle: 0.0,
+            speckle_px: 1.5,
         }
     }
 }
@@ -131,6 +139,31 @@ impl Square {
                 .iter()
                 .map(|k| tone(k.amplitude_px, k.frequency_hz, k.phase_rad))
                 .sum::<f64>()
+    }
+
+    /// The speckle pattern at (u, v) px from the square's top-left corner, in about
+    /// [−1, 1]: one dot of random sign per cell of a jittered grid.
+    fn speckle_at(&self, u: f64, v: f64) -> f64 {
+        let r = self.speckle_px;
+        let cell = 2.5 * r;
+        let dots = Stream::new(self.seed, 0x5EC);
+        let (ci, cj) = ((u / cell).floor() as i64, (v / cell).floor() as i64);
+        let mut t = 0.0;
+        for j in cj - 1..=cj + 1 {
+            for i in ci - 1..=ci + 1 {
+                let k = ((j + 1_000) as u64) * 4_096 + (i + 1_000) as u64;
+                let cx = (i as f64 + dots.uniform(3 * k)) * cell;
+                let cy = (j as f64 + dots.uniform(3 * k + 1)) * cell;
+                let sign = if dots.uniform(3 * k + 2) < 0.5 {
+                    -1.0
+                } else {
+                    1.0
+                };
+                let d2 = (u - cx).powi(2) + (v - cy).powi(2);
+                t += sign * (-d2 / (2.0 * r * r)).exp();
+            }
+        }
+        t
     }
 
     /// Left/top edge of the square at rest.
@@ -169,7 +202,13 @@ impl Scene for Square {
         for y in 0..self.height {
             let cy = overlap(y as f64, y as f64 + 1.0, y0, y1);
             for (x, cx) in cover_x.iter().enumerate() {
-                let v = self.background + (self.foreground - self.background) * cx * cy;
+                let mut contrast = self.foreground - self.background;
+                if self.speckle > 0.0 && cx * cy > 0.0 {
+                    // The dots are sampled at the pixel centre, in the square's frame.
+                    let t = self.speckle_at(x as f64 + 0.5 - x0, y as f64 + 0.5 - y0);
+                    contrast *= 1.0 + self.speckle * t;
+                }
+                let v = self.background + contrast * cx * cy;
                 let n = (y as u64) * self.width as u64 + x as u64;
                 pixels.push(quantise(v + self.noise_sigma * noise.normal(n)));
             }

@@ -334,3 +334,175 @@ fn alpha_zero_leaves_the_square_unchanged_within_one_gray_level() {
         assert!(worst <= 1.0, "{pyramid:?}: {worst}");
     }
 }
+
+#[test]
+fn each_baseline_tracks_the_square_to_a_trac_of_099_and_3_percent_in_amplitude() {
+    // The paper's square, unmagnified, σ = 2 gray levels of noise: each edge read across
+    // itself (right edge x, bottom edge y).
+    let square = Square {
+        noise_sigma: 2.0,
+        seed: 11,
+        ..Square::default()
+    };
+    let truth = square.truth();
+    for method in ["pme", "threshold", "template"] {
+        let job = job_with(&truth, &[0, 1], serde_json::json!({ "method": method }));
+        let out = pipeline::run(&job, &SceneSource(&square), &builtin(), &pipeline::Quiet)
+            .expect("the job runs");
+        let d = &out.displacements;
+        for (got, want, name) in [
+            (&d.series[0].dx, &truth.rois[0].dx, "right dx"),
+            (&d.series[1].dy, &truth.rois[1].dy, "bottom dy"),
+        ] {
+            let t = trac(got, want);
+            let amp = amplitude_at(got, 5.0, 250.0);
+            let e = rmse(got, want);
+            eprintln!(
+                "{method} {name}: TRAC {t:.5}, amplitude {amp:.4} ({:+.2} %), RMSE {e:.4} px",
+                100.0 * (amp - 1.0)
+            );
+            assert!(t >= 0.99, "{method} {name}: TRAC {t}");
+            assert!(
+                (amp - 1.0).abs() <= 0.03,
+                "{method} {name}: amplitude {amp}"
+            );
+        }
+        match method {
+            "threshold" => assert_eq!(d.series[0].dropouts.len(), square.frames),
+            "template" => {
+                let q = &d.series[0].quality;
+                assert!(
+                    q.len() == square.frames && q.iter().all(|&q| q > 0.9),
+                    "{q:?}"
+                );
+            }
+            _ => assert!(d.series[0].ess.is_empty() && d.series[0].quality.is_empty()),
+        }
+    }
+}
+
+#[test]
+fn template_matching_follows_a_speckled_square_to_two_hundredths_of_a_pixel() {
+    // DIC's own case: a subset on a speckled surface (dots of σ = 1.5 px, ±40 % contrast),
+    // 1 px diagonal motion at 5 Hz, σ = 2 noise. The subset is 41 × 41 px in the
+    // square's middle.
+    let square = Square {
+        noise_sigma: 2.0,
+        speckle: 0.4,
+        frames: 100,
+        seed: 21,
+        ..Square::default()
+    };
+    let truth = square.truth();
+    let spec: JobSpec = serde_json::from_value(serde_json::json!({
+        "rois": [{ "name": "subset", "x": 180, "y": 180, "width": 41, "height": 41 }],
+        "method": "template",
+    }))
+    .unwrap();
+    let rec = Recording {
+        width: truth.width,
+        height: truth.height,
+        fps: truth.fps,
+        frame_count: truth.frame_count,
+    };
+    let job = Job::parse(&spec, rec, |m| m == "builtin", &JobLimits::default()).unwrap();
+    let out = pipeline::run(&job, &SceneSource(&square), &builtin(), &pipeline::Quiet)
+        .expect("the job runs");
+    let s = &out.displacements.series[0];
+    let (ex, ey) = (
+        rmse(&s.dx, &truth.rois[0].dx),
+        rmse(&s.dy, &truth.rois[0].dy),
+    );
+    let worst_q = s.quality.iter().copied().fold(1.0f64, f64::min);
+    let mean_std = s.std_x.iter().sum::<f64>() / s.std_x.len() as f64;
+    eprintln!(
+        "template on speckle: RMSE x {ex:.4} px, y {ey:.4} px; lowest ZNCC {worst_q:.4}; mean std_x {mean_std:.4} px"
+    );
+    assert!(ex <= 0.02 && ey <= 0.02, "RMSE {ex}, {ey}");
+    assert!(worst_q > 0.95, "ZNCC {worst_q}");
+}
+
+/// The paper's magnified comparison (Fig. 5 case, 2 px peak to peak, α = 20): each
+/// method's band series against the true motion. Prints the figures; heavy, so ignored
+/// (`cargo test --release --test vision -- --ignored --nocapture magnified_methods`).
+#[test]
+#[ignore]
+fn magnified_methods_compared_on_the_papers_square() {
+    let square = Square {
+        seed: 12,
+        ..Square::default()
+    };
+    let truth = square.truth();
+    let mut rois = vec![];
+    for (i, r) in truth.rois.iter().enumerate() {
+        // ±21 px of magnified motion: 80 px across the edge.
+        let (x, y, w, h) = if i == 0 {
+            (r.x - 20, r.y, 80, r.height)
+        } else {
+            (r.x, r.y - 20, r.width, 80)
+        };
+        rois.push(serde_json::json!({ "name": r.name, "x": x, "y": y, "width": w, "height": h }));
+    }
+    for method in ["hed-pf", "pme", "threshold", "template"] {
+        let mut extra = serde_json::json!({
+            "rois": rois,
+            "method": method,
+            "bands": [{ "low_hz": 3.0, "high_hz": 7.0, "alpha": 20.0 }],
+        });
+        if method == "template" {
+            extra["template"] = serde_json::json!({ "search_px": 24 });
+        }
+        let job = job_with(&truth, &[0, 1], extra);
+        let out = pipeline::run(&job, &SceneSource(&square), &builtin(), &pipeline::Quiet)
+            .expect("the job runs");
+        let d = &out.displacements;
+        for (k, s) in d.series.iter().enumerate() {
+            let (got, want) = if k % 2 == 0 {
+                (&s.dx, &truth.rois[0].dx)
+            } else {
+                (&s.dy, &truth.rois[1].dy)
+            };
+            eprintln!(
+                "{method:9} {:11} band {:?}: TRAC {:.4}, 5 Hz amplitude {:.2} px",
+                s.roi,
+                s.band,
+                trac(got, want),
+                amplitude_at(got, 5.0, 250.0)
+            );
+        }
+    }
+}
+
+#[test]
+fn a_magnified_job_gives_bit_identical_series_on_one_and_two_threads() {
+    let square = Square {
+        width: 160,
+        height: 160,
+        side: 88.0,
+        frames: 32,
+        seed: 3,
+        ..Square::default()
+    };
+    let truth = square.truth();
+    let job = job_with(
+        &truth,
+        &[0, 1],
+        serde_json::json!({ "bands": [{ "low_hz": 3.0, "high_hz": 7.0, "alpha": 5.0 }], "particles": 1000 }),
+    );
+    let on = |threads: usize| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| {
+                pipeline::run(&job, &SceneSource(&square), &builtin(), &pipeline::Quiet)
+                    .expect("the job runs")
+            })
+    };
+    let (one, two) = (on(1), on(2));
+    assert!(
+        one.displacements == two.displacements,
+        "series differ between 1 and 2 threads"
+    );
+    assert_eq!(one.previews, two.previews);
+}

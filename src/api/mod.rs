@@ -3,6 +3,7 @@
 //! their own beyond that.
 
 pub mod auth;
+pub mod comparisons;
 pub mod error;
 pub mod extract;
 pub mod health;
@@ -46,7 +47,7 @@ pub struct AppState {
         recordings::seal, recordings::put_frame, recordings::post_frames, recordings::get_frame,
         jobs::create, jobs::list, jobs::get, jobs::cancel, jobs::events,
         results::displacements, results::spectra, results::frequencies, results::report,
-        results::magnified,
+        results::magnified, comparisons::create,
     ),
     components(schemas(error::Problem)),
     modifiers(&BearerAuth),
@@ -114,6 +115,7 @@ pub fn router(state: AppState) -> Router {
         .route("/jobs/{id}/frequencies", get(results::frequencies))
         .route("/jobs/{id}/report", get(results::report))
         .route("/jobs/{id}/magnified", get(results::magnified))
+        .route("/comparisons", post(comparisons::create))
         .layer(axum::middleware::from_fn_with_state(
             keys,
             auth::require_key,

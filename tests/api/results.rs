@@ -279,3 +279,69 @@ async fn the_papers_magnified_square_ghosts_and_the_job_reports_its_trac() {
         assert_problem(r, StatusCode::NOT_FOUND, code).await;
     }
 }
+
+#[tokio::test]
+async fn two_methods_on_one_recording_are_compared_per_roi_and_direction() {
+    let app = spawn_app().await;
+    let scene = Square {
+        frames: 100,
+        ..square()
+    };
+    let truth = scene.truth();
+    let recording = app.upload_scene(&scene).await;
+    let mut ids = Vec::new();
+    for method in ["hed-pf", "pme"] {
+        let mut spec = job_spec(&recording, &truth, &[0, 1], 3000);
+        spec["method"] = json!(method);
+        let id = app.submit(&spec).await["id"].as_str().unwrap().to_owned();
+        assert_eq!(app.wait_finished(&id).await["state"], "succeeded");
+        ids.push(id);
+    }
+    let post = |body: Value| {
+        let app = &app;
+        async move {
+            app.client
+                .post(app.url("/v1/comparisons"))
+                .json(&body)
+                .send()
+                .await
+                .unwrap()
+        }
+    };
+    let response = post(json!({ "job_a": ids[0], "job_b": ids[1] })).await;
+    assert_eq!(response.status(), StatusCode::OK);
+    let c: Value = response.json().await.unwrap();
+    assert_eq!(
+        (c["method_a"].as_str(), c["method_b"].as_str()),
+        (Some("hed-pf"), Some("pme"))
+    );
+    assert_eq!(c["recording_id"], json!(recording));
+    let entries = c["entries"].as_array().unwrap();
+    assert_eq!(entries.len(), 4, "two ROIs, x and y: {c}");
+    for (roi, direction) in [("right_edge", "x"), ("bottom_edge", "y")] {
+        let e = entries
+            .iter()
+            .find(|e| e["roi"] == roi && e["direction"] == direction)
+            .unwrap();
+        // Both follow the same 1 px motion: the two series agree.
+        assert!(e["trac"].as_f64().unwrap() >= 0.99, "{e}");
+        assert!(e["mse"].as_f64().unwrap() < 0.01, "{e}");
+    }
+
+    // Another recording's job, an unknown job, a malformed body.
+    let other = app
+        .upload_scene(&Square {
+            frames: 20,
+            ..square()
+        })
+        .await;
+    let spec = job_spec(&other, &truth, &[0], 1000);
+    let third = app.submit(&spec).await["id"].as_str().unwrap().to_owned();
+    app.wait_finished(&third).await;
+    let r = post(json!({ "job_a": ids[0], "job_b": third })).await;
+    assert_problem(r, StatusCode::UNPROCESSABLE_ENTITY, "recordings_differ").await;
+    let r = post(json!({ "job_a": ids[0], "job_b": "nope" })).await;
+    assert_problem(r, StatusCode::NOT_FOUND, "job_not_found").await;
+    let r = post(json!({ "job_a": ids[0] })).await;
+    assert_problem(r, StatusCode::UNPROCESSABLE_ENTITY, "invalid_body").await;
+}

@@ -1,0 +1,94 @@
+//! Method comparisons: the series of two succeeded jobs on the same recording, TRAC and
+//! MSE per ROI, band and direction they share (the paper's Figs. 12–13: HED-PF against
+//! PME and thresholding). Computed from the stored displacements on each request.
+
+use axum::Json;
+use axum::extract::State;
+use axum::http::StatusCode;
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+
+use super::AppState;
+use super::error::{ApiError, ApiResult, Problem};
+use super::extract::ApiJson;
+use crate::job::JobSpec;
+use crate::modal::TracEntry;
+use crate::pipeline::Displacements;
+
+#[derive(Debug, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ComparisonRequest {
+    pub job_a: String,
+    pub job_b: String,
+}
+
+#[derive(Debug, Serialize, ToSchema)]
+pub struct Comparison {
+    pub job_a: String,
+    pub job_b: String,
+    pub recording_id: String,
+    /// Each job's method.
+    pub method_a: String,
+    pub method_b: String,
+    /// Per ROI, band and direction both jobs measured: TRAC (eq. 25) and MSE of the
+    /// mean-removed series, in `job_a`'s series order.
+    pub entries: Vec<TracEntry>,
+}
+
+#[utoipa::path(
+    post, path = "/v1/comparisons", tag = "results",
+    request_body = ComparisonRequest,
+    responses(
+        (status = 200, description = "TRAC and MSE of job_b's series against job_a's", body = Comparison),
+        (status = 404, description = "`job_not_found`", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "`job_not_finished`: one of the jobs has not succeeded", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "`recordings_differ`: the jobs measured different recordings; `nothing_in_common`: they share no ROI (by name) and band; `invalid_body`", body = Problem, content_type = "application/problem+json"),
+    ),
+    security(("api_key" = []))
+)]
+pub async fn create(
+    State(state): State<AppState>,
+    ApiJson(body): ApiJson<ComparisonRequest>,
+) -> ApiResult<Json<Comparison>> {
+    let (a, b) = (
+        state.store.job(&body.job_a).await?,
+        state.store.job(&body.job_b).await?,
+    );
+    let (da, db) = (
+        state.store.displacements(&a.id).await?,
+        state.store.displacements(&b.id).await?,
+    );
+    if a.recording_id != b.recording_id {
+        return Err(ApiError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "recordings_differ",
+            format!(
+                "job {} measured recording {} and job {} recording {}; compare jobs on one recording",
+                a.id, a.recording_id, b.id, b.recording_id
+            ),
+        ));
+    }
+    let read = |text: &str| -> Result<Displacements, ApiError> {
+        serde_json::from_str(text).map_err(ApiError::internal)
+    };
+    let method = |spec: &str| -> Result<String, ApiError> {
+        let spec: JobSpec = serde_json::from_str(spec).map_err(ApiError::internal)?;
+        Ok(spec.method)
+    };
+    let entries = crate::modal::compare(&read(&da)?, &read(&db)?);
+    if entries.is_empty() {
+        return Err(ApiError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "nothing_in_common",
+            "the jobs share no ROI name and band with series of equal length",
+        ));
+    }
+    Ok(Json(Comparison {
+        method_a: method(&a.spec)?,
+        method_b: method(&b.spec)?,
+        job_a: a.id,
+        job_b: b.id,
+        recording_id: a.recording_id,
+        entries,
+    }))
+}
