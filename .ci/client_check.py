@@ -47,6 +47,16 @@ def gray_png(width: int, height: int, shade: int) -> bytes:
     return png_of(width, height, lambda x, y: (shade + x + y) % 256)
 
 
+def wait_succeeded(client: Client, job: Job) -> Job:
+    deadline = time.monotonic() + 60
+    while job.state.value not in ("succeeded", "failed", "cancelled"):
+        assert time.monotonic() < deadline, job
+        time.sleep(0.1)
+        job = get_job.sync(id=job.id, client=client)
+    assert job.state.value == "succeeded", job
+    return job
+
+
 def job_on_a_still_edge(client: Client) -> None:
     rec = create.sync(client=client, body=CreateRecording(name="still edge", fps=100.0))
     edge = png_of(64, 32, lambda x, y: 40 if x < 32 else 200)
@@ -58,12 +68,7 @@ def job_on_a_still_edge(client: Client) -> None:
     assert isinstance(job, Job), job
     again = create_job.sync(client=client, body=spec, idempotency_key="ci-still-edge")
     assert again.id == job.id, (again.id, job.id)
-    deadline = time.monotonic() + 60
-    while job.state.value not in ("succeeded", "failed", "cancelled"):
-        assert time.monotonic() < deadline, job
-        time.sleep(0.1)
-        job = get_job.sync(id=job.id, client=client)
-    assert job.state.value == "succeeded", job
+    job = wait_succeeded(client, job)
     assert (job.progress.done, job.progress.total) == (6, 6), job.progress
     out = displacements.sync(id=job.id, client=client)
     assert isinstance(out, Displacements), out
@@ -90,12 +95,7 @@ def job_on_a_still_edge(client: Client) -> None:
     )
     job = create_job.sync(client=client, body=banded)
     assert isinstance(job, Job), job
-    deadline = time.monotonic() + 60
-    while job.state.value not in ("succeeded", "failed", "cancelled"):
-        assert time.monotonic() < deadline, job
-        time.sleep(0.1)
-        job = get_job.sync(id=job.id, client=client)
-    assert job.state.value == "succeeded", job
+    job = wait_succeeded(client, job)
     out = displacements.sync(id=job.id, client=client)
     assert [s.band for s in out.series] == [None, 0], out.series
     strip = magnified.sync_detailed(id=job.id, client=client, band=0, roi="edge")

@@ -11,16 +11,20 @@ fn builtin() -> OnnxEdgeModel {
     OnnxEdgeModel::load(&builtin_manifest_path(), 2).expect("the built-in model loads")
 }
 
-fn job_for(truth: &Truth, rois: &[usize], particles: usize, seed: u64) -> Job {
-    let spec: JobSpec = serde_json::from_value(serde_json::json!({
+/// A job over `truth`'s ROIs `rois` (M = 5000), with `extra` members of the spec merged
+/// in (method, bands, other ROIs, ...).
+fn job_with(truth: &Truth, rois: &[usize], extra: serde_json::Value) -> Job {
+    let mut spec = serde_json::json!({
         "rois": rois.iter().map(|&i| {
             let r = &truth.rois[i];
             serde_json::json!({ "name": r.name, "x": r.x, "y": r.y, "width": r.width, "height": r.height })
         }).collect::<Vec<_>>(),
-        "particles": particles,
-        "seed": seed,
-    }))
-    .unwrap();
+        "particles": 5000,
+    });
+    for (k, v) in extra.as_object().unwrap() {
+        spec[k] = v.clone();
+    }
+    let spec: JobSpec = serde_json::from_value(spec).unwrap();
     let rec = Recording {
         width: truth.width,
         height: truth.height,
@@ -28,6 +32,14 @@ fn job_for(truth: &Truth, rois: &[usize], particles: usize, seed: u64) -> Job {
         frame_count: truth.frame_count,
     };
     Job::parse(&spec, rec, |m| m == "builtin", &JobLimits::default()).unwrap()
+}
+
+fn job_for(truth: &Truth, rois: &[usize], particles: usize, seed: u64) -> Job {
+    job_with(
+        truth,
+        rois,
+        serde_json::json!({ "particles": particles, "seed": seed }),
+    )
 }
 
 fn run(scene: &dyn Scene, job: &Job) -> Displacements {
@@ -203,28 +215,6 @@ fn a_cancel_stops_the_pipeline_before_the_next_frame() {
     }
 }
 
-/// A job over `truth`'s ROIs `rois` with extra spec members (bands, magnification).
-fn job_with(truth: &Truth, rois: &[usize], extra: serde_json::Value) -> Job {
-    let mut spec = serde_json::json!({
-        "rois": rois.iter().map(|&i| {
-            let r = &truth.rois[i];
-            serde_json::json!({ "name": r.name, "x": r.x, "y": r.y, "width": r.width, "height": r.height })
-        }).collect::<Vec<_>>(),
-        "particles": 5000,
-    });
-    for (k, v) in extra.as_object().unwrap() {
-        spec[k] = v.clone();
-    }
-    let spec: JobSpec = serde_json::from_value(spec).unwrap();
-    let rec = Recording {
-        width: truth.width,
-        height: truth.height,
-        fps: truth.fps,
-        frame_count: truth.frame_count,
-    };
-    Job::parse(&spec, rec, |m| m == "builtin", &JobLimits::default()).unwrap()
-}
-
 #[test]
 fn magnifying_a_band_multiplies_its_tone_by_one_plus_alpha_and_leaves_the_other() {
     // 0.3 px at 5 Hz plus 0.3 px at 12 Hz in x; band 4–6 Hz, α = 10. Tracked by HED-PF on
@@ -394,18 +384,14 @@ fn template_matching_follows_a_speckled_square_to_two_hundredths_of_a_pixel() {
         ..Square::default()
     };
     let truth = square.truth();
-    let spec: JobSpec = serde_json::from_value(serde_json::json!({
-        "rois": [{ "name": "subset", "x": 180, "y": 180, "width": 41, "height": 41 }],
-        "method": "template",
-    }))
-    .unwrap();
-    let rec = Recording {
-        width: truth.width,
-        height: truth.height,
-        fps: truth.fps,
-        frame_count: truth.frame_count,
-    };
-    let job = Job::parse(&spec, rec, |m| m == "builtin", &JobLimits::default()).unwrap();
+    let job = job_with(
+        &truth,
+        &[],
+        serde_json::json!({
+            "rois": [{ "name": "subset", "x": 180, "y": 180, "width": 41, "height": 41 }],
+            "method": "template",
+        }),
+    );
     let out = pipeline::run(&job, &SceneSource(&square), &builtin(), &pipeline::Quiet)
         .expect("the job runs");
     let s = &out.displacements.series[0];

@@ -317,27 +317,24 @@ fn smooth_weighted(values: &mut [f32], weights: &[f32], width: usize, height: us
     let mut num: Vec<f32> = values.iter().zip(weights).map(|(v, w)| v * w).collect();
     let mut den: Vec<f32> = weights.to_vec();
     let mut tmp = vec![0f32; values.len()];
+    // One pass of the kernel along x (step 1) or y (step = width), edges clamped.
+    let pass = |src: &[f32], dst: &mut [f32], along_x: bool| {
+        let (n, step) = if along_x { (width, 1) } else { (height, width) };
+        for y in 0..height {
+            for x in 0..width {
+                let (at, base) = if along_x { (x, y * width) } else { (y, x) };
+                let mut s = 0.0;
+                for (j, k) in kernel.iter().enumerate() {
+                    let i = (at as i64 + j as i64 - radius).clamp(0, n as i64 - 1) as usize;
+                    s += k * src[base + i * step];
+                }
+                dst[y * width + x] = s;
+            }
+        }
+    };
     for plane in [&mut num, &mut den] {
-        for y in 0..height {
-            for x in 0..width {
-                let mut s = 0.0;
-                for (j, k) in kernel.iter().enumerate() {
-                    let xx = (x as i64 + j as i64 - radius).clamp(0, width as i64 - 1) as usize;
-                    s += k * plane[y * width + xx];
-                }
-                tmp[y * width + x] = s;
-            }
-        }
-        for y in 0..height {
-            for x in 0..width {
-                let mut s = 0.0;
-                for (j, k) in kernel.iter().enumerate() {
-                    let yy = (y as i64 + j as i64 - radius).clamp(0, height as i64 - 1) as usize;
-                    s += k * tmp[yy * width + x];
-                }
-                plane[y * width + x] = s;
-            }
-        }
+        pass(plane, &mut tmp, true);
+        pass(&tmp, plane, false);
     }
     for ((v, n), d) in values.iter_mut().zip(&num).zip(&den) {
         *v = if *d > 0.0 { n / d } else { 0.0 };
@@ -404,10 +401,15 @@ mod tests {
         // 0.2 px of motion through a 4–6 Hz band with α = 4: at 5 Hz the grating should
         // move (1 + α) · 0.2 px once the filter has settled, at 15 Hz by 0.2 px (the
         // band-pass leaves |H(15 Hz)| ≈ 3e-4), on a fine and a coarse level alike.
+        // With and without the amplitude-weighted smoothing of the phase.
         let (h, w, fps, alpha) = (64, 64, 50.0, 4.0);
-        for lambda in [6.4, 16.0] {
+        for (lambda, sigma) in [(6.4, 0.0), (16.0, 0.0), (16.0, 1.5)] {
             for (tone, want) in [(5.0, 1.0 + alpha), (15.0, 1.0)] {
-                let mut m = Magnifier::new(h, w, fps, (4.0, 6.0, alpha), &Options::default());
+                let options = Options {
+                    sigma,
+                    ..Options::default()
+                };
+                let mut m = Magnifier::new(h, w, fps, (4.0, 6.0, alpha), &options);
                 let mut out = Vec::new();
                 let (mut s, mut c, mut count) = (0.0, 0.0, 0);
                 for i in 0..200 {
@@ -426,6 +428,35 @@ mod tests {
                     "λ {lambda}, {tone} Hz: gain {gain:.4}, expected {want}"
                 );
             }
+        }
+    }
+
+    #[test]
+    fn attenuation_removes_the_motion_outside_the_band() {
+        let (h, w, fps, alpha) = (64, 64, 50.0, 4.0);
+        let options = Options {
+            attenuate: true,
+            ..Options::default()
+        };
+        for (tone, want) in [(5.0, 1.0 + alpha), (15.0, 0.0)] {
+            let mut m = Magnifier::new(h, w, fps, (4.0, 6.0, alpha), &options);
+            let mut out = Vec::new();
+            let (mut s, mut c, mut count) = (0.0, 0.0, 0);
+            for i in 0..200 {
+                let ph = std::f64::consts::TAU * tone * i as f64 / fps;
+                m.push(&grating(h, w, 16.0, 0.2 * ph.sin()), &mut out);
+                if i >= 100 {
+                    let d = grating_shift(&out, h, w, 16.0);
+                    s += d * ph.sin();
+                    c += d * ph.cos();
+                    count += 1;
+                }
+            }
+            let gain = 2.0 * (s * s + c * c).sqrt() / count as f64 / 0.2;
+            assert!(
+                (gain - want).abs() < 0.02 * want.max(1.0),
+                "{tone} Hz: gain {gain:.4}, expected {want}"
+            );
         }
     }
 
