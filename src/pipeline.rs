@@ -1,8 +1,10 @@
 //! One job's pipeline, pure over a frame source and an observer: frames are decoded in
-//! parallel a chunk at a time and cropped per ROI with the edge model's margin; all crops
-//! of the chunk go through the edge model in one batched run; each ROI's particle filter
-//! then walks the chunk's frames in order (filters run in parallel across ROIs, and
-//! across particles inside each). `hedpf run` and the service's workers both call [`run`].
+//! parallel a chunk at a time and cropped per ROI with the edge model's margin (and the
+//! method's); each band's magnifier streams its ROI crops through PMM; all crops of the
+//! chunk (unmagnified and magnified) go through the edge model in one batched run when
+//! the method reads edges; each track's tracker (HED-PF or a baseline) then walks the
+//! chunk's frames in order, tracks in parallel. `hedpf run` and the service's workers
+//! both call [`run`].
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -569,7 +571,7 @@ fn magnify_chunk(
 }
 
 /// The preview strip as PNG: originals above, magnified below, 2 px gaps.
-fn preview_png(m: &Magnified, frames: &[usize], ch: usize, cw: usize) -> Vec<u8> {
+fn preview_png(m: &Magnified, ch: usize, cw: usize) -> Vec<u8> {
     let n = m.original.len().max(1);
     let gap = 2;
     let (w, h) = (n * cw + (n - 1) * gap, 2 * ch + gap);
@@ -588,7 +590,6 @@ fn preview_png(m: &Magnified, frames: &[usize], ch: usize, cw: usize) -> Vec<u8>
             }
         }
     }
-    let _ = frames;
     let mut png = Vec::new();
     image::DynamicImage::ImageLuma8(img)
         .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
@@ -797,7 +798,7 @@ pub fn run_timed(
             Preview {
                 band: m.band,
                 roi: job.rois[m.roi].name.clone(),
-                png: preview_png(m, &frames, layout.canvas_h, layout.canvas_w),
+                png: preview_png(m, layout.canvas_h, layout.canvas_w),
                 frames,
             }
         })
