@@ -845,6 +845,7 @@ mod tests {
                     s.pme = Some(PmeOptions {
                         wavelength_px: Some(1.0),
                         sigma_px: None,
+                        ..PmeOptions::default()
                     })
                 }),
                 "pme.wavelength_px",

@@ -358,6 +358,21 @@ fn each_baseline_tracks_the_square_to_a_trac_of_099_and_3_percent_in_amplitude()
             );
         }
         match method {
+            "pme" => {
+                assert!(d.series[0].ess.is_empty() && d.series[0].quality.is_empty());
+                // The paper's conversion, 2π/λ, reads the edge's phase as if it were a
+                // grating's: a gain error of a few per cent at λ = 16 px.
+                let job = job_with(
+                    &truth,
+                    &[0],
+                    serde_json::json!({ "method": "pme", "pme": { "scale": "wavelength" } }),
+                );
+                let out = pipeline::run(&job, &SceneSource(&square), &builtin(), &pipeline::Quiet)
+                    .expect("the job runs");
+                let amp = amplitude_at(&out.displacements.series[0].dx, 5.0, 250.0);
+                eprintln!("pme through 2π/λ: amplitude {amp:.4}");
+                assert!((amp - 1.0).abs() > 0.01, "{amp}");
+            }
             "threshold" => assert_eq!(d.series[0].dropouts.len(), square.frames),
             "template" => {
                 let q = &d.series[0].quality;
@@ -366,7 +381,7 @@ fn each_baseline_tracks_the_square_to_a_trac_of_099_and_3_percent_in_amplitude()
                     "{q:?}"
                 );
             }
-            _ => assert!(d.series[0].ess.is_empty() && d.series[0].quality.is_empty()),
+            _ => unreachable!(),
         }
     }
 }

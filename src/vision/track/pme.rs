@@ -3,8 +3,8 @@
 //! of its phase since the reference frame, unwrapped over frames pixel by pixel, is
 //! turned into pixels by the response's phase gradient (2π/λ for a pure grating) in one
 //! amplitude-weighted least-squares fit over the ROI. (The paper converts through the
-//! kernel's wavelength λ; near an edge the response's phase is not linear in position,
-//! and the measured gradient removes that gain error.)
+//! kernel's wavelength λ, `scale: wavelength`; near an edge the response's phase is not a
+//! grating's, and on the synthetic square that reads the amplitude 12 % low.)
 
 use rustfft::num_complex::Complex32;
 use serde::{Deserialize, Serialize};
@@ -21,6 +21,18 @@ pub struct PmeOptions {
     pub wavelength_px: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub sigma_px: Option<f64>,
+    /// How a phase change becomes pixels: through the response's measured phase gradient
+    /// (default) or through the kernel's wavelength, 2π/λ, as the paper does.
+    #[serde(default)]
+    pub scale: PhaseScale,
+}
+
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum PhaseScale {
+    #[default]
+    Gradient,
+    Wavelength,
 }
 
 impl PmeOptions {
@@ -39,6 +51,9 @@ impl PmeOptions {
 
 /// One axis: the kernel and the reference frame's responses.
 struct Axis {
+    /// The kernel's phase rate, −2π/λ (the response follows the e^{−i2πx/λ} component).
+    rate: f64,
+    scale: PhaseScale,
     /// Complex taps along the axis, real Gaussian taps across it.
     along: Vec<Complex32>,
     across: Vec<f32>,
@@ -58,7 +73,7 @@ pub struct Pme {
 }
 
 impl Axis {
-    fn new(lambda: f64, sigma: f64, radius: usize) -> Self {
+    fn new(lambda: f64, sigma: f64, radius: usize, scale: PhaseScale) -> Self {
         let taps = |f: &dyn Fn(f64) -> f64| -> Vec<f64> {
             (-(radius as i64)..=radius as i64)
                 .map(|k| f(k as f64))
@@ -85,6 +100,8 @@ impl Axis {
             })
             .collect();
         Self {
+            rate: -std::f64::consts::TAU / lambda,
+            scale,
             along,
             across: gauss.iter().map(|&g| g as f32).collect(),
             radius,
@@ -159,6 +176,7 @@ impl Pme {
                 options.wavelength(across),
                 options.sigma(across),
                 options.radius(across),
+                options.scale,
             )
         };
         Self {
@@ -225,7 +243,10 @@ impl Pme {
                     if n2 > 0.0 && w0 > 0.0 {
                         let g_now = 0.5 * (fwd * back.conj()).arg() as f64;
                         let g_ref = axis.wg[i] as f64 / w0;
-                        grad[i] = 0.5 * (g_now + g_ref);
+                        grad[i] = match axis.scale {
+                            PhaseScale::Gradient => 0.5 * (g_now + g_ref),
+                            PhaseScale::Wavelength => axis.rate,
+                        };
                         weight[i] = (w0 * n2).sqrt();
                     }
                 }
