@@ -442,16 +442,22 @@ impl Layout {
         }
     }
 
-    /// Edges of every ROI crop of `frames`, frame-major.
-    fn edges(&self, frames: &[GrayImage], model: &dyn EdgeModel) -> Result<CropBatch, EdgeError> {
+    /// The crops of `frames`, frame-major: each frame's ROI crops, then its magnified
+    /// canvases (`magnified[k]` holds track k's canvases for these frames, frame after
+    /// frame).
+    fn crops(&self, frames: &[GrayImage], magnified: &[Vec<f32>]) -> CropBatch {
         let plane = self.canvas_w * self.canvas_h;
-        let mut pixels = Vec::with_capacity(frames.len() * self.windows.len() * plane);
-        for f in frames {
+        let per_frame = self.windows.len() + magnified.len();
+        let mut pixels = Vec::with_capacity(frames.len() * per_frame * plane);
+        for (f, frame) in frames.iter().enumerate() {
             for w in &self.windows {
-                crop_into(f, w, self.canvas_h, self.canvas_w, &mut pixels);
+                crop_into(frame, w, self.canvas_h, self.canvas_w, &mut pixels);
+            }
+            for c in magnified {
+                pixels.extend_from_slice(&c[f * plane..(f + 1) * plane]);
             }
         }
-        model.edges(&self.batch(frames.len() * self.windows.len(), pixels))
+        self.batch(frames.len() * per_frame, pixels)
     }
 
     fn batch(&self, count: usize, pixels: Vec<f32>) -> CropBatch {
@@ -498,7 +504,7 @@ pub fn preflight(
     if !job.method.uses_edges() {
         return Ok(());
     }
-    let edges = layout.edges(std::slice::from_ref(&first), model)?;
+    let edges = model.edges(&layout.crops(std::slice::from_ref(&first), &[]))?;
     layout.check_first(job, &edges)
 }
 
@@ -660,7 +666,6 @@ pub fn run_timed(
     let mut estimates: Vec<Vec<Measurement>> = vec![Vec::with_capacity(n); tracks];
     let uses_edges = job.method.uses_edges();
     let pad = layout.pad;
-    let plane = layout.canvas_w * layout.canvas_h;
 
     for start in (0..n).step_by(CHUNK_FRAMES) {
         let end = (start + CHUNK_FRAMES).min(n);
@@ -695,16 +700,7 @@ pub fn run_timed(
         times.magnify += clock.elapsed();
         observer.progress("edges", start, n);
         let clock = std::time::Instant::now();
-        let mut pixels = Vec::with_capacity(frames.len() * tracks * plane);
-        for (f, frame) in frames.iter().enumerate() {
-            for w in &layout.windows {
-                crop_into(frame, w, layout.canvas_h, layout.canvas_w, &mut pixels);
-            }
-            for c in &canvases {
-                pixels.extend_from_slice(&c[f * plane..(f + 1) * plane]);
-            }
-        }
-        let batch = layout.batch(frames.len() * tracks, pixels);
+        let batch = layout.crops(&frames, &canvases);
         let edges = if uses_edges {
             let edges = model.edges(&batch)?;
             if start == 0 {

@@ -292,7 +292,7 @@ fn magnifying_a_band_multiplies_its_tone_by_one_plus_alpha_and_leaves_the_other(
 }
 
 #[test]
-fn alpha_zero_leaves_the_square_unchanged_within_one_gray_level() {
+fn alpha_zero_leaves_the_square_unchanged_to_rounding() {
     use hedpf::vision::pmm::pyramid::Spacing;
     use hedpf::vision::pmm::{Magnifier, Options};
     let square = Square {
@@ -321,7 +321,8 @@ fn alpha_zero_leaves_the_square_unchanged_within_one_gray_level() {
                 .fold(worst, |w, (a, b)| w.max((a - b).abs()));
         }
         eprintln!("{pyramid:?} × {orientations}: largest change {worst:.5} gray levels");
-        assert!(worst <= 1.0, "{pyramid:?}: {worst}");
+        // The issue asks ≤ 1 gray level; f32 rounding leaves a few 1e-5.
+        assert!(worst <= 1e-3, "{pyramid:?}: {worst}");
     }
 }
 

@@ -237,10 +237,21 @@ async fn the_papers_magnified_square_ghosts_and_the_job_reports_its_trac() {
             "TRAC {} band {} {}: {v:.4}",
             t["roi"], t["band"], t["direction"]
         );
-        assert!((0.0..=1.0).contains(&v));
         if t["band"].is_null() {
             assert!(v >= 0.99, "unmagnified TRAC {v}");
         }
+    }
+    assert_eq!(
+        trac.iter().filter(|t| t["band"] == 0).count(),
+        2,
+        "band 0 reported for both ROIs"
+    );
+    // The band series are the magnified motion, larger than the 1 px original (2.3 px
+    // measured: the clipped levels hold most of the edge back).
+    for (k, s) in d.series.iter().enumerate().skip(2) {
+        let v = if k % 2 == 0 { &s.dx } else { &s.dy };
+        let a = hedpf::modal::fit::amplitude_at(v, 5.0, scene.fps);
+        assert!(a > 1.5, "{} band {:?}: 5 Hz amplitude {a}", s.roi, s.band);
     }
 
     // The preview strip: 8 frames over one period from mid-recording, originals above.

@@ -109,6 +109,28 @@ mod tests {
     use crate::rng::Stream;
 
     #[test]
+    fn section_major_passes_filter_each_coefficient_as_the_per_sample_cascade() {
+        let filter = crate::vision::pmm::temporal::BandPass::butterworth(4.0, 6.0, 50.0, 3);
+        let c = filter.coefficients_f32();
+        let (n, frames) = (37, 60);
+        let s = Stream::new(5, 6);
+        let input = |t: usize, i: usize| s.normal((t * n + i) as u64) as f32;
+        let mut reference = vec![vec![0f32; 2 * c.len()]; n];
+        let mut state = vec![0f32; 2 * c.len() * n];
+        for t in 0..frames {
+            let mut v: Vec<f32> = (0..n).map(|i| input(t, i)).collect();
+            for (k, &coefficients) in c.iter().enumerate() {
+                let (s0, s1) = state[2 * k * n..2 * (k + 1) * n].split_at_mut(n);
+                section(&mut v, s0, s1, coefficients);
+            }
+            for (i, r) in reference.iter_mut().enumerate() {
+                let want = crate::vision::pmm::temporal::step(&c, r, input(t, i));
+                assert_eq!(v[i], want, "frame {t}, coefficient {i}");
+            }
+        }
+    }
+
+    #[test]
     fn the_avx2_passes_give_the_portable_results_bit_for_bit() {
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") {

@@ -370,7 +370,8 @@ mod tests {
                 .zip(&out)
                 .map(|(a, b)| (a - b).abs())
                 .fold(0f32, f32::max);
-            assert!(err < 0.01, "frame {i}: max change {err} gray levels");
+            // f32 FFTs over a 200-gray range: rounding of a few 1e-5.
+            assert!(err < 1e-3, "frame {i}: max change {err} gray levels");
         }
     }
 

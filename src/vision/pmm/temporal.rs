@@ -104,8 +104,9 @@ impl BandPass {
     }
 }
 
-/// One sample through the cascade (transposed direct form II); `state` holds two values
-/// per section.
+/// One sample of one coefficient through the cascade (transposed direct form II);
+/// `state` holds two values per section. The reference the magnifier's section-major
+/// passes (`pmm::kernels::section`) are tested against.
 #[inline(always)]
 pub fn step(coefficients: &[[f32; 4]], state: &mut [f32], x: f32) -> f32 {
     let mut v = x;
@@ -138,8 +139,21 @@ mod tests {
                 let g = f.response(edge).norm();
                 assert!((g - 0.5f64.sqrt()).abs() < 1e-6, "{edge} Hz: {g}");
             }
-            // Far outside the band, the gain falls as (Ω/B)^-order.
-            assert!(f.response(fps * 0.45).norm() < 0.05f64.powi(order as i32).max(1e-3));
+            // Everywhere, the Butterworth magnitude 1/√(1 + ((Ω² − Ω0²)/(Ω B))^(2N)) of
+            // the pre-warped frequency Ω.
+            let warp = |f: f64| 2.0 * fps * (std::f64::consts::PI * f / fps).tan();
+            let (w1, w2) = (warp(lo), warp(hi));
+            for k in 1..50 {
+                let freq = fps / 2.0 * k as f64 / 50.0;
+                let w = warp(freq);
+                let x = (w * w - w1 * w2) / (w * (w2 - w1));
+                let want = 1.0 / (1.0 + x.powi(2 * order as i32)).sqrt();
+                let got = f.response(freq).norm();
+                assert!(
+                    (got - want).abs() < 1e-9 * want.max(1e-3),
+                    "{freq} Hz: {got} vs {want}"
+                );
+            }
             assert!(f.response(0.0).norm() < 1e-9, "no DC");
         }
     }

@@ -43,11 +43,8 @@ pub enum Tracker {
 }
 
 impl Tracker {
-    /// Whether the method reads edge maps (else only the gray crops).
-    pub fn needs_edges(&self) -> bool {
-        matches!(self, Tracker::HedPf(_) | Tracker::Threshold(_))
-    }
-
+    /// One frame. `edges` must be given for the edge-based methods (see
+    /// [`crate::job::Method::uses_edges`]).
     pub fn step(&mut self, gray: &GrayView<'_>, edges: Option<&EdgeView<'_>>) -> Measurement {
         let edges = || edges.expect("an edge-based method is given edge maps");
         match self {

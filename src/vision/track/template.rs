@@ -37,6 +37,8 @@ pub struct Template {
     /// Last position (shift from the reference, px).
     p: [f64; 2],
     first: bool,
+    /// The frame's subset under one trial shift (reused).
+    trial: Vec<f64>,
 }
 
 /// Keys' cubic convolution kernel (a = −0.5).
@@ -86,6 +88,7 @@ impl Template {
             h_inv: [[0.0; 2]; 2],
             p: [0.0; 2],
             first: true,
+            trial: Vec::new(),
         }
     }
 
@@ -130,21 +133,21 @@ impl Template {
     }
 
     /// ZNCC of the template against the frame shifted by (dx, dy) px (integer).
-    fn zncc_integer(&self, g: &GrayView<'_>, dx: i64, dy: i64) -> f64 {
+    fn zncc_integer(&mut self, g: &GrayView<'_>, dx: i64, dy: i64) -> f64 {
         let (w, h) = (self.width, self.height);
         let n = (w * h) as f64;
         let mut sum = 0.0;
-        let mut cur = Vec::with_capacity(w * h);
+        self.trial.clear();
         for y in 0..h as i64 {
             for x in 0..w as i64 {
                 let v = Self::at(g, x + dx, y + dy);
                 sum += v;
-                cur.push(v);
+                self.trial.push(v);
             }
         }
         let mean = sum / n;
         let (mut dot, mut norm) = (0.0, 0.0);
-        for (t, v) in self.t.iter().zip(&cur) {
+        for (t, v) in self.t.iter().zip(&self.trial) {
             let v = v - mean;
             dot += t * v;
             norm += v * v;
