@@ -157,6 +157,7 @@ pub struct SynthParams {
     pub amplitude: Option<f64>,
     pub frequency: Option<f64>,
     pub modes: Option<String>,
+    pub psf: Option<f64>,
     pub seed: u64,
 }
 
@@ -211,6 +212,9 @@ pub fn synth(kind: &str, p: &SynthParams, out: &Path) -> anyhow::Result<Truth> {
             if let Some(v) = p.frequency {
                 s.frequency_hz = v;
             }
+            if let Some(v) = p.psf {
+                s.psf_px = v;
+            }
             Box::new(s)
         }
         _ => {
@@ -229,6 +233,9 @@ pub fn synth(kind: &str, p: &SynthParams, out: &Path) -> anyhow::Result<Truth> {
             }
             if let Some(m) = &p.modes {
                 c.modes = parse_modes(m)?;
+            }
+            if let Some(v) = p.psf {
+                c.psf_px = v;
             }
             Box::new(c)
         }

@@ -76,6 +76,10 @@ enum Command {
         /// Square: frequency (Hz) of the motion.
         #[arg(long)]
         frequency: Option<f64>,
+        /// σ (px) of the lens's Gaussian blur (default: 0 for the square, 0.5 for the
+        /// cantilever).
+        #[arg(long)]
+        psf: Option<f64>,
         /// Cantilever: modes as FREQ_HZ:TIP_AMPLITUDE_PX[:PHASE_RAD], comma-separated.
         #[arg(long)]
         modes: Option<String>,
@@ -181,6 +185,7 @@ async fn main() -> anyhow::Result<()> {
             amplitude,
             frequency,
             modes,
+            psf,
             seed,
         } => {
             let params = hedpf::cli::SynthParams {
@@ -190,6 +195,7 @@ async fn main() -> anyhow::Result<()> {
                 amplitude,
                 frequency,
                 modes,
+                psf,
                 seed,
             };
             let kind = match kind {

@@ -5,6 +5,11 @@
 //! Sub-pixel motion is rendered exactly: a pixel's value is the area of it that the
 //! moving object covers (the object's edges are straight lines), never an integer shift
 //! or a resampled image. Noise is Gaussian, drawn from the video's seed per frame.
+//!
+//! A lens can blur the moving object before the pixels integrate it (`psf_px`, the σ of a
+//! Gaussian point-spread function): the pixel's value is then the exact integral of the
+//! blurred object over the pixel, in closed form (see [`blurred_overlap`]). Every real
+//! camera has such a blur; without one an edge is a perfect step, which no lens makes.
 
 use serde::{Deserialize, Serialize};
 
@@ -57,6 +62,69 @@ pub struct TruthRoi {
     pub dy: Vec<f64>,
 }
 
+/// erfc(x), to a relative error below 1.2·10⁻⁷ everywhere (the Chebyshev fit of
+/// Numerical Recipes §6.2); smooth, which is what rendering needs.
+fn erfc(x: f64) -> f64 {
+    let z = x.abs();
+    let t = 1.0 / (1.0 + 0.5 * z);
+    let poly = -z * z - 1.265_512_23
+        + t * (1.000_023_68
+            + t * (0.374_091_96
+                + t * (0.096_784_18
+                    + t * (-0.186_288_06
+                        + t * (0.278_868_07
+                            + t * (-1.135_203_98
+                                + t * (1.488_515_87 + t * (-0.822_152_23 + t * 0.170_872_77))))))));
+    let r = t * poly.exp();
+    if x >= 0.0 { r } else { 2.0 - r }
+}
+
+/// Ψ(z) = ∫ Φ from −∞ to z = z·Φ(z) + φ(z), with Φ and φ the standard normal CDF and
+/// density.
+fn psi(z: f64) -> f64 {
+    let cdf = 0.5 * erfc(-z * std::f64::consts::FRAC_1_SQRT_2);
+    z * cdf
+        + (-0.5 * z * z).exp()
+            * (0.5 * std::f64::consts::FRAC_2_SQRT_PI * std::f64::consts::FRAC_1_SQRT_2)
+}
+
+/// How much of the pixel span [p0, p1) the interval [a0, a1) covers once blurred by a
+/// Gaussian of σ `sigma`: ∫ over [p0, p1) of Φ((v − a0)/σ) − Φ((v − a1)/σ) dv, in closed
+/// form through Ψ. With σ = 0 it is the plain overlap.
+pub fn blurred_overlap(p0: f64, p1: f64, a0: f64, a1: f64, sigma: f64) -> f64 {
+    if sigma <= 0.0 {
+        return overlap(p0, p1, a0, a1);
+    }
+    blurred_ramp(p1, a0, sigma) - blurred_ramp(p0, a0, sigma) - blurred_ramp(p1, a1, sigma)
+        + blurred_ramp(p0, a1, sigma)
+}
+
+/// ∫ from −∞ to v of Φ((u − a)/σ) du = σ·Ψ((v − a)/σ): how much of (−∞, v) the blurred
+/// half-line [a, ∞) covers. Beyond 6 σ from `a` it is 0 or v − a to within 10⁻⁹ σ.
+fn blurred_ramp(v: f64, a: f64, sigma: f64) -> f64 {
+    let z = (v - a) / sigma;
+    if z <= -6.0 {
+        0.0
+    } else if z >= 6.0 {
+        v - a
+    } else {
+        sigma * psi(z)
+    }
+}
+
+/// Adds to `rows[y]` how much of row y (the span [y, y + 1)) the blurred interval
+/// [a0, a1) covers, for every row: [`blurred_overlap`] with each row boundary's ramps
+/// computed once.
+fn add_blurred_column(rows: &mut [f64], a0: f64, a1: f64, sigma: f64, weight: f64) {
+    let at = |v: f64| blurred_ramp(v, a0, sigma) - blurred_ramp(v, a1, sigma);
+    let mut below = at(0.0);
+    for (y, row) in rows.iter_mut().enumerate() {
+        let above = at(y as f64 + 1.0);
+        *row += weight * (above - below);
+        below = above;
+    }
+}
+
 /// Length of the overlap of [a0, a1) and [b0, b1).
 #[inline]
 fn overlap(a0: f64, a1: f64, b0: f64, b1: f64) -> f64 {
@@ -94,6 +162,8 @@ pub struct Square {
     pub speckle: f64,
     /// Radius (σ) of the speckle dots, px.
     pub speckle_px: f64,
+    /// σ of the lens's Gaussian blur, px (0 = a perfect step at every edge).
+    pub psf_px: f64,
 }
 
 /// One more sinusoid of a synthetic motion.
@@ -124,6 +194,7 @@ impl Default for Square {
             moves_y: true,
             speckle: 0.0,
             speckle_px: 1.5,
+            psf_px: 0.0,
         }
     }
 }
@@ -195,12 +266,14 @@ impl Scene for Square {
         let (x0, y0) = (x0 + d, y0 + if self.moves_y { d } else { 0.0 });
         let (x1, y1) = (x0 + self.side, y0 + self.side);
         let noise = Stream::new(self.seed, 0x5155).child(index as u64);
-        let cover_x: Vec<f64> = (0..self.width)
-            .map(|x| overlap(x as f64, x as f64 + 1.0, x0, x1))
-            .collect();
+        // A Gaussian blur of the square is the product of two 1-D blurs.
+        let cover = |p: u32, a0: f64, a1: f64| {
+            blurred_overlap(p as f64, p as f64 + 1.0, a0, a1, self.psf_px)
+        };
+        let cover_x: Vec<f64> = (0..self.width).map(|x| cover(x, x0, x1)).collect();
         let mut pixels = Vec::with_capacity((self.width * self.height) as usize);
         for y in 0..self.height {
-            let cy = overlap(y as f64, y as f64 + 1.0, y0, y1);
+            let cy = cover(y, y0, y1);
             for (x, cx) in cover_x.iter().enumerate() {
                 let mut contrast = self.foreground - self.background;
                 if self.speckle > 0.0 && cx * cy > 0.0 {
@@ -298,6 +371,9 @@ pub struct Cantilever {
     pub lighting_gradient: f64,
     /// Number of static clutter shapes behind the beam.
     pub clutter: usize,
+    /// σ of the lens's Gaussian blur across the beam's edges, px (0 = perfect steps).
+    /// The static background is drawn sharp; it carries no motion.
+    pub psf_px: f64,
     pub noise_sigma: f64,
     pub seed: u64,
     /// ROIs suggested in the truth file, spread along the beam's top edge.
@@ -363,6 +439,7 @@ impl Default for Cantilever {
             beam_level: 215.0,
             lighting_gradient: 0.4,
             clutter: 40,
+            psf_px: 0.5,
             noise_sigma: 1.0,
             seed: 0,
             rois: 16,
@@ -472,33 +549,33 @@ impl Scene for Cantilever {
         let bg = self.background();
         let noise = Stream::new(self.seed, 0xca).child(index as u64);
         let (beam_x0, beam_x1) = (self.clamp_x, self.clamp_x + self.length_px);
-        let mut pixels = Vec::with_capacity(w * h);
-        // Per column: the beam's top and bottom at each of SUB sub-columns, and how much of
-        // the column's width the beam spans.
-        let columns: Vec<(f64, [(f64, f64); SUB])> = (0..w)
-            .map(|x| {
-                let along = overlap(x as f64, x as f64 + 1.0, beam_x0, beam_x1);
-                let mut spans = [(0.0, 0.0); SUB];
-                for (s, span) in spans.iter_mut().enumerate() {
-                    let xs = x as f64 + (s as f64 + 0.5) / SUB as f64;
-                    let c = self.center_y + self.deflection(xs, t);
-                    *span = (c - self.thickness_px / 2.0, c + self.thickness_px / 2.0);
-                }
-                (along, spans)
-            })
-            .collect();
-        for y in 0..h {
-            for (x, (along, spans)) in columns.iter().enumerate() {
-                let cover = if *along > 0.0 {
-                    let vertical: f64 = spans
-                        .iter()
-                        .map(|(top, bottom)| overlap(y as f64, y as f64 + 1.0, *top, *bottom))
-                        .sum::<f64>()
-                        / SUB as f64;
-                    vertical * along
+        // Per column: how much of each row the beam covers, averaged over SUB sub-columns
+        // (each with the beam's top and bottom at its centre), times how much of the
+        // column's width the beam spans. Column-major.
+        let mut cover = vec![0.0; w * h];
+        for (x, rows) in cover.chunks_mut(h).enumerate() {
+            let along = overlap(x as f64, x as f64 + 1.0, beam_x0, beam_x1);
+            if along <= 0.0 {
+                continue;
+            }
+            let weight = along / SUB as f64;
+            for s in 0..SUB {
+                let xs = x as f64 + (s as f64 + 0.5) / SUB as f64;
+                let c = self.center_y + self.deflection(xs, t);
+                let (top, bottom) = (c - self.thickness_px / 2.0, c + self.thickness_px / 2.0);
+                if self.psf_px > 0.0 {
+                    add_blurred_column(rows, top, bottom, self.psf_px, weight);
                 } else {
-                    0.0
-                };
+                    for (y, row) in rows.iter_mut().enumerate() {
+                        *row += weight * overlap(y as f64, y as f64 + 1.0, top, bottom);
+                    }
+                }
+            }
+        }
+        let mut pixels = Vec::with_capacity(w * h);
+        for y in 0..h {
+            for x in 0..w {
+                let cover = cover[x * h + y];
                 let v = (bg[y * w + x] * (1.0 - cover) + self.beam_level * cover)
                     * self.lighting(x as u32);
                 let n = (y * w + x) as u64;
@@ -705,5 +782,100 @@ mod tests {
                 "frame {i}: {got} vs {expected}"
             );
         }
+    }
+
+    #[test]
+    fn erfc_matches_tabulated_values() {
+        for (x, want) in [
+            (0.0, 1.0),
+            (0.5, 0.479_500_122_186_953_5),
+            (1.0, 0.157_299_207_050_285_1),
+            (-0.5, 1.520_499_877_813_046_5),
+            (2.5, 4.069_520_174_449_59e-4),
+            (4.0, 1.541_725_790_028_002e-8),
+        ] {
+            let got = erfc(x);
+            assert!(
+                ((got - want) / want).abs() < 1.2e-7,
+                "erfc({x}) = {got}, not {want}"
+            );
+        }
+    }
+
+    #[test]
+    fn the_blurred_overlap_is_the_integral_of_the_blurred_interval() {
+        // Naive reference: the blurred interval's profile, integrated over the pixel by the
+        // midpoint rule, the blur itself by the midpoint rule over the interval.
+        let naive = |p0: f64, p1: f64, a0: f64, a1: f64, s: f64| {
+            let (n, m) = (400, 2000);
+            let mut total = 0.0;
+            for i in 0..n {
+                let v = p0 + (p1 - p0) * (i as f64 + 0.5) / n as f64;
+                let mut inner = 0.0;
+                for j in 0..m {
+                    let u = a0 + (a1 - a0) * (j as f64 + 0.5) / m as f64;
+                    inner += (-(v - u).powi(2) / (2.0 * s * s)).exp();
+                }
+                total += inner * (a1 - a0) / m as f64 / (s * (std::f64::consts::TAU).sqrt());
+            }
+            total * (p1 - p0) / n as f64
+        };
+        let draws = Stream::new(5, 6);
+        for k in 0..12u64 {
+            let a0 = 10.0 + 2.0 * draws.uniform(4 * k);
+            let a1 = a0 + 0.5 + 3.0 * draws.uniform(4 * k + 1);
+            let s = 0.2 + 0.8 * draws.uniform(4 * k + 2);
+            let p0 = (a0 - 1.5 + 3.0 * draws.uniform(4 * k + 3)).floor();
+            let (got, want) = (
+                blurred_overlap(p0, p0 + 1.0, a0, a1, s),
+                naive(p0, p0 + 1.0, a0, a1, s),
+            );
+            assert!(
+                (got - want).abs() < 2e-6,
+                "[{a0}, {a1}) σ {s} over [{p0}, +1): {got} vs {want}"
+            );
+        }
+        // No blur is the plain overlap; a blur moves light between rows but keeps it all.
+        assert_eq!(blurred_overlap(3.0, 4.0, 3.25, 9.0, 0.0), 0.75);
+        let mut rows = vec![0.0; 40];
+        add_blurred_column(&mut rows, 12.3, 30.05, 0.6, 1.0);
+        let sum: f64 = rows.iter().sum();
+        assert!((sum - (30.05 - 12.3)).abs() < 1e-9, "{sum}");
+        for (y, r) in rows.iter().enumerate() {
+            let one = blurred_overlap(y as f64, y as f64 + 1.0, 12.3, 30.05, 0.6);
+            assert!((r - one).abs() < 1e-12, "row {y}: {r} vs {one}");
+        }
+    }
+
+    #[test]
+    fn a_blurred_square_still_moves_by_its_truth() {
+        let sq = Square {
+            noise_sigma: 0.0,
+            psf_px: 0.7,
+            ..Square::default()
+        };
+        let truth = sq.truth();
+        let centroid = |f: &GrayFrame| {
+            let (mut sx, mut s) = (0.0, 0.0);
+            for (i, &p) in f.pixels.iter().enumerate() {
+                let v = p as f64 - 40.0;
+                sx += v * ((i % 400) as f64 + 0.5);
+                s += v;
+            }
+            sx / s
+        };
+        let c0 = centroid(&sq.render(0));
+        for i in [3, 12, 37] {
+            let shift = centroid(&sq.render(i)) - c0;
+            assert!(
+                (shift - truth.rois[0].dx[i]).abs() < 0.01,
+                "frame {i}: {shift}"
+            );
+        }
+        // And the edge is spread: the row through the square's middle climbs over ~3 px.
+        let f = sq.render(0);
+        let row: Vec<u8> = f.pixels[200 * 400 + 86..200 * 400 + 95].to_vec();
+        let between = row.iter().filter(|&&v| v > 42 && v < 198).count();
+        assert!((3..=5).contains(&between), "{row:?}");
     }
 }

@@ -6,22 +6,12 @@ use hedpf::job::{Job, JobLimits, JobSpec, Recording};
 use hedpf::modal::shapes::{OdsMethod, mac_real};
 use hedpf::modal::{self, Direction};
 use hedpf::pipeline::{self, SceneSource};
-use hedpf::synth::{Cantilever, Scene, cantilever_mode_shape};
+use hedpf::synth::{Cantilever, Scene, Truth, cantilever_mode_shape};
 use hedpf::vision::edges::{OnnxEdgeModel, builtin_manifest_path};
 
-#[test]
-fn the_cantilever_s_modes_are_found_to_a_hundredth_of_a_percent_with_their_shapes() {
-    let beam = Cantilever {
-        seed: 4,
-        ..Cantilever::default()
-    };
-    let truth = beam.truth();
-    assert_eq!(
-        (truth.frame_count, truth.fps, truth.rois.len()),
-        (1500, 1500.0, 16)
-    );
-    // The true shape at each ROI: the mode's mean deflection over the ROI's columns.
-    let true_shapes: Vec<Vec<f64>> = (0..beam.modes.len())
+/// The true shape at each ROI: the mode's mean deflection over the ROI's columns.
+fn true_shapes(beam: &Cantilever, truth: &Truth) -> Vec<Vec<f64>> {
+    (0..beam.modes.len())
         .map(|k| {
             truth
                 .rois
@@ -37,8 +27,13 @@ fn the_cantilever_s_modes_are_found_to_a_hundredth_of_a_percent_with_their_shape
                 })
                 .collect()
         })
-        .collect();
-    // The beam as a lab would describe it: 1 px = 1 mm, ROI centres from the clamp.
+        .collect()
+}
+
+/// A job over the beam's 16 ROIs with the true series and shapes as references, and the
+/// beam described as a lab would: 1 px = 1 mm, ROI centres from the clamp.
+fn cantilever_job(beam: &Cantilever, truth: &Truth, particles: usize) -> Job {
+    let shapes = true_shapes(beam, truth);
     let positions_px: Vec<f64> = truth
         .rois
         .iter()
@@ -48,12 +43,10 @@ fn the_cantilever_s_modes_are_found_to_a_hundredth_of_a_percent_with_their_shape
         "rois": truth.rois.iter().map(|r| serde_json::json!({
             "name": r.name, "x": r.x, "y": r.y, "width": r.width, "height": r.height
         })).collect::<Vec<_>>(),
-        // M = 20 000: the ROIs near the clamp move by a tenth of a pixel or less, where
-        // M = 5000 leaves Monte Carlo noise of about 0.02 px.
-        "particles": 20_000,
+        "particles": particles,
         "reference": {
             "series": truth.rois.iter().map(|r| serde_json::json!({ "roi": r.name, "dy": r.dy })).collect::<Vec<_>>(),
-            "mode_shapes": beam.modes.iter().zip(&true_shapes).map(|(m, s)| serde_json::json!({
+            "mode_shapes": beam.modes.iter().zip(&shapes).map(|(m, s)| serde_json::json!({
                 "frequency_hz": m.frequency_hz, "shape": s
             })).collect::<Vec<_>>(),
             "cantilever": {
@@ -73,9 +66,39 @@ fn the_cantilever_s_modes_are_found_to_a_hundredth_of_a_percent_with_their_shape
         fps: truth.fps,
         frame_count: truth.frame_count,
     };
-    let job = Job::parse(&spec, recording, |m| m == "builtin", &JobLimits::default()).unwrap();
-    let model = OnnxEdgeModel::load(&builtin_manifest_path(), 2).expect("the built-in model loads");
-    let displacements = pipeline::run(&job, &SceneSource(&beam), &model, &pipeline::Quiet)
+    Job::parse(&spec, recording, |m| m == "builtin", &JobLimits::default()).unwrap()
+}
+
+fn builtin() -> OnnxEdgeModel {
+    OnnxEdgeModel::load(&builtin_manifest_path(), 2).expect("the built-in model loads")
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n.is_multiple_of(2) {
+        (v[n / 2 - 1] + v[n / 2]) / 2.0
+    } else {
+        v[n / 2]
+    }
+}
+
+#[test]
+fn the_cantilever_s_modes_are_found_to_a_hundredth_of_a_percent_with_their_shapes() {
+    let beam = Cantilever {
+        seed: 4,
+        ..Cantilever::default()
+    };
+    let truth = beam.truth();
+    assert_eq!(
+        (truth.frame_count, truth.fps, truth.rois.len()),
+        (1500, 1500.0, 16)
+    );
+    let true_shapes = true_shapes(&beam, &truth);
+    // M = 20 000: the ROIs near the clamp move by a hundredth of a pixel, where M = 5000
+    // leaves Monte Carlo noise of about 0.02 px.
+    let job = cantilever_job(&beam, &truth, 20_000);
+    let displacements = pipeline::run(&job, &SceneSource(&beam), &builtin(), &pipeline::Quiet)
         .expect("the job runs")
         .displacements;
     let clock = std::time::Instant::now();
@@ -87,7 +110,7 @@ fn the_cantilever_s_modes_are_found_to_a_hundredth_of_a_percent_with_their_shape
 
     // Series: median TRAC against the truth.
     let report = &results.report;
-    let mut tracs: Vec<f64> = report
+    let tracs: Vec<f64> = report
         .trac
         .as_ref()
         .expect("reference series give TRAC")
@@ -96,8 +119,7 @@ fn the_cantilever_s_modes_are_found_to_a_hundredth_of_a_percent_with_their_shape
         .collect();
     assert_eq!(tracs.len(), 16);
     eprintln!("dy TRAC per ROI: {tracs:.4?}");
-    tracs.sort_by(f64::total_cmp);
-    let median = (tracs[7] + tracs[8]) / 2.0;
+    let median = median(tracs);
     eprintln!("median TRAC {median:.4}");
     assert!(median >= 0.99, "median TRAC {median}");
 
@@ -129,10 +151,8 @@ fn the_cantilever_s_modes_are_found_to_a_hundredth_of_a_percent_with_their_shape
             row[4 + k]
         );
     }
-    // The tracked series carry gain errors of their own (per ROI, 0.7–1.3 of the true
-    // amplitude, 0.3 near a node, where an ROI moves by a tenth of a pixel or less), which
-    // the shapes of the weaker modes inherit: measured MAC 0.997, 0.986, 0.973, 0.954.
-    let floor = [0.99, 0.98, 0.965, 0.945];
+    // #5's bound for every mode. (Measured 0.9992, 0.9987, 0.9989, 0.9974 on this scene.)
+    let floor = [0.99; 4];
     for (k, row) in mac.values.iter().enumerate() {
         assert!(row[k] >= floor[k], "mode {k}: MAC {}", row[k]);
         assert!(
@@ -203,4 +223,42 @@ fn the_cantilever_s_modes_are_found_to_a_hundredth_of_a_percent_with_their_shape
         .map(|(m, s)| mac_real(&m.ods, s))
         .collect();
     eprintln!("imaginary-part ODS MAC vs true: {imag_macs:.4?}");
+}
+
+/// The same scene with perfectly sharp edges (no lens blur) and with the default blur, at
+/// M = 5000 and 20 000: MAC per mode and median TRAC, printed. Sharp edges lock the
+/// filter's estimate toward the pixel grid for motions of hundredths of a pixel (see the
+/// README, "Peak locking"). `cargo test --release --test modal -- --ignored --nocapture`
+#[test]
+#[ignore = "four 1500-frame runs; prints figures"]
+fn sharp_and_blurred_edges_compared() {
+    for psf_px in [0.0, 0.5] {
+        for particles in [5000, 20_000] {
+            let beam = Cantilever {
+                seed: 4,
+                psf_px,
+                ..Cantilever::default()
+            };
+            let truth = beam.truth();
+            let job = cantilever_job(&beam, &truth, particles);
+            let d = pipeline::run(&job, &SceneSource(&beam), &builtin(), &pipeline::Quiet)
+                .expect("the job runs")
+                .displacements;
+            let results = modal::analyse(&job.modal, &d);
+            let mac = results.report.mac.as_ref().unwrap();
+            let macs: Vec<f64> = (0..4).map(|k| mac.values[k][k]).collect();
+            let tracs = results
+                .report
+                .trac
+                .as_ref()
+                .unwrap()
+                .iter()
+                .map(|t| t.trac)
+                .collect();
+            eprintln!(
+                "psf {psf_px} px, M = {particles}: MAC {macs:.4?}, median TRAC {:.4}",
+                median(tracs)
+            );
+        }
+    }
 }

@@ -508,3 +508,30 @@ fn a_magnified_job_gives_bit_identical_series_on_one_and_two_threads() {
     );
     assert_eq!(one.previews, two.previews);
 }
+
+/// Peak locking, measured: the gain (least-squares amplitude ÷ true amplitude) of the
+/// square's bottom edge for motions from 0.02 to 1 px at 5 Hz, with perfectly sharp edges
+/// and behind a lens blur of σ = 0.5 px; M = 20 000, noise σ = 2, 500 frames. Printed,
+/// not asserted (the README's "Peak locking" quotes it):
+/// `cargo test --release --test vision -- --ignored --nocapture small_motions`.
+#[test]
+#[ignore = "eight 500-frame runs; prints figures"]
+fn small_motions_read_with_a_gain_that_depends_on_the_edge_s_sharpness() {
+    for psf_px in [0.0, 0.5] {
+        let mut line = format!("psf {psf_px} px:");
+        for amplitude_px in [0.02, 0.05, 0.2, 1.0] {
+            let square = Square {
+                amplitude_px,
+                frames: 500,
+                psf_px,
+                seed: 9,
+                ..Square::default()
+            };
+            let truth = square.truth();
+            let out = run(&square, &job_for(&truth, &[1], 20_000, 3));
+            let gain = amplitude_at(&out.series[0].dy, 5.0, 250.0) / amplitude_px;
+            line += &format!("  {amplitude_px} px → gain {gain:.3}");
+        }
+        eprintln!("{line}");
+    }
+}

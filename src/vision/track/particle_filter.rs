@@ -54,6 +54,12 @@ pub struct FilterParams {
     /// What is reported: the likelihood's centre recovered from the posterior (default),
     /// or the plain posterior mean of eq. 23.
     pub estimate: EstimateKind,
+    /// Pull of the cloud toward the ROI's centre along the edge, per frame (0 = none):
+    /// along a straight edge the likelihood says nothing, so without it the cloud drifts
+    /// to wherever the map's ridge happens to be brightest, often an end of the ROI, and
+    /// the series describes that point of the structure instead of the ROI's centre.
+    /// Acts only along the edge's direction (found in the first frame), never across it.
+    pub along_edge_pull: f32,
 }
 
 #[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq, Default)]
@@ -80,6 +86,7 @@ impl Default for FilterParams {
             velocity_noise_px: 0.01,
             resample_below: 0.5,
             estimate: EstimateKind::Corrected,
+            along_edge_pull: 0.2,
         }
     }
 }
@@ -186,6 +193,7 @@ struct Sums {
     wy: f64,
     wxx: f64,
     wyy: f64,
+    wxy: f64,
     ww: f64,
     /// The same over the predicted cloud, before the likelihood.
     p: f64,
@@ -203,6 +211,7 @@ impl Sums {
             wy: self.wy + o.wy,
             wxx: self.wxx + o.wxx,
             wyy: self.wyy + o.wyy,
+            wxy: self.wxy + o.wxy,
             ww: self.ww + o.ww,
             p: self.p + o.p,
             px: self.px + o.px,
@@ -229,6 +238,83 @@ pub struct ParticleFilter {
     stream: Stream,
     frame: u64,
     normals: std::sync::Arc<NormalTable>,
+    /// The pull along the edge, set after the first frame.
+    anchor: Anchor,
+}
+
+/// A pull of strength `k` toward the ROI's centre (cx, cy) along the unit tangent (tx, ty)
+/// of its edge: the along-edge part s = (p − c)·t of each particle's position (and of its
+/// velocity) shrinks by the factor 1 − k each frame; the part across the edge is untouched.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Anchor {
+    pub tx: f32,
+    pub ty: f32,
+    pub cx: f32,
+    pub cy: f32,
+    pub k: f32,
+}
+
+/// The smallest ratio of the first posterior's principal variances at which its long axis
+/// is taken for an edge's direction (std ratio 3): below it (a corner, a blob, no edge)
+/// there is no along-edge pull.
+const LINE_RATIO: f64 = 9.0;
+
+impl Anchor {
+    /// From the first frame's weighted moments: the cloud starts uniform over the ROI, so
+    /// after weighing it lies along the edge and its long axis is the edge's direction.
+    fn from_first_posterior(k: f32, width: f32, height: f32, vx: f64, vy: f64, cxy: f64) -> Self {
+        let none = Anchor::default();
+        if k.is_nan() || k <= 0.0 {
+            return none;
+        }
+        let half = 0.5 * (vx - vy);
+        let r = (half * half + cxy * cxy).sqrt();
+        let (major, minor) = (0.5 * (vx + vy) + r, 0.5 * (vx + vy) - r);
+        if !(major.is_finite() && major > LINE_RATIO * minor.max(1e-12)) {
+            return none;
+        }
+        let theta = 0.5 * (2.0 * cxy).atan2(vx - vy);
+        Anchor {
+            tx: theta.cos() as f32,
+            ty: theta.sin() as f32,
+            cx: 0.5 * width,
+            cy: 0.5 * height,
+            k: k.min(1.0),
+        }
+    }
+}
+
+/// The prediction of eq. 12 for one particle: velocity noise, the along-edge pull on the
+/// velocity, the constant-velocity move with position noise, the pull on the position,
+/// reflection into the ROI. `nrm` holds four standard normals. Shared by the chunked
+/// filter and the scalar reference, so both compute the same bits.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn predict_one(
+    p: &FilterParams,
+    a: &Anchor,
+    nrm: [f32; 4],
+    x: &mut f32,
+    y: &mut f32,
+    vx: &mut f32,
+    vy: &mut f32,
+    width: f32,
+    height: f32,
+) {
+    let mut ux = *vx + p.velocity_noise_px * nrm[2];
+    let mut uy = *vy + p.velocity_noise_px * nrm[3];
+    let sv = a.k * (ux * a.tx + uy * a.ty);
+    ux -= sv * a.tx;
+    uy -= sv * a.ty;
+    let mut px = *x + ux + p.position_noise_px * nrm[0];
+    let mut py = *y + uy + p.position_noise_px * nrm[1];
+    let sp = a.k * ((px - a.cx) * a.tx + (py - a.cy) * a.ty);
+    px -= sp * a.tx;
+    py -= sp * a.ty;
+    *vx = ux;
+    *vy = uy;
+    *x = reflect(px, width);
+    *y = reflect(py, height);
 }
 
 /// Lanes of the f64 sums in [`Weigh`]: particle i of a block adds to lane i mod LANES.
@@ -246,6 +332,7 @@ struct Weigh<'a> {
     normals: &'a NormalTable,
     draws: Stream,
     predict: bool,
+    anchor: Anchor,
     width: f32,
     height: f32,
     norm: f64,
@@ -256,7 +343,7 @@ struct Weigh<'a> {
 /// The sums of [`Sums`], one lane per particle of a block.
 #[derive(Default)]
 struct LaneSums {
-    s: [[f64; LANES]; 11],
+    s: [[f64; LANES]; 12],
 }
 
 impl Weigh<'_> {
@@ -319,10 +406,17 @@ impl Weigh<'_> {
         if self.predict {
             for i in 0..n {
                 let nrm = self.normals.four(self.draws.bits((self.base + i) as u64));
-                vx[i] += p.velocity_noise_px * nrm[2];
-                vy[i] += p.velocity_noise_px * nrm[3];
-                x[i] = reflect(x[i] + vx[i] + p.position_noise_px * nrm[0], self.width);
-                y[i] = reflect(y[i] + vy[i] + p.position_noise_px * nrm[1], self.height);
+                predict_one(
+                    p,
+                    &self.anchor,
+                    nrm,
+                    &mut x[i],
+                    &mut y[i],
+                    &mut vx[i],
+                    &mut vy[i],
+                    self.width,
+                    self.height,
+                );
             }
         }
         for i in 0..n {
@@ -348,9 +442,10 @@ impl Weigh<'_> {
                 ls[8][k] += wd * xd * xd;
                 ls[9][k] += wd * yd * yd;
                 ls[10][k] += wd * wd;
+                ls[11][k] += wd * xd * yd;
             }
         }
-        let mut t = [0f64; 11];
+        let mut t = [0f64; 12];
         for (total, lane) in t.iter_mut().zip(&lanes.s) {
             *total = lane.iter().sum();
         }
@@ -368,6 +463,7 @@ impl Weigh<'_> {
                 wd * xd * xd,
                 wd * yd * yd,
                 wd * wd,
+                wd * xd * yd,
             ]) {
                 *total += v;
             }
@@ -384,6 +480,7 @@ impl Weigh<'_> {
             wxx: t[8],
             wyy: t[9],
             ww: t[10],
+            wxy: t[11],
         }
     }
 }
@@ -600,6 +697,7 @@ impl ParticleFilter {
             stream,
             frame: 0,
             normals,
+            anchor: Anchor::default(),
         }
     }
 
@@ -612,6 +710,7 @@ impl ParticleFilter {
         let (width, height) = (self.width, self.height);
         let normals = &*self.normals;
         let norm = self.norm;
+        let anchor = self.anchor;
         let sums: Vec<Sums> = self
             .x
             .par_chunks_mut(CHUNK)
@@ -628,6 +727,7 @@ impl ParticleFilter {
                     normals,
                     draws,
                     predict,
+                    anchor,
                     width,
                     height,
                     norm,
@@ -668,6 +768,16 @@ impl ParticleFilter {
             (s.wyy * inv - my * my).max(0.0),
         );
         let ess = 1.0 / (s.ww * inv * inv);
+        if self.frame == 1 {
+            self.anchor = Anchor::from_first_posterior(
+                self.params.along_edge_pull,
+                self.width,
+                self.height,
+                vx,
+                vy,
+                s.wxy * inv - mx * my,
+            );
+        }
         let ((x, gain_x), (y, gain_y)) = match self.params.estimate {
             EstimateKind::PosteriorMean => ((mx, 1.0), (my, 1.0)),
             EstimateKind::Corrected => {
@@ -821,19 +931,24 @@ pub mod reference {
         let mut vy = vec![0f32; m];
         let mut w = vec![1.0 / m as f32; m];
         let mut out = Vec::new();
+        let mut anchor = Anchor::default();
         for (frame, map) in maps.iter().enumerate() {
             assert!(map.is_valid(), "an edge map smaller than its stated size");
             let draws = stream.child(frame as u64);
-            let mut sums = [0f64; 5];
+            let mut sums = [0f64; 6];
             let mut prior = [0f64; 5];
             for i in 0..m {
                 if frame > 0 {
                     let n = normals.four(draws.bits(i as u64));
-                    vx[i] += params.velocity_noise_px * n[2];
-                    vy[i] += params.velocity_noise_px * n[3];
-                    x[i] = reflect(x[i] + vx[i] + params.position_noise_px * n[0], width as f32);
-                    y[i] = reflect(
-                        y[i] + vy[i] + params.position_noise_px * n[1],
+                    predict_one(
+                        &params,
+                        &anchor,
+                        n,
+                        &mut x[i],
+                        &mut y[i],
+                        &mut vx[i],
+                        &mut vy[i],
+                        width as f32,
                         height as f32,
                     );
                 }
@@ -850,6 +965,7 @@ pub mod reference {
                 sums[2] += wd * yd;
                 sums[3] += wd * xd * xd;
                 sums[4] += wd * yd * yd;
+                sums[5] += wd * xd * yd;
             }
             let inv = 1.0 / sums[0];
             let mut ww = 0.0;
@@ -864,6 +980,16 @@ pub mod reference {
                 (sums[4] * inv - my * my).max(0.0),
             );
             let ess = 1.0 / ww;
+            if frame == 0 {
+                anchor = Anchor::from_first_posterior(
+                    params.along_edge_pull,
+                    width as f32,
+                    height as f32,
+                    var_x,
+                    var_y,
+                    sums[5] * inv - mx * my,
+                );
+            }
             let pinv = 1.0 / prior[0];
             let (px, py) = (prior[1] * pinv, prior[2] * pinv);
             let (cx, gain_x) = corrected(px, (prior[3] * pinv - px * px).max(0.0), mx, var_x);
@@ -1076,5 +1202,95 @@ mod tests {
         let mean = err.iter().sum::<f64>() / err.len() as f64;
         let rmse = (err.iter().map(|e| (e - mean).powi(2)).sum::<f64>() / err.len() as f64).sqrt();
         assert!(rmse < 0.02, "rmse {rmse}");
+    }
+
+    /// A straight ridge through the map's centre at angle θ (radians from the x axis),
+    /// whose crest brightens by `tilt` per px along it: where a free cloud would gather.
+    fn oblique_ridge(w: usize, h: usize, theta: f64, tilt: f64) -> Vec<f32> {
+        let (c, s) = (theta.cos(), theta.sin());
+        (0..w * h)
+            .map(|i| {
+                let x = (i % w) as f64 + 0.5 - w as f64 / 2.0;
+                let y = (i / w) as f64 + 0.5 - h as f64 / 2.0;
+                let (along, across) = (x * c + y * s, -x * s + y * c);
+                let crest = (0.8 + tilt * along).clamp(0.3, 0.97);
+                (crest * (-(across * across) / (2.0 * 1.2f64.powi(2))).exp()) as f32
+            })
+            .collect()
+    }
+
+    fn view(map: &[f32], w: usize, h: usize) -> EdgeView<'_> {
+        EdgeView {
+            data: map,
+            width: w,
+            height: h,
+            roi_x: 0,
+            roi_y: 0,
+        }
+    }
+
+    #[test]
+    fn the_cloud_is_held_at_the_roi_s_centre_along_the_edge_and_free_across_it() {
+        let (w, h) = (48usize, 32usize);
+        for theta in [0.0f64, 0.3] {
+            let maps = vec![oblique_ridge(w, h, theta, 0.004); 150];
+            let (c, s) = (theta.cos(), theta.sin());
+            let along = |e: &Estimate| (e.x - 24.0) * c + (e.y - 16.0) * s;
+            let across = |e: &Estimate| -(e.x - 24.0) * s + (e.y - 16.0) * c;
+            let late = |est: &[Estimate], f: &dyn Fn(&Estimate) -> f64| {
+                est[100..].iter().map(f).sum::<f64>() / 50.0
+            };
+            let free = FilterParams {
+                along_edge_pull: 0.0,
+                ..FilterParams::default()
+            };
+            let drift = track(free, w, h, Stream::new(8, 0), views(&maps, w, h));
+            let held = track(
+                FilterParams::default(),
+                w,
+                h,
+                Stream::new(8, 0),
+                views(&maps, w, h),
+            );
+            // Without the pull the cloud walks to the bright end; with it, it stays.
+            let (a_free, a_held) = (late(&drift, &along), late(&held, &along));
+            assert!(a_free > 8.0, "θ {theta}: free cloud at {a_free} px");
+            assert!(a_held.abs() < 1.5, "θ {theta}: held cloud at {a_held} px");
+            // Across the edge both sit on the ridge.
+            for est in [&drift, &held] {
+                let a = late(est, &across);
+                assert!(a.abs() < 0.05, "θ {theta}: {a} px off the ridge");
+            }
+        }
+    }
+
+    #[test]
+    fn the_edge_s_direction_comes_from_the_first_posterior_and_a_blob_gets_no_pull() {
+        let (w, h) = (48usize, 32usize);
+        let normals = std::sync::Arc::new(NormalTable::new());
+        let first = |map: &[f32]| {
+            let mut f = ParticleFilter::new(
+                FilterParams::default(),
+                w,
+                h,
+                Stream::new(1, 2),
+                normals.clone(),
+            );
+            f.step(&view(map, w, h));
+            f.anchor
+        };
+        for theta in [0.0f64, 0.3, -1.2, std::f64::consts::FRAC_PI_2] {
+            let a = first(&oblique_ridge(w, h, theta, 0.0));
+            let dot = (a.tx as f64 * theta.cos() + a.ty as f64 * theta.sin()).abs();
+            assert!(dot > 0.999, "θ {theta}: tangent ({}, {})", a.tx, a.ty);
+            assert_eq!((a.cx, a.cy, a.k), (24.0, 16.0, 0.2));
+        }
+        let blob: Vec<f32> = (0..w * h)
+            .map(|i| {
+                let (x, y) = ((i % w) as f64 - 23.5, (i / w) as f64 - 15.5);
+                (0.93 * (-(x * x + y * y) / 8.0).exp()) as f32
+            })
+            .collect();
+        assert_eq!(first(&blob), Anchor::default());
     }
 }
