@@ -195,6 +195,8 @@ struct Sums {
     wyy: f64,
     wxy: f64,
     ww: f64,
+    /// Σ w in particle order (the resampler's cumulative weight ends exactly there).
+    w_ordered: f64,
     /// The same over the predicted cloud, before the likelihood.
     p: f64,
     px: f64,
@@ -212,6 +214,7 @@ impl Sums {
             wxx: self.wxx + o.wxx,
             wyy: self.wyy + o.wyy,
             wxy: self.wxy + o.wxy,
+            w_ordered: self.w_ordered + o.w_ordered,
             ww: self.ww + o.ww,
             p: self.p + o.p,
             px: self.px + o.px,
@@ -240,6 +243,10 @@ pub struct ParticleFilter {
     normals: std::sync::Arc<NormalTable>,
     /// The pull along the edge, set after the first frame.
     anchor: Anchor,
+    /// Σ w per chunk in the last step (the resampler's chunk starts).
+    chunk_totals: Vec<f64>,
+    /// The resampler's picks, one per particle.
+    ancestors: Vec<u32>,
 }
 
 /// A pull of strength `k` toward the ROI's centre (cx, cy) along the unit tangent (tx, ty)
@@ -360,9 +367,40 @@ impl Weigh<'_> {
             // SAFETY: the CPU has AVX2, checked just above.
             return unsafe { self.run_avx2(x, y, vx, vy, w) };
         }
-        self.blocks(x, y, vx, vy, w, |prev, x, y, w| {
-            weigh_portable(self.map, self.params, prev, x, y, w)
-        })
+        self.blocks(
+            x,
+            y,
+            vx,
+            vy,
+            w,
+            |nrm, x, y, vx, vy| self.predict_portable(nrm, x, y, vx, vy),
+            |prev, x, y, w| weigh_portable(self.map, self.params, prev, x, y, w),
+            lane_sums_portable,
+        )
+    }
+
+    /// [`predict_one`] over a chunk, one particle at a time.
+    fn predict_portable(
+        &self,
+        nrm: &[[f32; CHUNK]; 4],
+        x: &mut [f32],
+        y: &mut [f32],
+        vx: &mut [f32],
+        vy: &mut [f32],
+    ) {
+        for i in 0..x.len() {
+            predict_one(
+                self.params,
+                &self.anchor,
+                [nrm[0][i], nrm[1][i], nrm[2][i], nrm[3][i]],
+                &mut x[i],
+                &mut y[i],
+                &mut vx[i],
+                &mut vy[i],
+                self.width,
+                self.height,
+            );
+        }
     }
 
     #[cfg(target_arch = "x86_64")]
@@ -375,9 +413,28 @@ impl Weigh<'_> {
         vy: &mut [f32],
         w: &mut [f32],
     ) -> Sums {
-        self.blocks(x, y, vx, vy, w, |prev, x, y, w| {
-            weigh_avx2(self.map, self.params, prev, x, y, w)
-        })
+        self.blocks(
+            x,
+            y,
+            vx,
+            vy,
+            w,
+            |nrm, x, y, vx, vy| {
+                predict_avx2(
+                    self.params,
+                    &self.anchor,
+                    nrm,
+                    x,
+                    y,
+                    vx,
+                    vy,
+                    self.width,
+                    self.height,
+                )
+            },
+            |prev, x, y, w| weigh_avx2(self.map, self.params, prev, x, y, w),
+            |prev, x, y, w| lane_sums_avx2(prev, x, y, w),
+        )
     }
 
     // The loops index several per-particle arrays in step; zipped iterators would hide it.
@@ -390,7 +447,9 @@ impl Weigh<'_> {
         vx: &mut [f32],
         vy: &mut [f32],
         w: &mut [f32],
+        move_: impl Fn(&[[f32; CHUNK]; 4], &mut [f32], &mut [f32], &mut [f32], &mut [f32]),
         weigh: impl Fn(&[f32], &[f32], &[f32], &mut [f32]),
+        sum: impl Fn(&[f32], &[f32], &[f32], &[f32]) -> LaneSums,
     ) -> Sums {
         let n = x.len().min(CHUNK);
         let (x, y, vx, vy, w) = (
@@ -400,51 +459,27 @@ impl Weigh<'_> {
             &mut vy[..n],
             &mut w[..n],
         );
-        let p = self.params;
         // Pass 1, particle by particle with no branches and no calls: vectorisable.
         let mut prev = [0f32; CHUNK];
         if self.predict {
+            // The draws first (integer hashing and table reads), then the arithmetic in a
+            // loop of its own, which the compiler turns into vector code.
+            let mut nrm = [[0f32; CHUNK]; 4];
             for i in 0..n {
-                let nrm = self.normals.four(self.draws.bits((self.base + i) as u64));
-                predict_one(
-                    p,
-                    &self.anchor,
-                    nrm,
-                    &mut x[i],
-                    &mut y[i],
-                    &mut vx[i],
-                    &mut vy[i],
-                    self.width,
-                    self.height,
-                );
+                let q = self.normals.four(self.draws.bits((self.base + i) as u64));
+                for (column, v) in nrm.iter_mut().zip(q) {
+                    column[i] = v;
+                }
             }
+            move_(&nrm, x, y, vx, vy);
         }
         for i in 0..n {
             prev[i] = (w[i] as f64 * self.norm) as f32;
         }
         weigh(&prev[..n], x, y, w);
         // Pass 2: the f64 sums, one lane per particle of a block of LANES, then the tail.
-        let mut lanes = LaneSums::default();
         let full = n - n % LANES;
-        for b in (0..full).step_by(LANES) {
-            let ls = &mut lanes.s;
-            for k in 0..LANES {
-                let i = b + k;
-                let (pd, xd, yd, wd) = (prev[i] as f64, x[i] as f64, y[i] as f64, w[i] as f64);
-                ls[0][k] += pd;
-                ls[1][k] += pd * xd;
-                ls[2][k] += pd * yd;
-                ls[3][k] += pd * xd * xd;
-                ls[4][k] += pd * yd * yd;
-                ls[5][k] += wd;
-                ls[6][k] += wd * xd;
-                ls[7][k] += wd * yd;
-                ls[8][k] += wd * xd * xd;
-                ls[9][k] += wd * yd * yd;
-                ls[10][k] += wd * wd;
-                ls[11][k] += wd * xd * yd;
-            }
-        }
+        let lanes = sum(&prev[..full], &x[..full], &y[..full], &w[..full]);
         let mut t = [0f64; 12];
         for (total, lane) in t.iter_mut().zip(&lanes.s) {
             *total = lane.iter().sum();
@@ -481,6 +516,7 @@ impl Weigh<'_> {
             wyy: t[9],
             ww: t[10],
             wxy: t[11],
+            w_ordered: w[..n].iter().fold(0.0, |acc, &v| acc + v as f64),
         }
     }
 }
@@ -497,6 +533,153 @@ fn weigh_portable(
 ) {
     for i in 0..w.len() {
         w[i] = prev[i] * likelihood(params, map.sample(x[i], y[i]));
+    }
+}
+
+/// The f64 sums of [`Sums`] over whole blocks of [`LANES`] particles, particle i adding to
+/// lane i mod LANES (the prior's weight `prev`, the posterior's `w`).
+#[allow(clippy::needless_range_loop)]
+#[inline(always)]
+fn lane_sums_portable(prev: &[f32], x: &[f32], y: &[f32], w: &[f32]) -> LaneSums {
+    let mut lanes = LaneSums::default();
+    let ls = &mut lanes.s;
+    for b in (0..w.len() - w.len() % LANES).step_by(LANES) {
+        for k in 0..LANES {
+            let i = b + k;
+            let (pd, xd, yd, wd) = (prev[i] as f64, x[i] as f64, y[i] as f64, w[i] as f64);
+            ls[0][k] += pd;
+            ls[1][k] += pd * xd;
+            ls[2][k] += pd * yd;
+            ls[3][k] += pd * xd * xd;
+            ls[4][k] += pd * yd * yd;
+            ls[5][k] += wd;
+            ls[6][k] += wd * xd;
+            ls[7][k] += wd * yd;
+            ls[8][k] += wd * xd * xd;
+            ls[9][k] += wd * yd * yd;
+            ls[10][k] += wd * wd;
+            ls[11][k] += wd * xd * yd;
+        }
+    }
+    lanes
+}
+
+/// [`lane_sums_portable`] with AVX2, one vector of LANES = 4 f64 per sum: the same
+/// operations in the same order, so the same bits.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn lane_sums_avx2(prev: &[f32], x: &[f32], y: &[f32], w: &[f32]) -> LaneSums {
+    use std::arch::x86_64::*;
+    const _: () = assert!(LANES == 4);
+    let n = w.len() - w.len() % LANES;
+    assert!(prev.len() >= n && x.len() >= n && y.len() >= n);
+    let mut acc = [_mm256_setzero_pd(); 12];
+    for b in (0..n).step_by(LANES) {
+        // SAFETY: b + 4 ≤ n ≤ every slice's length (asserted).
+        unsafe {
+            let ld = |s: &[f32]| _mm256_cvtps_pd(_mm_loadu_ps(s.as_ptr().add(b)));
+            let (pd, xd, yd, wd) = (ld(prev), ld(x), ld(y), ld(w));
+            let (px, wx) = (_mm256_mul_pd(pd, xd), _mm256_mul_pd(wd, xd));
+            let terms = [
+                pd,
+                px,
+                _mm256_mul_pd(pd, yd),
+                _mm256_mul_pd(px, xd),
+                _mm256_mul_pd(_mm256_mul_pd(pd, yd), yd),
+                wd,
+                wx,
+                _mm256_mul_pd(wd, yd),
+                _mm256_mul_pd(wx, xd),
+                _mm256_mul_pd(_mm256_mul_pd(wd, yd), yd),
+                _mm256_mul_pd(wd, wd),
+                _mm256_mul_pd(wx, yd),
+            ];
+            for (a, t) in acc.iter_mut().zip(terms) {
+                *a = _mm256_add_pd(*a, t);
+            }
+        }
+    }
+    let mut lanes = LaneSums::default();
+    for (lane, a) in lanes.s.iter_mut().zip(acc) {
+        // SAFETY: a lane array is 4 f64, the size of the vector.
+        unsafe { _mm256_storeu_pd(lane.as_mut_ptr(), a) };
+    }
+    lanes
+}
+
+/// [`predict_one`] eight particles at a time with AVX2: the same operations in the same
+/// order (no fused multiply-adds), so the same bits; the tail goes one at a time.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[allow(clippy::too_many_arguments)]
+fn predict_avx2(
+    p: &FilterParams,
+    a: &Anchor,
+    nrm: &[[f32; CHUNK]; 4],
+    x: &mut [f32],
+    y: &mut [f32],
+    vx: &mut [f32],
+    vy: &mut [f32],
+    width: f32,
+    height: f32,
+) {
+    use std::arch::x86_64::*;
+    let n = x.len();
+    assert!(y.len() == n && vx.len() == n && vy.len() == n && n <= CHUNK);
+    let full = n - n % 8;
+    let ps = _mm256_set1_ps;
+    let (vn, pn) = (ps(p.velocity_noise_px), ps(p.position_noise_px));
+    let (tx, ty, cx, cy, k) = (ps(a.tx), ps(a.ty), ps(a.cx), ps(a.cy), ps(a.k));
+    let sign = ps(-0.0);
+    let reflect8 = |v: __m256, limit: f32| {
+        let r = _mm256_andnot_ps(sign, v);
+        let far = _mm256_sub_ps(_mm256_sub_ps(ps(2.0 * limit), r), ps(1e-3));
+        let r = _mm256_blendv_ps(r, far, _mm256_cmp_ps::<_CMP_GE_OQ>(r, ps(limit)));
+        _mm256_min_ps(_mm256_max_ps(r, _mm256_setzero_ps()), ps(limit - 1e-3))
+    };
+    for b in (0..full).step_by(8) {
+        // SAFETY: b + 8 ≤ n ≤ every slice's length (asserted), so the unaligned loads and
+        // stores stay inside them.
+        unsafe {
+            let ld = |s: &[f32]| _mm256_loadu_ps(s.as_ptr().add(b));
+            let (n0, n1, n2, n3) = (ld(&nrm[0]), ld(&nrm[1]), ld(&nrm[2]), ld(&nrm[3]));
+            let mut ux = _mm256_add_ps(ld(vx), _mm256_mul_ps(vn, n2));
+            let mut uy = _mm256_add_ps(ld(vy), _mm256_mul_ps(vn, n3));
+            let sv = _mm256_mul_ps(
+                k,
+                _mm256_add_ps(_mm256_mul_ps(ux, tx), _mm256_mul_ps(uy, ty)),
+            );
+            ux = _mm256_sub_ps(ux, _mm256_mul_ps(sv, tx));
+            uy = _mm256_sub_ps(uy, _mm256_mul_ps(sv, ty));
+            let mut px = _mm256_add_ps(_mm256_add_ps(ld(x), ux), _mm256_mul_ps(pn, n0));
+            let mut py = _mm256_add_ps(_mm256_add_ps(ld(y), uy), _mm256_mul_ps(pn, n1));
+            let sp = _mm256_mul_ps(
+                k,
+                _mm256_add_ps(
+                    _mm256_mul_ps(_mm256_sub_ps(px, cx), tx),
+                    _mm256_mul_ps(_mm256_sub_ps(py, cy), ty),
+                ),
+            );
+            px = _mm256_sub_ps(px, _mm256_mul_ps(sp, tx));
+            py = _mm256_sub_ps(py, _mm256_mul_ps(sp, ty));
+            _mm256_storeu_ps(vx.as_mut_ptr().add(b), ux);
+            _mm256_storeu_ps(vy.as_mut_ptr().add(b), uy);
+            _mm256_storeu_ps(x.as_mut_ptr().add(b), reflect8(px, width));
+            _mm256_storeu_ps(y.as_mut_ptr().add(b), reflect8(py, height));
+        }
+    }
+    for i in full..n {
+        predict_one(
+            p,
+            a,
+            [nrm[0][i], nrm[1][i], nrm[2][i], nrm[3][i]],
+            &mut x[i],
+            &mut y[i],
+            &mut vx[i],
+            &mut vy[i],
+            width,
+            height,
+        );
     }
 }
 
@@ -698,6 +881,8 @@ impl ParticleFilter {
             frame: 0,
             normals,
             anchor: Anchor::default(),
+            chunk_totals: Vec::new(),
+            ancestors: vec![0; m],
         }
     }
 
@@ -736,7 +921,9 @@ impl ParticleFilter {
                 ctx.run(x, y, vx, vy, w)
             })
             .collect();
-        let total = sums.into_iter().fold(Sums::default(), Sums::add);
+        let total = sums.iter().copied().fold(Sums::default(), Sums::add);
+        self.chunk_totals.clear();
+        self.chunk_totals.extend(sums.iter().map(|s| s.w_ordered));
         self.frame += 1;
         self.finish(total)
     }
@@ -804,64 +991,38 @@ impl ParticleFilter {
         estimate
     }
 
-    /// Systematic resampling: one uniform offset, M evenly spaced pointers. Chunks of
-    /// particles find their own pointers from their cumulative weight range and pick in
-    /// parallel into the spare buffers (no allocation), which then become the live ones.
-    /// The partition into chunks is fixed, so the picks do not depend on the thread count.
+    /// Systematic resampling: one uniform offset u0 ∈ [0, 1) and M evenly spaced pointers
+    /// (u0 + k)·S/M into the cumulative unnormalised weight (S = Σ w). Particle j takes
+    /// the pointers in (C_{j−1}, C_j], i.e. the slots from `slots_below(C_{j−1})` on (see
+    /// [`Resampling`]). Chunks find their own slots from the cumulative weight at their
+    /// start and fill them in parallel into the spare buffers (no allocation), which then
+    /// become the live ones. The partition into chunks is fixed, so the picks do not
+    /// depend on the thread count.
     fn resample(&mut self) {
         let m = self.params.particles;
-        let norm = self.norm;
-        let u0 = self.stream.child(self.frame).uniform(u64::MAX) / m as f64;
-        let pointer = |k: usize| u0 + k as f64 / m as f64;
-        let weight = |w: f32| ((w as f64 * norm) as f32) as f64;
-        let totals: Vec<f64> = self
-            .w
-            .par_chunks(CHUNK)
-            .with_min_len(CHUNKS_PER_TASK)
-            .map(|c| c.iter().map(|&w| weight(w)).sum())
-            .collect();
-        let mut starts = Vec::with_capacity(totals.len());
-        let mut acc = 0.0;
-        for t in &totals {
-            starts.push(acc);
-            acc += t;
-        }
-        // Chunk c takes the pointers above its starting cumulative weight (chunk 0 from 0).
-        let first_above = |c: f64| {
-            let mut k = ((c - u0) * m as f64).floor().clamp(0.0, m as f64) as usize;
-            while k > 0 && pointer(k - 1) > c {
-                k -= 1;
-            }
-            while k < m && pointer(k) <= c {
-                k += 1;
-            }
-            k
-        };
-        let mut bounds: Vec<usize> = std::iter::once(0)
-            .chain(starts[1..].iter().map(|&c| first_above(c)))
-            .collect();
-        bounds.push(m);
-
+        let plan = Resampling::new(
+            &self.chunk_totals,
+            self.stream.child(self.frame).uniform(u64::MAX),
+            m,
+        );
+        let bounds = plan.bounds.clone();
         let [sx, sy, svx, svy] = &mut self.spare;
         let (x, y, vx, vy, w) = (&self.x, &self.y, &self.vx, &self.vy, &self.w);
+        let ancestors = split_at_bounds_u32(&mut self.ancestors, &bounds);
         split_at_bounds(sx, &bounds)
             .into_par_iter()
             .zip(split_at_bounds(sy, &bounds))
             .zip(split_at_bounds(svx, &bounds))
             .zip(split_at_bounds(svy, &bounds))
+            .zip(ancestors)
             .enumerate()
             .with_min_len(CHUNKS_PER_TASK)
-            .for_each(|(c, (((ox, oy), ovx), ovy))| {
+            .for_each(|(c, ((((ox, oy), ovx), ovy), anc))| {
                 let first = c * CHUNK;
-                let last = ((c + 1) * CHUNK).min(m) - 1;
-                let mut j = first;
-                let mut cumulative = starts[c] + weight(w[j]);
-                for (i, k) in (bounds[c]..bounds[c + 1]).enumerate() {
-                    let u = pointer(k);
-                    while u > cumulative && j < last {
-                        j += 1;
-                        cumulative += weight(w[j]);
-                    }
+                let last = ((c + 1) * CHUNK).min(m);
+                plan.ancestors(c, &w[first..last], first as u32, anc);
+                for (i, &j) in anc.iter().enumerate() {
+                    let j = j as usize;
                     ox[i] = x[j];
                     oy[i] = y[j];
                     ovx[i] = vx[j];
@@ -877,7 +1038,92 @@ impl ParticleFilter {
     }
 }
 
+/// A systematic resampling's plan. Pointer k is (u0 + k)·S/M; the number of pointers at
+/// or below a cumulative weight C is `slots_below(C)` = ⌊C·M/S − u0⌋ + 1 (within
+/// [0, M]), so particle j, whose weight spans (C_{j−1}, C_j], owns the slots from
+/// `slots_below(C_{j−1})` to `slots_below(C_j)`. The cumulative weight runs per chunk
+/// (C = the chunk's start + the chunk's own running sum), so the chunked filter and the
+/// reference compute it with the same additions.
+pub(crate) struct Resampling {
+    /// Cumulative weight at each chunk's start.
+    starts: Vec<f64>,
+    scale: f64,
+    u0: f64,
+    m: usize,
+    /// Each chunk's first slot, then M.
+    bounds: Vec<usize>,
+}
+
+impl Resampling {
+    fn new(chunk_totals: &[f64], u0: f64, m: usize) -> Self {
+        let mut starts = Vec::with_capacity(chunk_totals.len());
+        let mut acc = 0.0;
+        for t in chunk_totals {
+            starts.push(acc);
+            acc += t;
+        }
+        let mut plan = Resampling {
+            starts,
+            scale: m as f64 / acc,
+            u0,
+            m,
+            bounds: Vec::new(),
+        };
+        let mut bounds: Vec<usize> = std::iter::once(0)
+            .chain(plan.starts[1..].iter().map(|&c| plan.slots_below(c)))
+            .collect();
+        bounds.push(m);
+        plan.bounds = bounds;
+        plan
+    }
+
+    /// `slots_below(C)`; the argument is above −1 (u0 < 1), so truncation is the floor,
+    /// and a cast saturates at 0.
+    #[inline(always)]
+    fn slots_below(&self, c: f64) -> usize {
+        ((c * self.scale - self.u0 + 1.0) as usize).min(self.m)
+    }
+
+    /// The ancestors of chunk `c`'s slots, into `out` (one per slot): every particle
+    /// writes its index at its first slot, in order, so a slot ends with the last
+    /// particle that starts there, the one whose weight reaches past it; slots no
+    /// particle starts at (inside a heavy particle's run) take the index before them.
+    /// Branch-free but for the end of the chunk's slots.
+    fn ancestors(&self, c: usize, w: &[f32], first: u32, out: &mut [u32]) {
+        let lo = self.bounds[c];
+        let n = out.len();
+        if n == 0 {
+            return;
+        }
+        out.fill(0);
+        let mut cumulative = 0.0f64;
+        for (j, &wj) in w.iter().enumerate() {
+            let slot = self.slots_below(self.starts[c] + cumulative) - lo;
+            if slot < n {
+                out[slot] = first + j as u32;
+            }
+            cumulative += wj as f64;
+        }
+        let mut running = first;
+        for a in out.iter_mut() {
+            running = running.max(*a);
+            *a = running;
+        }
+    }
+}
+
 /// `v` cut into consecutive slices at `bounds` (which start at 0 and end at v.len()).
+fn split_at_bounds_u32<'a>(v: &'a mut [u32], bounds: &[usize]) -> Vec<&'a mut [u32]> {
+    let mut out = Vec::with_capacity(bounds.len().saturating_sub(1));
+    let mut rest = v;
+    for pair in bounds.windows(2) {
+        let (head, tail) = std::mem::take(&mut rest).split_at_mut(pair[1] - pair[0]);
+        out.push(head);
+        rest = tail;
+    }
+    out
+}
+
 fn split_at_bounds<'a>(v: &'a mut [f32], bounds: &[usize]) -> Vec<&'a mut [f32]> {
     let mut out = Vec::with_capacity(bounds.len().saturating_sub(1));
     let mut rest = v;
@@ -968,6 +1214,7 @@ pub mod reference {
                 sums[5] += wd * xd * yd;
             }
             let inv = 1.0 / sums[0];
+            let raw = w.clone();
             let mut ww = 0.0;
             for wi in w.iter_mut() {
                 let n = *wi as f64 * inv;
@@ -1004,17 +1251,18 @@ pub mod reference {
                 gain_y,
             });
             if ess < params.resample_below as f64 * m as f64 {
-                let u0 = stream.child(frame as u64 + 1).uniform(u64::MAX) / m as f64;
-                let (mut j, mut c) = (0usize, w[0] as f64);
-                let mut picks = Vec::with_capacity(m);
-                for k in 0..m {
-                    let u = u0 + k as f64 / m as f64;
-                    while u > c && j + 1 < m {
-                        j += 1;
-                        c += w[j] as f64;
-                    }
-                    picks.push(j);
+                let totals: Vec<f64> = raw
+                    .chunks(CHUNK)
+                    .map(|c| c.iter().fold(0.0, |acc, &v| acc + v as f64))
+                    .collect();
+                let plan =
+                    Resampling::new(&totals, stream.child(frame as u64 + 1).uniform(u64::MAX), m);
+                let mut picks = vec![0u32; m];
+                for (c, chunk) in raw.chunks(CHUNK).enumerate() {
+                    let (lo, hi) = (plan.bounds[c], plan.bounds[c + 1]);
+                    plan.ancestors(c, chunk, (c * CHUNK) as u32, &mut picks[lo..hi]);
                 }
+                let picks: Vec<usize> = picks.into_iter().map(|j| j as usize).collect();
                 x = picks.iter().map(|&j| x[j]).collect();
                 y = picks.iter().map(|&j| y[j]).collect();
                 vx = picks.iter().map(|&j| vx[j]).collect();
