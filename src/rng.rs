@@ -89,6 +89,116 @@ impl NormalTable {
     }
 }
 
+impl NormalTable {
+    /// `four(stream.bits(base + i))` for i in 0..n, column q into `out[q][i]`: the
+    /// particle filter's draws for a chunk. With AVX2, eight counters at a time (the
+    /// 64-bit products from 32-bit ones, the table read by gathers): the same bits.
+    pub fn fill<const N: usize>(
+        &self,
+        stream: Stream,
+        base: u64,
+        n: usize,
+        out: &mut [[f32; N]; 4],
+    ) {
+        assert!(n <= N);
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2, checked just above.
+            unsafe { self.fill_avx2(stream, base, n, out) };
+            return;
+        }
+        self.fill_portable(stream, base, 0, n, out);
+    }
+
+    fn fill_portable<const N: usize>(
+        &self,
+        stream: Stream,
+        base: u64,
+        from: usize,
+        n: usize,
+        out: &mut [[f32; N]; 4],
+    ) {
+        for i in from..n {
+            let q = self.four(stream.bits(base + i as u64));
+            for (column, v) in out.iter_mut().zip(q) {
+                column[i] = v;
+            }
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn fill_avx2<const N: usize>(
+        &self,
+        stream: Stream,
+        base: u64,
+        n: usize,
+        out: &mut [[f32; N]; 4],
+    ) {
+        use std::arch::x86_64::*;
+        // a · c mod 2^64 on four lanes, from 32×32 → 64-bit products.
+        let mul = |a: __m256i, c: __m256i| {
+            let lo = _mm256_mul_epu32(a, c);
+            let cross = _mm256_add_epi64(
+                _mm256_mul_epu32(_mm256_srli_epi64::<32>(a), c),
+                _mm256_mul_epu32(a, _mm256_srli_epi64::<32>(c)),
+            );
+            _mm256_add_epi64(lo, _mm256_slli_epi64::<32>(cross))
+        };
+        let c1 = _mm256_set1_epi64x(0xbf58_476d_1ce4_e5b9_u64 as i64);
+        let c2 = _mm256_set1_epi64x(0x94d0_49bb_1331_11eb_u64 as i64);
+        let golden = _mm256_set1_epi64x(0x9e37_79b9_7f4a_7c15_u64 as i64);
+        let key = _mm256_set1_epi64x(stream.key as i64);
+        let mix = |counter: __m256i| {
+            let mut z = _mm256_add_epi64(key, mul(counter, golden));
+            z = mul(_mm256_xor_si256(z, _mm256_srli_epi64::<30>(z)), c1);
+            z = mul(_mm256_xor_si256(z, _mm256_srli_epi64::<27>(z)), c2);
+            _mm256_xor_si256(z, _mm256_srli_epi64::<31>(z))
+        };
+        let mask = _mm256_set1_epi64x((TABLE_LEN - 1) as i64);
+        // The low 32 bits of four 64-bit lanes into the low half.
+        let low_dwords = _mm256_setr_epi32(0, 2, 4, 6, 0, 2, 4, 6);
+        let table = self.table.as_ptr();
+        let full = n - n % 8;
+        for b in (0..full).step_by(8) {
+            let c = base + b as u64;
+            let lo = mix(_mm256_setr_epi64x(
+                c as i64,
+                (c + 1) as i64,
+                (c + 2) as i64,
+                (c + 3) as i64,
+            ));
+            let hi = mix(_mm256_setr_epi64x(
+                (c + 4) as i64,
+                (c + 5) as i64,
+                (c + 6) as i64,
+                (c + 7) as i64,
+            ));
+            macro_rules! column {
+                ($q:literal) => {{
+                    const SHIFT: i32 = 16 * $q + 16 - TABLE_BITS as i32;
+                    let l = _mm256_and_si256(_mm256_srli_epi64::<SHIFT>(lo), mask);
+                    let h = _mm256_and_si256(_mm256_srli_epi64::<SHIFT>(hi), mask);
+                    let idx = _mm256_permute2x128_si256::<0x20>(
+                        _mm256_permutevar8x32_epi32(l, low_dwords),
+                        _mm256_permutevar8x32_epi32(h, low_dwords),
+                    );
+                    // SAFETY: every index is below TABLE_LEN, the table's length; b + 8 ≤ n ≤ N.
+                    unsafe {
+                        let v = _mm256_i32gather_ps::<4>(table, idx);
+                        _mm256_storeu_ps(out[$q].as_mut_ptr().add(b), v);
+                    }
+                }};
+            }
+            column!(0);
+            column!(1);
+            column!(2);
+            column!(3);
+        }
+        self.fill_portable(stream, base, full, n, out);
+    }
+}
+
 impl Default for NormalTable {
     fn default() -> Self {
         Self::new()
@@ -190,5 +300,27 @@ mod tests {
             Stream::new(1, 0).child(5).bits(3),
             Stream::new(1, 0).child(5).bits(3)
         );
+    }
+
+    #[test]
+    fn the_vector_fill_gives_the_table_draws_bits() {
+        let table = NormalTable::new();
+        let stream = Stream::new(3, 9).child(17);
+        // 1003: not a multiple of 8, so the tail goes one at a time; a base near 2^32
+        // checks the 64-bit products' carries.
+        for base in [0u64, 5, (1 << 32) - 3, u64::MAX - 2000] {
+            let mut fast = Box::new([[0f32; 1003]; 4]);
+            table.fill(stream, base, 1003, &mut fast);
+            for i in 0..1003 {
+                let want = table.four(stream.bits(base.wrapping_add(i as u64)));
+                for q in 0..4 {
+                    assert_eq!(
+                        fast[q][i].to_bits(),
+                        want[q].to_bits(),
+                        "base {base}, {i}, {q}"
+                    );
+                }
+            }
+        }
     }
 }

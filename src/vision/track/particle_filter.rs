@@ -6,7 +6,8 @@
 //! interpolation (the gray-scale form of ‖RGB_T − RGB_p‖); normalised weights (eq. 18);
 //! the estimate is the weighted mean of the cloud (eq. 23) and its spread the weighted
 //! standard deviation (eq. 24); systematic resampling when the effective sample size
-//! falls below a fraction of M. Particles are reflected at the ROI's borders.
+//! falls below a fraction of M. Particles are reflected at the ROI's borders, and held
+//! at the ROI's centre along its edge (see [`FilterParams::along_edge_pull`]).
 //!
 //! Every random draw is a function of (seed, ROI, frame, particle), and sums are taken
 //! over fixed chunks of particles combined in chunk order, so the series is bit-identical
@@ -195,8 +196,6 @@ struct Sums {
     wyy: f64,
     wxy: f64,
     ww: f64,
-    /// Σ w in particle order (the resampler's cumulative weight ends exactly there).
-    w_ordered: f64,
     /// The same over the predicted cloud, before the likelihood.
     p: f64,
     px: f64,
@@ -214,7 +213,6 @@ impl Sums {
             wxx: self.wxx + o.wxx,
             wyy: self.wyy + o.wyy,
             wxy: self.wxy + o.wxy,
-            w_ordered: self.w_ordered + o.w_ordered,
             ww: self.ww + o.ww,
             p: self.p + o.p,
             px: self.px + o.px,
@@ -327,12 +325,13 @@ fn predict_one(
 /// Lanes of the f64 sums in [`Weigh`]: particle i of a block adds to lane i mod LANES.
 const LANES: usize = 4;
 
-/// One chunk's share of a step, in passes over its particles: predict; the weights
-/// (`weigh_avx2` on CPUs with AVX2, eight particles per instruction with the map read by
-/// gathers, else `weigh_portable`; both give the same bits); then the f64 sums, in
-/// [`LANES`] lanes. Each particle's arithmetic is exactly the scalar reference's, so the
-/// f32 states are bit-identical to it on any CPU; only the order of the f64 sums differs
-/// (fixed by the chunk, so not by the thread count).
+/// One chunk's share of a step, in passes over its particles: the draws
+/// ([`NormalTable::fill`]); the prediction; the weights; the f64 sums, in [`LANES`]
+/// lanes. On CPUs with AVX2 each pass runs eight particles per instruction (four f64 lanes
+/// for the sums, the maps read by gathers), else one at a time; both give the same bits.
+/// Each particle's arithmetic is exactly the scalar reference's, so the f32 states are
+/// bit-identical to it on any CPU; only the order of the f64 sums differs (fixed by the
+/// chunk, so not by the thread count).
 struct Weigh<'a> {
     params: &'a FilterParams,
     map: &'a EdgeView<'a>,
@@ -373,9 +372,11 @@ impl Weigh<'_> {
             vx,
             vy,
             w,
-            |nrm, x, y, vx, vy| self.predict_portable(nrm, x, y, vx, vy),
-            |prev, x, y, w| weigh_portable(self.map, self.params, prev, x, y, w),
-            lane_sums_portable,
+            (
+                |nrm, x, y, vx, vy| self.predict_portable(nrm, x, y, vx, vy),
+                |prev, x, y, w| weigh_portable(self.map, self.params, prev, x, y, w),
+                lane_sums_portable,
+            ),
         )
     }
 
@@ -419,21 +420,23 @@ impl Weigh<'_> {
             vx,
             vy,
             w,
-            |nrm, x, y, vx, vy| {
-                predict_avx2(
-                    self.params,
-                    &self.anchor,
-                    nrm,
-                    x,
-                    y,
-                    vx,
-                    vy,
-                    self.width,
-                    self.height,
-                )
-            },
-            |prev, x, y, w| weigh_avx2(self.map, self.params, prev, x, y, w),
-            |prev, x, y, w| lane_sums_avx2(prev, x, y, w),
+            (
+                |nrm, x, y, vx, vy| {
+                    predict_avx2(
+                        self.params,
+                        &self.anchor,
+                        nrm,
+                        x,
+                        y,
+                        vx,
+                        vy,
+                        self.width,
+                        self.height,
+                    )
+                },
+                |prev, x, y, w| weigh_avx2(self.map, self.params, prev, x, y, w),
+                |prev, x, y, w| lane_sums_avx2(prev, x, y, w),
+            ),
         )
     }
 
@@ -447,9 +450,11 @@ impl Weigh<'_> {
         vx: &mut [f32],
         vy: &mut [f32],
         w: &mut [f32],
-        move_: impl Fn(&[[f32; CHUNK]; 4], &mut [f32], &mut [f32], &mut [f32], &mut [f32]),
-        weigh: impl Fn(&[f32], &[f32], &[f32], &mut [f32]),
-        sum: impl Fn(&[f32], &[f32], &[f32], &[f32]) -> LaneSums,
+        (move_, weigh, sum): (
+            impl Fn(&[[f32; CHUNK]; 4], &mut [f32], &mut [f32], &mut [f32], &mut [f32]),
+            impl Fn(&[f32], &[f32], &[f32], &mut [f32]),
+            impl Fn(&[f32], &[f32], &[f32], &[f32]) -> LaneSums,
+        ),
     ) -> Sums {
         let n = x.len().min(CHUNK);
         let (x, y, vx, vy, w) = (
@@ -465,12 +470,7 @@ impl Weigh<'_> {
             // The draws first (integer hashing and table reads), then the arithmetic in a
             // loop of its own, which the compiler turns into vector code.
             let mut nrm = [[0f32; CHUNK]; 4];
-            for i in 0..n {
-                let q = self.normals.four(self.draws.bits((self.base + i) as u64));
-                for (column, v) in nrm.iter_mut().zip(q) {
-                    column[i] = v;
-                }
-            }
+            self.normals.fill(self.draws, self.base as u64, n, &mut nrm);
             move_(&nrm, x, y, vx, vy);
         }
         for i in 0..n {
@@ -516,7 +516,6 @@ impl Weigh<'_> {
             wyy: t[9],
             ww: t[10],
             wxy: t[11],
-            w_ordered: w[..n].iter().fold(0.0, |acc, &v| acc + v as f64),
         }
     }
 }
@@ -534,6 +533,23 @@ fn weigh_portable(
     for i in 0..w.len() {
         w[i] = prev[i] * likelihood(params, map.sample(x[i], y[i]));
     }
+}
+
+/// Σ w over a chunk exactly as [`Weigh`] sums it (lanes, then the lanes in order, then
+/// the tail): the chunk totals the scalar reference resamples with.
+fn chunk_total(w: &[f32]) -> f64 {
+    let full = w.len() - w.len() % LANES;
+    let mut lanes = [0f64; LANES];
+    for b in (0..full).step_by(LANES) {
+        for (k, lane) in lanes.iter_mut().enumerate() {
+            *lane += w[b + k] as f64;
+        }
+    }
+    let mut total: f64 = lanes.iter().sum();
+    for &v in &w[full..] {
+        total += v as f64;
+    }
+    total
 }
 
 /// The f64 sums of [`Sums`] over whole blocks of [`LANES`] particles, particle i adding to
@@ -923,7 +939,7 @@ impl ParticleFilter {
             .collect();
         let total = sums.iter().copied().fold(Sums::default(), Sums::add);
         self.chunk_totals.clear();
-        self.chunk_totals.extend(sums.iter().map(|s| s.w_ordered));
+        self.chunk_totals.extend(sums.iter().map(|s| s.w));
         self.frame += 1;
         self.finish(total)
     }
@@ -1020,9 +1036,10 @@ impl ParticleFilter {
             .for_each(|(c, ((((ox, oy), ovx), ovy), anc))| {
                 let first = c * CHUNK;
                 let last = ((c + 1) * CHUNK).min(m);
-                plan.ancestors(c, &w[first..last], first as u32, anc);
-                for (i, &j) in anc.iter().enumerate() {
-                    let j = j as usize;
+                plan.first_slots(c, &w[first..last], first as u32, anc);
+                let mut j = first;
+                for (i, &a) in anc.iter().enumerate() {
+                    j = j.max(a as usize);
                     ox[i] = x[j];
                     oy[i] = y[j];
                     ovx[i] = vx[j];
@@ -1041,9 +1058,12 @@ impl ParticleFilter {
 /// A systematic resampling's plan. Pointer k is (u0 + k)·S/M; the number of pointers at
 /// or below a cumulative weight C is `slots_below(C)` = ⌊C·M/S − u0⌋ + 1 (within
 /// [0, M]), so particle j, whose weight spans (C_{j−1}, C_j], owns the slots from
-/// `slots_below(C_{j−1})` to `slots_below(C_j)`. The cumulative weight runs per chunk
-/// (C = the chunk's start + the chunk's own running sum), so the chunked filter and the
-/// reference compute it with the same additions.
+/// `slots_below(C_{j−1})` to `slots_below(C_j)`. The cumulative weight runs per chunk:
+/// C = the chunk's start (from the chunk totals the weighing pass summed) + the chunk's
+/// own running sum, taken by blocks of four. The two sums may differ in the last bits at
+/// a chunk's end, so each chunk keeps to its own slots, [its start's slot, the next
+/// chunk's): a slot past them is the next chunk's, and one its particles do not reach
+/// takes its last particle. The scalar reference resamples with the same arithmetic.
 pub(crate) struct Resampling {
     /// Cumulative weight at each chunk's start.
     starts: Vec<f64>,
@@ -1090,24 +1110,41 @@ impl Resampling {
     /// particle starts at (inside a heavy particle's run) take the index before them.
     /// Branch-free but for the end of the chunk's slots.
     fn ancestors(&self, c: usize, w: &[f32], first: u32, out: &mut [u32]) {
+        self.first_slots(c, w, first, out);
+        let mut running = first;
+        for a in out.iter_mut() {
+            running = running.max(*a);
+            *a = running;
+        }
+    }
+
+    /// Each particle's index at its first slot (0 elsewhere): [`Self::ancestors`] before
+    /// the running maximum, which the filter takes while it copies.
+    fn first_slots(&self, c: usize, w: &[f32], first: u32, out: &mut [u32]) {
         let lo = self.bounds[c];
         let n = out.len();
         if n == 0 {
             return;
         }
         out.fill(0);
-        let mut cumulative = 0.0f64;
-        for (j, &wj) in w.iter().enumerate() {
-            let slot = self.slots_below(self.starts[c] + cumulative) - lo;
-            if slot < n {
-                out[slot] = first + j as u32;
+        let start = self.starts[c];
+        // The running weight by blocks of four: the sums within a block do not wait on
+        // the block before, so only one addition per block is on the critical path.
+        let mut offset = 0.0f64;
+        for (b, block) in w.chunks(4).enumerate() {
+            let mut within = [0f64; 4];
+            let mut acc = 0.0f64;
+            for (k, &wk) in block.iter().enumerate() {
+                within[k] = acc;
+                acc += wk as f64;
             }
-            cumulative += wj as f64;
-        }
-        let mut running = first;
-        for a in out.iter_mut() {
-            running = running.max(*a);
-            *a = running;
+            for (k, &before) in within[..block.len()].iter().enumerate() {
+                let slot = self.slots_below(start + (offset + before)).wrapping_sub(lo);
+                if slot < n {
+                    out[slot] = first + (4 * b + k) as u32;
+                }
+            }
+            offset += acc;
         }
     }
 }
@@ -1251,10 +1288,7 @@ pub mod reference {
                 gain_y,
             });
             if ess < params.resample_below as f64 * m as f64 {
-                let totals: Vec<f64> = raw
-                    .chunks(CHUNK)
-                    .map(|c| c.iter().fold(0.0, |acc, &v| acc + v as f64))
-                    .collect();
+                let totals: Vec<f64> = raw.chunks(CHUNK).map(chunk_total).collect();
                 let plan =
                     Resampling::new(&totals, stream.child(frame as u64 + 1).uniform(u64::MAX), m);
                 let mut picks = vec![0u32; m];
@@ -1540,5 +1574,121 @@ mod tests {
             })
             .collect();
         assert_eq!(first(&blob), Anchor::default());
+    }
+
+    #[test]
+    fn resampling_by_slots_picks_what_a_pointer_walk_picks() {
+        let s = Stream::new(21, 5);
+        for (m, zeros) in [(1000usize, 0.0), (5000, 0.3), (30_000, 0.9)] {
+            // Seeded weights: some zero, some heavy (a particle may own many slots).
+            let w: Vec<f32> = (0..m)
+                .map(|i| {
+                    let u = s.uniform(i as u64);
+                    if u < zeros {
+                        0.0
+                    } else if u > 0.999 {
+                        50.0
+                    } else {
+                        u as f32
+                    }
+                })
+                .collect();
+            let u0 = s.uniform(u64::MAX);
+            let totals: Vec<f64> = w.chunks(CHUNK).map(chunk_total).collect();
+            let plan = Resampling::new(&totals, u0, m);
+            let mut picks = vec![0u32; m];
+            for (c, chunk) in w.chunks(CHUNK).enumerate() {
+                let (lo, hi) = (plan.bounds[c], plan.bounds[c + 1]);
+                plan.ancestors(c, chunk, (c * CHUNK) as u32, &mut picks[lo..hi]);
+            }
+            // The naive walk: pointer k goes to the first particle whose cumulative
+            // weight reaches it.
+            let step = totals.iter().sum::<f64>() / m as f64;
+            let (mut j, mut cumulative) = (0usize, w[0] as f64);
+            for (k, &pick) in picks.iter().enumerate() {
+                let pointer = (u0 + k as f64) * step;
+                while pointer > cumulative && j + 1 < m {
+                    j += 1;
+                    cumulative += w[j] as f64;
+                }
+                assert_eq!(pick as usize, j, "M = {m}, slot {k}");
+            }
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn the_avx2_prediction_and_sums_give_the_portable_bits() {
+        if !std::arch::is_x86_feature_detected!("avx2") {
+            eprintln!("no AVX2 here; nothing to compare");
+            return;
+        }
+        let s = Stream::new(4, 4);
+        let n = 1003;
+        let draw = |k: u64, lo: f64, hi: f64| -> Vec<f32> {
+            (0..n)
+                .map(|i| (lo + (hi - lo) * s.uniform(k * 10_000 + i as u64)) as f32)
+                .collect()
+        };
+        let mut nrm = Box::new([[0f32; CHUNK]; 4]);
+        for (q, column) in nrm.iter_mut().enumerate() {
+            column[..n].copy_from_slice(&draw(q as u64, -4.0, 4.0));
+        }
+        // Positions past both borders, so that both reflections happen.
+        let (x0, y0, vx0, vy0) = (
+            draw(5, -3.0, 43.0),
+            draw(6, -3.0, 33.0),
+            draw(7, -0.5, 0.5),
+            draw(8, -0.5, 0.5),
+        );
+        let params = FilterParams::default();
+        let anchor = Anchor {
+            tx: 0.8,
+            ty: 0.6,
+            cx: 20.0,
+            cy: 15.0,
+            k: 0.2,
+        };
+        let ctx = Weigh {
+            params: &params,
+            map: &EdgeView {
+                data: &[0.0],
+                width: 1,
+                height: 1,
+                roi_x: 0,
+                roi_y: 0,
+            },
+            normals: &NormalTable::new(),
+            draws: s,
+            predict: true,
+            anchor,
+            width: 40.0,
+            height: 30.0,
+            norm: 1.0,
+            base: 0,
+        };
+        let (mut a, mut b) = (
+            [x0.clone(), y0.clone(), vx0.clone(), vy0.clone()],
+            [x0, y0, vx0, vy0],
+        );
+        let [ax, ay, avx, avy] = &mut a;
+        ctx.predict_portable(&nrm, ax, ay, avx, avy);
+        let [bx, by, bvx, bvy] = &mut b;
+        // SAFETY: the CPU has AVX2 (checked above).
+        unsafe { predict_avx2(&params, &anchor, &nrm, bx, by, bvx, bvy, 40.0, 30.0) };
+        for (q, (p, v)) in a.iter().zip(&b).enumerate() {
+            for i in 0..n {
+                assert_eq!(p[i].to_bits(), v[i].to_bits(), "state {q}, particle {i}");
+            }
+        }
+        let (prev, w) = (draw(9, 0.0, 1.0), draw(10, 0.0, 1.0));
+        let portable = lane_sums_portable(&prev, &a[0], &a[1], &w);
+        // SAFETY: the CPU has AVX2 (checked above).
+        let vector = unsafe { lane_sums_avx2(&prev, &a[0], &a[1], &w) };
+        for (p, v) in portable.s.iter().zip(&vector.s) {
+            for k in 0..LANES {
+                assert_eq!(p[k].to_bits(), v[k].to_bits());
+            }
+        }
     }
 }
