@@ -696,14 +696,9 @@ mod tests {
         assert_eq!(at(4, 10), 0);
     }
 
-    #[test]
-    fn the_square_moves_by_its_truth() {
-        let sq = Square {
-            noise_sigma: 0.0,
-            ..Square::default()
-        };
+    /// The intensity-weighted centroid shift of noise-free frames equals the true offset.
+    fn assert_moves_by_its_truth(sq: &Square) {
         let truth = sq.truth();
-        // Intensity-weighted centroid shift of a noise-free frame equals the true offset.
         let centroid = |f: &GrayFrame| {
             let (mut sx, mut s) = (0.0, 0.0);
             for (i, &p) in f.pixels.iter().enumerate() {
@@ -722,6 +717,14 @@ mod tests {
                 truth.rois[0].dx[i]
             );
         }
+    }
+
+    #[test]
+    fn the_square_moves_by_its_truth() {
+        assert_moves_by_its_truth(&Square {
+            noise_sigma: 0.0,
+            ..Square::default()
+        });
     }
 
     #[test]
@@ -854,24 +857,7 @@ mod tests {
             psf_px: 0.7,
             ..Square::default()
         };
-        let truth = sq.truth();
-        let centroid = |f: &GrayFrame| {
-            let (mut sx, mut s) = (0.0, 0.0);
-            for (i, &p) in f.pixels.iter().enumerate() {
-                let v = p as f64 - 40.0;
-                sx += v * ((i % 400) as f64 + 0.5);
-                s += v;
-            }
-            sx / s
-        };
-        let c0 = centroid(&sq.render(0));
-        for i in [3, 12, 37] {
-            let shift = centroid(&sq.render(i)) - c0;
-            assert!(
-                (shift - truth.rois[0].dx[i]).abs() < 0.01,
-                "frame {i}: {shift}"
-            );
-        }
+        assert_moves_by_its_truth(&sq);
         // And the edge is spread: the row through the square's middle climbs over ~3 px.
         let f = sq.render(0);
         let row: Vec<u8> = f.pixels[200 * 400 + 86..200 * 400 + 95].to_vec();

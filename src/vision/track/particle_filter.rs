@@ -1024,7 +1024,7 @@ impl ParticleFilter {
         let bounds = plan.bounds.clone();
         let [sx, sy, svx, svy] = &mut self.spare;
         let (x, y, vx, vy, w) = (&self.x, &self.y, &self.vx, &self.vy, &self.w);
-        let ancestors = split_at_bounds_u32(&mut self.ancestors, &bounds);
+        let ancestors = split_at_bounds(&mut self.ancestors, &bounds);
         split_at_bounds(sx, &bounds)
             .into_par_iter()
             .zip(split_at_bounds(sy, &bounds))
@@ -1150,18 +1150,7 @@ impl Resampling {
 }
 
 /// `v` cut into consecutive slices at `bounds` (which start at 0 and end at v.len()).
-fn split_at_bounds_u32<'a>(v: &'a mut [u32], bounds: &[usize]) -> Vec<&'a mut [u32]> {
-    let mut out = Vec::with_capacity(bounds.len().saturating_sub(1));
-    let mut rest = v;
-    for pair in bounds.windows(2) {
-        let (head, tail) = std::mem::take(&mut rest).split_at_mut(pair[1] - pair[0]);
-        out.push(head);
-        rest = tail;
-    }
-    out
-}
-
-fn split_at_bounds<'a>(v: &'a mut [f32], bounds: &[usize]) -> Vec<&'a mut [f32]> {
+fn split_at_bounds<'a, T>(v: &'a mut [T], bounds: &[usize]) -> Vec<&'a mut [T]> {
     let mut out = Vec::with_capacity(bounds.len().saturating_sub(1));
     let mut rest = v;
     for pair in bounds.windows(2) {
