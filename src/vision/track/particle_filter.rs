@@ -241,8 +241,6 @@ pub struct ParticleFilter {
     normals: std::sync::Arc<NormalTable>,
     /// The pull along the edge, set after the first frame.
     anchor: Anchor,
-    /// Σ w per chunk in the last step (the resampler's chunk starts).
-    chunk_totals: Vec<f64>,
     /// The resampler's picks, one per particle.
     ancestors: Vec<u32>,
 }
@@ -897,7 +895,6 @@ impl ParticleFilter {
             frame: 0,
             normals,
             anchor: Anchor::default(),
-            chunk_totals: Vec::new(),
             ancestors: vec![0; m],
         }
     }
@@ -938,15 +935,14 @@ impl ParticleFilter {
             })
             .collect();
         let total = sums.iter().copied().fold(Sums::default(), Sums::add);
-        self.chunk_totals.clear();
-        self.chunk_totals.extend(sums.iter().map(|s| s.w));
         self.frame += 1;
-        self.finish(total)
+        self.finish(total, &sums)
     }
 
     /// Normalises the weights (eq. 18, lazily through `norm`), forms the estimate, and
-    /// resamples if needed.
-    fn finish(&mut self, s: Sums) -> Estimate {
+    /// resamples if needed; `chunks` are the step's per-chunk sums, whose Σ w place each
+    /// chunk's slots.
+    fn finish(&mut self, s: Sums, chunks: &[Sums]) -> Estimate {
         let m = self.params.particles as f64;
         if !(s.w > 0.0 && s.w.is_finite()) {
             // No particle sees an edge: keep the cloud, weigh it evenly.
@@ -1002,7 +998,8 @@ impl ParticleFilter {
             gain_y,
         };
         if ess < self.params.resample_below as f64 * m {
-            self.resample();
+            let totals: Vec<f64> = chunks.iter().map(|c| c.w).collect();
+            self.resample(&totals);
         }
         estimate
     }
@@ -1014,22 +1011,22 @@ impl ParticleFilter {
     /// start and fill them in parallel into the spare buffers (no allocation), which then
     /// become the live ones. The partition into chunks is fixed, so the picks do not
     /// depend on the thread count.
-    fn resample(&mut self) {
+    fn resample(&mut self, chunk_totals: &[f64]) {
         let m = self.params.particles;
         let plan = Resampling::new(
-            &self.chunk_totals,
+            chunk_totals,
             self.stream.child(self.frame).uniform(u64::MAX),
             m,
         );
-        let bounds = plan.bounds.clone();
+        let bounds = &plan.bounds;
         let [sx, sy, svx, svy] = &mut self.spare;
         let (x, y, vx, vy, w) = (&self.x, &self.y, &self.vx, &self.vy, &self.w);
-        let ancestors = split_at_bounds(&mut self.ancestors, &bounds);
-        split_at_bounds(sx, &bounds)
+        let ancestors = split_at_bounds(&mut self.ancestors, bounds);
+        split_at_bounds(sx, bounds)
             .into_par_iter()
-            .zip(split_at_bounds(sy, &bounds))
-            .zip(split_at_bounds(svx, &bounds))
-            .zip(split_at_bounds(svy, &bounds))
+            .zip(split_at_bounds(sy, bounds))
+            .zip(split_at_bounds(svx, bounds))
+            .zip(split_at_bounds(svy, bounds))
             .zip(ancestors)
             .enumerate()
             .with_min_len(CHUNKS_PER_TASK)
