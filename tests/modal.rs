@@ -226,11 +226,12 @@ fn the_cantilever_s_modes_are_found_to_a_hundredth_of_a_percent_with_their_shape
 }
 
 /// The same scene with perfectly sharp edges (no lens blur) and with the default blur, at
-/// M = 5000 and 20 000: MAC per mode and median TRAC, printed. Sharp edges lock the
-/// filter's estimate toward the pixel grid for motions of hundredths of a pixel (see the
-/// README, "Peak locking"). `cargo test --release --test modal -- --ignored --nocapture`
+/// M = 5000 and 20 000: MAC per mode and median TRAC (the README's table). Sharp edges
+/// lock the filter's estimate toward the pixel grid for motions of hundredths of a pixel
+/// (see the README, "Peak locking"), so for them MAC is asserted at 0.98, behind the lens
+/// at #5's 0.99. `cargo test --release --test modal -- --ignored --nocapture`
 #[test]
-#[ignore = "four 1500-frame runs; prints figures"]
+#[ignore = "four 1500-frame runs"]
 fn sharp_and_blurred_edges_compared() {
     for psf_px in [0.0, 0.5] {
         for particles in [5000, 20_000] {
@@ -255,9 +256,17 @@ fn sharp_and_blurred_edges_compared() {
                 .iter()
                 .map(|t| t.trac)
                 .collect();
-            eprintln!(
-                "psf {psf_px} px, M = {particles}: MAC {macs:.4?}, median TRAC {:.4}",
-                median(tracs)
+            let median = median(tracs);
+            eprintln!("psf {psf_px} px, M = {particles}: MAC {macs:.4?}, median TRAC {median:.4}");
+            let floor = if psf_px > 0.0 { 0.99 } else { 0.98 };
+            assert!(
+                macs.iter().all(|&m| m >= floor),
+                "psf {psf_px}, M = {particles}: {macs:?}"
+            );
+            // Monte Carlo noise: the weakest ROIs fall as 1/√M.
+            assert!(
+                median >= if particles >= 20_000 { 0.99 } else { 0.985 },
+                "{median}"
             );
         }
     }

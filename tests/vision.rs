@@ -425,10 +425,11 @@ fn template_matching_follows_a_speckled_square_to_two_hundredths_of_a_pixel() {
 }
 
 /// The paper's magnified comparison (Fig. 5 case, 2 px peak to peak, α = 20): each
-/// method's band series against the true motion. Prints the figures; heavy, so ignored
+/// method's band series against the true motion; asserts that every method reads the
+/// unmagnified motion and sees the magnified one grown. Heavy, so ignored
 /// (`cargo test --release --test vision -- --ignored --nocapture magnified_methods`).
 #[test]
-#[ignore]
+#[ignore = "eight magnified 250-frame runs"]
 fn magnified_methods_compared_on_the_papers_square() {
     let square = Square {
         seed: 12,
@@ -464,13 +465,23 @@ fn magnified_methods_compared_on_the_papers_square() {
             } else {
                 (&s.dy, &truth.rois[1].dy)
             };
+            let (t, amplitude) = (trac(got, want), amplitude_at(got, 5.0, 250.0));
             eprintln!(
-                "{method:9} {:11} band {:?}: TRAC {:.4}, 5 Hz amplitude {:.2} px",
-                s.roi,
-                s.band,
-                trac(got, want),
-                amplitude_at(got, 5.0, 250.0)
+                "{method:9} {:11} band {:?}: TRAC {t:.4}, 5 Hz amplitude {amplitude:.2} px",
+                s.roi, s.band
             );
+            if s.band.is_none() {
+                // Unmagnified, every method reads the 1 px motion (measured ≥ 0.9986,
+                // amplitude within 2 %).
+                assert!(
+                    t >= 0.998 && (amplitude - 1.0).abs() <= 0.03,
+                    "{method}: {t} {amplitude}"
+                );
+            } else {
+                // Magnified, every method sees more than twice the motion (measured 2.3 px
+                // for hed-pf, the most ghosted, to 13.8 px for template).
+                assert!(amplitude > 2.0, "{method}, magnified: {amplitude} px");
+            }
         }
     }
 }
@@ -511,14 +522,20 @@ fn a_magnified_job_gives_bit_identical_series_on_one_and_two_threads() {
 
 /// Peak locking, measured: the gain (least-squares amplitude ÷ true amplitude) of the
 /// square's bottom edge for motions from 0.02 to 1 px at 5 Hz, with perfectly sharp edges
-/// and behind a lens blur of σ = 0.5 px; M = 20 000, noise σ = 2, 500 frames. Printed,
-/// not asserted (the README's "Peak locking" quotes it):
+/// and behind a lens blur of σ = 0.5 px; M = 20 000, noise σ = 2, 500 frames (the README's
+/// "Peak locking" quotes the figures):
 /// `cargo test --release --test vision -- --ignored --nocapture small_motions`.
+///
+/// Each gain carries the tracker's noise: its standard error is the error's RMS over
+/// A·√(N/2). Asserted, with 3 of those: at 1 px both read within 1 %; behind the lens
+/// every amplitude reads within the 4 % peak-locking budget the README states; a perfect
+/// step reads 0.02 px lower than 1 px does (the locking itself).
 #[test]
-#[ignore = "eight 500-frame runs; prints figures"]
+#[ignore = "eight 500-frame runs"]
 fn small_motions_read_with_a_gain_that_depends_on_the_edge_s_sharpness() {
     for psf_px in [0.0, 0.5] {
         let mut line = format!("psf {psf_px} px:");
+        let mut gains = Vec::new();
         for amplitude_px in [0.02, 0.05, 0.2, 1.0] {
             let square = Square {
                 amplitude_px,
@@ -529,9 +546,31 @@ fn small_motions_read_with_a_gain_that_depends_on_the_edge_s_sharpness() {
             };
             let truth = square.truth();
             let out = run(&square, &job_for(&truth, &[1], 20_000, 3));
-            let gain = amplitude_at(&out.series[0].dy, 5.0, 250.0) / amplitude_px;
-            line += &format!("  {amplitude_px} px → gain {gain:.3}");
+            let got = &out.series[0].dy;
+            let gain = amplitude_at(got, 5.0, 250.0) / amplitude_px;
+            let se = rmse(got, &truth.rois[1].dy) / (amplitude_px * (250.0f64).sqrt());
+            line += &format!("  {amplitude_px} px → gain {gain:.3} (± {se:.3})");
+            gains.push((amplitude_px, gain, se));
         }
         eprintln!("{line}");
+        let (_, g1, se1) = gains[3];
+        assert!(
+            (g1 - 1.0).abs() <= 0.01 + 3.0 * se1,
+            "psf {psf_px}: 1 px gain {g1}"
+        );
+        if psf_px > 0.0 {
+            for &(a, g, se) in &gains {
+                assert!(
+                    (g - 1.0).abs() <= 0.04 + 3.0 * se,
+                    "psf {psf_px}, {a} px: gain {g}"
+                );
+            }
+        } else {
+            let (_, g, se) = gains[0];
+            assert!(
+                g < g1 - 3.0 * (se + se1),
+                "perfect step: 0.02 px gain {g} vs 1 px {g1}"
+            );
+        }
     }
 }
