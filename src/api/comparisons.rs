@@ -68,14 +68,19 @@ pub async fn create(
             ),
         ));
     }
-    let read = |text: &str| -> Result<Displacements, ApiError> {
-        serde_json::from_str(text).map_err(ApiError::internal)
-    };
     let method = |spec: &str| -> Result<String, ApiError> {
         let spec: JobSpec = serde_json::from_str(spec).map_err(ApiError::internal)?;
         Ok(spec.method)
     };
-    let entries = crate::modal::compare(&read(&da)?, &read(&db)?);
+    // Two displacement documents (megabytes for a long recording) are parsed and compared
+    // on the blocking pool, not on the runtime's threads.
+    let entries = tokio::task::spawn_blocking(move || {
+        let read = |text: &str| serde_json::from_str::<Displacements>(text);
+        Ok::<_, serde_json::Error>(crate::modal::compare(&read(&da)?, &read(&db)?))
+    })
+    .await
+    .map_err(ApiError::internal)?
+    .map_err(ApiError::internal)?;
     if entries.is_empty() {
         return Err(ApiError::new(
             StatusCode::UNPROCESSABLE_ENTITY,
