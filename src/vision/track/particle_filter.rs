@@ -1417,40 +1417,70 @@ mod tests {
         }
     }
 
+    /// The bias of the posterior mean as the edge moves through one pixel, on the built-in
+    /// model's map of a step from 40 to 200 gray levels: the likelihood times the filter's
+    /// own prior (a Gaussian of σ = the position noise, centred on the edge), integrated
+    /// finely along a row, at 20 sub-pixel phases. The README's "up to about 0.01 px" of
+    /// peak locking, with and without a lens blur of σ = 0.5 px; and the curve's slope at
+    /// a pixel boundary, the gain error of tiny motions there: negative for a perfect step
+    /// (the square's 0.02–0.2 px motions read 0.87–0.96), smaller behind the lens.
     #[test]
-    fn sub_pixel_bias_on_the_builtin_edge_map_is_under_a_hundredth_of_a_pixel() {
+    fn sub_pixel_bias_stays_under_a_hundredth_of_a_pixel_and_its_slope_is_smaller_behind_a_lens() {
         let (w, h) = (48usize, 32usize);
         let params = FilterParams::default();
-        for k in 0..10 {
-            let c = 24.0 + k as f64 / 10.0;
-            // An area-coverage step from 40 to 200 gray levels at x = c of the map; the
-            // model's input carries 12 px more on every side.
-            let (iw, ih) = (w + 24, h + 24);
-            let img: Vec<f32> = (0..iw * ih)
-                .map(|i| {
-                    let x = (i % iw) as f64 - 12.0;
-                    ((40.0 + 160.0 * (x + 1.0 - c).clamp(0.0, 1.0)) / 255.0) as f32
-                })
-                .collect();
-            let e = crate::vision::edges::builtin::reference(&img, ih, iw);
-            let view = EdgeView {
-                data: &e,
-                width: w,
-                height: h,
-                roi_x: 0,
-                roi_y: 0,
-            };
-            // The likelihood's centroid along a row, integrated finely over a 20 px ROI.
-            let (mut s, mut sx) = (0f64, 0f64);
-            for j in 0..4000 {
-                let x = 14.0 + 20.0 * j as f32 / 4000.0;
-                let l = likelihood(&params, view.sample(x, 16.0)) as f64;
-                s += l;
-                sx += l * x as f64;
+        let s2 = (params.position_noise_px as f64).powi(2);
+        let curve = |psf: f64| {
+            let mut worst = 0f64;
+            let mut biases = Vec::new();
+            for k in 0..20 {
+                let c = 24.0 + k as f64 / 20.0;
+                // The step at x = c of the map; the model's input carries 12 px more on
+                // every side.
+                let (iw, ih) = (w + 24, h + 24);
+                let img: Vec<f32> = (0..iw * ih)
+                    .map(|i| {
+                        let x = (i % iw) as f64 - 12.0;
+                        let cover = crate::synth::blurred_overlap(x, x + 1.0, c, 1e9, psf);
+                        ((40.0 + 160.0 * cover) / 255.0) as f32
+                    })
+                    .collect();
+                let e = crate::vision::edges::builtin::reference(&img, ih, iw);
+                let view = EdgeView {
+                    data: &e,
+                    width: w,
+                    height: h,
+                    roi_x: 0,
+                    roi_y: 0,
+                };
+                let (mut s, mut sx) = (0f64, 0f64);
+                for j in 0..8000 {
+                    let x = 14.0 + 20.0 * j as f64 / 8000.0;
+                    let prior = (-(x - c).powi(2) / (2.0 * s2)).exp();
+                    let l = likelihood(&params, view.sample(x as f32, 16.0)) as f64 * prior;
+                    s += l;
+                    sx += l * (x - c);
+                }
+                biases.push(sx / s);
             }
-            let bias = sx / s - c;
-            assert!(bias.abs() < 0.01, "edge at {c}: centroid off by {bias}");
-        }
+            // Relative to the mean: a constant offset is removed with the first frame.
+            let mean = biases.iter().sum::<f64>() / biases.len() as f64;
+            for b in &biases {
+                worst = worst.max((b - mean).abs());
+            }
+            // The bias curve's slope where the edge crosses a pixel boundary: the gain
+            // error of motions much smaller than a pixel about that position.
+            (worst, (biases[1] - biases[19]) / 0.1)
+        };
+        let ((sharp, sharp_slope), (blurred, blurred_slope)) = (curve(0.0), curve(0.5));
+        eprintln!(
+            "sub-pixel bias: perfect step {sharp:.4} px (slope {sharp_slope:+.3} at a pixel boundary), lens blur 0.5 px {blurred:.4} px (slope {blurred_slope:+.3})"
+        );
+        assert!(sharp < 0.01 && blurred < 0.01, "{sharp} px, {blurred} px");
+        // Measured −0.070 and +0.043.
+        assert!(
+            sharp_slope < 0.0 && blurred_slope.abs() < sharp_slope.abs(),
+            "slopes {sharp_slope} and {blurred_slope}"
+        );
     }
 
     #[test]
