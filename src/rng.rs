@@ -102,10 +102,19 @@ impl NormalTable {
     ) {
         assert!(n <= N);
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU has AVX2, checked just above.
-            unsafe { self.fill_avx2(stream, base, n, out) };
-            return;
+        {
+            if std::arch::is_x86_feature_detected!("avx512f")
+                && std::arch::is_x86_feature_detected!("avx512dq")
+            {
+                // SAFETY: the CPU has AVX-512 F and DQ, checked just above.
+                unsafe { self.fill_avx512(stream, base, n, out) };
+                return;
+            }
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU has AVX2, checked just above.
+                unsafe { self.fill_avx2(stream, base, n, out) };
+                return;
+            }
         }
         self.fill_portable(stream, base, 0, n, out);
     }
@@ -187,6 +196,63 @@ impl NormalTable {
                     unsafe {
                         let v = _mm256_i32gather_ps::<4>(table, idx);
                         _mm256_storeu_ps(out[$q].as_mut_ptr().add(b), v);
+                    }
+                }};
+            }
+            column!(0);
+            column!(1);
+            column!(2);
+            column!(3);
+        }
+        self.fill_portable(stream, base, full, n, out);
+    }
+
+    /// [`Self::fill_avx2`] with AVX-512: sixteen counters at a time, the 64-bit products
+    /// in one instruction each.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx512dq")]
+    fn fill_avx512<const N: usize>(
+        &self,
+        stream: Stream,
+        base: u64,
+        n: usize,
+        out: &mut [[f32; N]; 4],
+    ) {
+        use std::arch::x86_64::*;
+        let c1 = _mm512_set1_epi64(0xbf58_476d_1ce4_e5b9_u64 as i64);
+        let c2 = _mm512_set1_epi64(0x94d0_49bb_1331_11eb_u64 as i64);
+        let golden = _mm512_set1_epi64(0x9e37_79b9_7f4a_7c15_u64 as i64);
+        let key = _mm512_set1_epi64(stream.key as i64);
+        let mix = |counter: __m512i| {
+            let mut z = _mm512_add_epi64(key, _mm512_mullo_epi64(counter, golden));
+            z = _mm512_mullo_epi64(_mm512_xor_si512(z, _mm512_srli_epi64::<30>(z)), c1);
+            z = _mm512_mullo_epi64(_mm512_xor_si512(z, _mm512_srli_epi64::<27>(z)), c2);
+            _mm512_xor_si512(z, _mm512_srli_epi64::<31>(z))
+        };
+        let mask = _mm512_set1_epi64((TABLE_LEN - 1) as i64);
+        let lanes = _mm512_setr_epi64(0, 1, 2, 3, 4, 5, 6, 7);
+        let table = self.table.as_ptr();
+        let full = n - n % 16;
+        for b in (0..full).step_by(16) {
+            let c = base.wrapping_add(b as u64);
+            let lo = mix(_mm512_add_epi64(_mm512_set1_epi64(c as i64), lanes));
+            let hi = mix(_mm512_add_epi64(
+                _mm512_set1_epi64(c.wrapping_add(8) as i64),
+                lanes,
+            ));
+            macro_rules! column {
+                ($q:literal) => {{
+                    const SHIFT: u32 = 16 * $q + 16 - TABLE_BITS;
+                    let l = _mm512_and_si512(_mm512_srli_epi64::<SHIFT>(lo), mask);
+                    let h = _mm512_and_si512(_mm512_srli_epi64::<SHIFT>(hi), mask);
+                    let idx = _mm512_inserti64x4::<1>(
+                        _mm512_castsi256_si512(_mm512_cvtepi64_epi32(l)),
+                        _mm512_cvtepi64_epi32(h),
+                    );
+                    // SAFETY: every index is below TABLE_LEN, the table's length; b + 16 ≤ n ≤ N.
+                    unsafe {
+                        let v = _mm512_i32gather_ps::<4>(idx, table);
+                        _mm512_storeu_ps(out[$q].as_mut_ptr().add(b), v);
                     }
                 }};
             }
@@ -309,16 +375,37 @@ mod tests {
         // 1003: not a multiple of 8, so the tail goes one at a time; a base near 2^32
         // checks the 64-bit products' carries.
         for base in [0u64, 5, (1 << 32) - 3, u64::MAX - 2000] {
+            let mut kernels: Vec<(&str, Box<[[f32; 1003]; 4]>)> = Vec::new();
             let mut fast = Box::new([[0f32; 1003]; 4]);
             table.fill(stream, base, 1003, &mut fast);
-            for i in 0..1003 {
-                let want = table.four(stream.bits(base.wrapping_add(i as u64)));
-                for q in 0..4 {
-                    assert_eq!(
-                        fast[q][i].to_bits(),
-                        want[q].to_bits(),
-                        "base {base}, {i}, {q}"
-                    );
+            kernels.push(("dispatched", fast));
+            #[cfg(target_arch = "x86_64")]
+            {
+                if std::arch::is_x86_feature_detected!("avx2") {
+                    let mut v = Box::new([[0f32; 1003]; 4]);
+                    // SAFETY: the CPU has AVX2 (checked).
+                    unsafe { table.fill_avx2(stream, base, 1003, &mut v) };
+                    kernels.push(("AVX2", v));
+                }
+                if std::arch::is_x86_feature_detected!("avx512f")
+                    && std::arch::is_x86_feature_detected!("avx512dq")
+                {
+                    let mut v = Box::new([[0f32; 1003]; 4]);
+                    // SAFETY: the CPU has AVX-512 F and DQ (checked).
+                    unsafe { table.fill_avx512(stream, base, 1003, &mut v) };
+                    kernels.push(("AVX-512", v));
+                }
+            }
+            for (name, fast) in &kernels {
+                for i in 0..1003 {
+                    let want = table.four(stream.bits(base.wrapping_add(i as u64)));
+                    for q in 0..4 {
+                        assert_eq!(
+                            fast[q][i].to_bits(),
+                            want[q].to_bits(),
+                            "{name}: base {base}, {i}, {q}"
+                        );
+                    }
                 }
             }
         }

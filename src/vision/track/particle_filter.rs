@@ -1034,14 +1034,7 @@ impl ParticleFilter {
                 let first = c * CHUNK;
                 let last = ((c + 1) * CHUNK).min(m);
                 plan.first_slots(c, &w[first..last], first as u32, anc);
-                let mut j = first;
-                for (i, &a) in anc.iter().enumerate() {
-                    j = j.max(a as usize);
-                    ox[i] = x[j];
-                    oy[i] = y[j];
-                    ovx[i] = vx[j];
-                    ovy[i] = vy[j];
-                }
+                copy_picks(first as u32, anc, [x, y, vx, vy], [ox, oy, ovx, ovy]);
             });
         std::mem::swap(&mut self.x, sx);
         std::mem::swap(&mut self.y, sy);
@@ -1118,6 +1111,16 @@ impl Resampling {
     /// Each particle's index at its first slot (0 elsewhere): [`Self::ancestors`] before
     /// the running maximum, which the filter takes while it copies.
     fn first_slots(&self, c: usize, w: &[f32], first: u32, out: &mut [u32]) {
+        #[cfg(target_arch = "x86_64")]
+        if has_avx512() {
+            // SAFETY: the CPU has AVX-512 F and VL, checked just above.
+            unsafe { self.first_slots_avx512(c, w, first, out) };
+            return;
+        }
+        self.first_slots_portable(c, w, first, out);
+    }
+
+    fn first_slots_portable(&self, c: usize, w: &[f32], first: u32, out: &mut [u32]) {
         let lo = self.bounds[c];
         let n = out.len();
         if n == 0 {
@@ -1125,24 +1128,203 @@ impl Resampling {
         }
         out.fill(0);
         let start = self.starts[c];
-        // The running weight by blocks of four: the sums within a block do not wait on
-        // the block before, so only one addition per block is on the critical path.
         let mut offset = 0.0f64;
-        for (b, block) in w.chunks(4).enumerate() {
-            let mut within = [0f64; 4];
-            let mut acc = 0.0f64;
-            for (k, &wk) in block.iter().enumerate() {
-                within[k] = acc;
-                acc += wk as f64;
-            }
-            for (k, &before) in within[..block.len()].iter().enumerate() {
-                let slot = self.slots_below(start + (offset + before)).wrapping_sub(lo);
+        for (b, block) in w.chunks(SCAN).enumerate() {
+            let (before, total) = block_scan(block);
+            for (k, &within) in before[..block.len()].iter().enumerate() {
+                let slot = self.slots_below(start + (offset + within)).wrapping_sub(lo);
                 if slot < n {
-                    out[slot] = first + (4 * b + k) as u32;
+                    out[slot] = first + (SCAN * b + k) as u32;
                 }
             }
-            offset += acc;
+            offset += total;
         }
+    }
+
+    /// [`Self::first_slots_portable`] with AVX-512, a block of [`SCAN`] particles per
+    /// vector: the same scan, the same f64 operations, so the same slots; a block's
+    /// writes go out by one scatter, whose overlapping lanes land in lane order, so a slot
+    /// keeps the last particle that starts there, as in the one-at-a-time loop.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx512vl")]
+    fn first_slots_avx512(&self, c: usize, w: &[f32], first: u32, out: &mut [u32]) {
+        use std::arch::x86_64::*;
+        const _: () = assert!(SCAN == 8);
+        let lo = self.bounds[c];
+        let n = out.len();
+        if n == 0 {
+            return;
+        }
+        assert!(n < i32::MAX as usize && self.m < i32::MAX as usize);
+        out.fill(0);
+        let zero = _mm512_setzero_pd();
+        // Lane k takes lane k − d (0 below d): the scan's shifted copy.
+        let shift = |v: __m512d, d: i32| -> __m512d {
+            let (v, z) = (_mm512_castpd_si512(v), _mm512_castpd_si512(zero));
+            _mm512_castsi512_pd(match d {
+                1 => _mm512_alignr_epi64::<7>(v, z),
+                2 => _mm512_alignr_epi64::<6>(v, z),
+                _ => _mm512_alignr_epi64::<4>(v, z),
+            })
+        };
+        let (start, scale) = (_mm512_set1_pd(self.starts[c]), _mm512_set1_pd(self.scale));
+        let (u0, one) = (_mm512_set1_pd(self.u0), _mm512_set1_pd(1.0));
+        let (m, lo_i, n_i) = (
+            _mm256_set1_epi32(self.m as i32),
+            _mm256_set1_epi32(lo as i32),
+            _mm256_set1_epi32(n as i32),
+        );
+        let last = _mm512_set1_epi64(SCAN as i64 - 1);
+        let mut index = _mm256_add_epi32(
+            _mm256_set1_epi32(first as i32),
+            _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7),
+        );
+        let step = _mm256_set1_epi32(SCAN as i32);
+        let mut offset = zero;
+        let full = w.len() - w.len() % SCAN;
+        for b in (0..full).step_by(SCAN) {
+            // SAFETY: b + 8 ≤ full ≤ w.len(); the scatter writes only lanes whose slot is
+            // below n = out.len() (the mask), as unsigned 32-bit indices.
+            unsafe {
+                let v = _mm512_cvtps_pd(_mm256_loadu_ps(w.as_ptr().add(b)));
+                let v = _mm512_add_pd(v, shift(v, 1));
+                let v = _mm512_add_pd(v, shift(v, 2));
+                let v = _mm512_add_pd(v, shift(v, 4));
+                let cum = _mm512_add_pd(start, _mm512_add_pd(offset, shift(v, 1)));
+                let t = _mm512_add_pd(_mm512_sub_pd(_mm512_mul_pd(cum, scale), u0), one);
+                let slot = _mm256_sub_epi32(_mm256_min_epi32(_mm512_cvttpd_epi32(t), m), lo_i);
+                let inside = _mm256_cmplt_epu32_mask(slot, n_i);
+                _mm256_mask_i32scatter_epi32::<4>(
+                    out.as_mut_ptr() as *mut i32,
+                    inside,
+                    slot,
+                    index,
+                );
+                offset = _mm512_add_pd(offset, _mm512_permutexvar_pd(last, v));
+            }
+            index = _mm256_add_epi32(index, step);
+        }
+        if full < w.len() {
+            let mut rest = [0f64; SCAN];
+            // SAFETY: a vector of 8 f64 is the size of the array.
+            unsafe { _mm512_storeu_pd(rest.as_mut_ptr(), offset) };
+            let offset = rest[0];
+            let (before, _) = block_scan(&w[full..]);
+            for (k, &within) in before[..w.len() - full].iter().enumerate() {
+                let slot = self
+                    .slots_below(self.starts[c] + (offset + within))
+                    .wrapping_sub(lo);
+                if slot < n {
+                    out[slot] = first + (full + k) as u32;
+                }
+            }
+        }
+    }
+}
+
+/// Particles per block of the resampler's running weight.
+const SCAN: usize = 8;
+
+/// The running weight before each particle of a block of up to [`SCAN`] (zero-padded),
+/// and the block's total, taken the way a vector unit takes it: three steps of adding
+/// the block shifted by 1, 2 and 4 lanes. The sums within a block do not wait on the
+/// block before, so only one addition per block is on the critical path.
+#[inline(always)]
+fn block_scan(block: &[f32]) -> ([f64; SCAN], f64) {
+    let mut v = [0f64; SCAN];
+    for (d, &w) in v.iter_mut().zip(block) {
+        *d = w as f64;
+    }
+    for d in [1, 2, 4] {
+        let prev = v;
+        for k in 0..SCAN {
+            v[k] = prev[k] + if k >= d { prev[k - d] } else { 0.0 };
+        }
+    }
+    let mut before = [0f64; SCAN];
+    before[1..].copy_from_slice(&v[..SCAN - 1]);
+    (before, v[SCAN - 1])
+}
+
+/// Whether the CPU runs the AVX-512 kernels (F and VL).
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn has_avx512() -> bool {
+    std::arch::is_x86_feature_detected!("avx512f")
+        && std::arch::is_x86_feature_detected!("avx512vl")
+}
+
+/// The resampler's copy for one chunk's slots: `anc` holds each particle's index at its
+/// first slot (see [`Resampling::first_slots`]); slot i takes the state of the running
+/// maximum of `anc[..=i]` (at least `first`), from `src` (x, y, vx, vy) into `dst`.
+fn copy_picks(first: u32, anc: &[u32], src: [&[f32]; 4], dst: [&mut [f32]; 4]) {
+    let m = src[0].len();
+    assert!(src.iter().all(|s| s.len() == m) && dst.iter().all(|d| d.len() == anc.len()));
+    assert!(anc.iter().all(|&a| (a as usize) < m) && (first as usize) < m.max(1));
+    #[cfg(target_arch = "x86_64")]
+    if has_avx512() {
+        // SAFETY: the CPU has AVX-512 F and VL; every index is below m (asserted).
+        unsafe { copy_picks_avx512(first, anc, src, dst) };
+        return;
+    }
+    copy_picks_portable(first, anc, src, dst);
+}
+
+fn copy_picks_portable(first: u32, anc: &[u32], src: [&[f32]; 4], dst: [&mut [f32]; 4]) {
+    let [ox, oy, ovx, ovy] = dst;
+    let mut j = first as usize;
+    for (i, &a) in anc.iter().enumerate() {
+        j = j.max(a as usize);
+        ox[i] = src[0][j];
+        oy[i] = src[1][j];
+        ovx[i] = src[2][j];
+        ovy[i] = src[3][j];
+    }
+}
+
+/// [`copy_picks`] sixteen slots at a time: the running maximum by four shifted maxima
+/// and a carry, the states read by gathers.
+///
+/// # Safety
+/// The CPU has AVX-512 F and VL; every `anc` and `first` is below each source's length;
+/// each destination is `anc.len()` long.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512vl")]
+unsafe fn copy_picks_avx512(first: u32, anc: &[u32], src: [&[f32]; 4], dst: [&mut [f32]; 4]) {
+    use std::arch::x86_64::*;
+    let n = anc.len();
+    let full = n - n % 16;
+    let zero = _mm512_setzero_si512();
+    let last = _mm512_set1_epi32(15);
+    let mut running = _mm512_set1_epi32(first as i32);
+    let [ox, oy, ovx, ovy] = dst;
+    for b in (0..full).step_by(16) {
+        // SAFETY: b + 16 ≤ full ≤ n, the length of anc and of every destination; the
+        // gathered indices are maxima of indices below the sources' length.
+        unsafe {
+            let a = _mm512_loadu_si512(anc.as_ptr().add(b) as *const _);
+            let a = _mm512_max_epu32(a, _mm512_alignr_epi32::<15>(a, zero));
+            let a = _mm512_max_epu32(a, _mm512_alignr_epi32::<14>(a, zero));
+            let a = _mm512_max_epu32(a, _mm512_alignr_epi32::<12>(a, zero));
+            let a = _mm512_max_epu32(a, _mm512_alignr_epi32::<8>(a, zero));
+            let a = _mm512_max_epu32(a, running);
+            running = _mm512_permutexvar_epi32(last, a);
+            for (s, d) in src.iter().zip([&mut *ox, &mut *oy, &mut *ovx, &mut *ovy]) {
+                let v = _mm512_i32gather_ps::<4>(a, s.as_ptr());
+                _mm512_storeu_ps(d.as_mut_ptr().add(b), v);
+            }
+        }
+    }
+    let mut carry = [0u32; 16];
+    // SAFETY: a vector of 16 u32 is the size of the array.
+    unsafe { _mm512_storeu_si512(carry.as_mut_ptr() as *mut _, running) };
+    let mut j = carry[0] as usize;
+    for i in full..n {
+        j = j.max(anc[i] as usize);
+        ox[i] = src[0][j];
+        oy[i] = src[1][j];
+        ovx[i] = src[2][j];
+        ovy[i] = src[3][j];
     }
 }
 
@@ -1628,6 +1810,68 @@ mod tests {
                     cumulative += w[j] as f64;
                 }
                 assert_eq!(pick as usize, j, "M = {m}, slot {k}");
+            }
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn the_avx512_resampler_picks_and_copies_what_the_portable_one_does() {
+        if !has_avx512() {
+            eprintln!("no AVX-512 here; nothing to compare");
+            return;
+        }
+        let s = Stream::new(22, 6);
+        // M not a multiple of 8 or 16, so that both tails run; weights with zeros, heavy
+        // particles (one owning many slots, across a chunk's end) and tiny ones (many
+        // particles starting at one slot, so that the scatter's lane order matters).
+        for (m, zeros, heavy) in [
+            (1000usize, 0.0, 0.999),
+            (5003, 0.3, 0.99),
+            (30_011, 0.9, 0.9999),
+        ] {
+            let w: Vec<f32> = (0..m)
+                .map(|i| {
+                    let u = s.uniform(i as u64 + 7 * m as u64);
+                    if u < zeros {
+                        0.0
+                    } else if u > heavy {
+                        400.0
+                    } else if u < zeros + 0.05 {
+                        1e-6
+                    } else {
+                        u as f32
+                    }
+                })
+                .collect();
+            let totals: Vec<f64> = w.chunks(CHUNK).map(chunk_total).collect();
+            let plan = Resampling::new(&totals, s.uniform(u64::MAX - m as u64), m);
+            let src: Vec<Vec<f32>> = (0..4)
+                .map(|q| (0..m).map(|i| (q * m + i) as f32).collect())
+                .collect();
+            for (c, chunk) in w.chunks(CHUNK).enumerate() {
+                let (lo, hi) = (plan.bounds[c], plan.bounds[c + 1]);
+                let first = (c * CHUNK) as u32;
+                let (mut a, mut b) = (vec![0u32; hi - lo], vec![0u32; hi - lo]);
+                plan.first_slots_portable(c, chunk, first, &mut a);
+                // SAFETY: the CPU has AVX-512 F and VL (checked above).
+                unsafe { plan.first_slots_avx512(c, chunk, first, &mut b) };
+                assert_eq!(a, b, "M = {m}, chunk {c}");
+                let mut outs = [(); 2].map(|_| vec![vec![0f32; hi - lo]; 4]);
+                for (k, out) in outs.iter_mut().enumerate() {
+                    let [o0, o1, o2, o3] = &mut out[..] else {
+                        unreachable!()
+                    };
+                    let sources = [&src[0][..], &src[1][..], &src[2][..], &src[3][..]];
+                    let dst = [&mut o0[..], &mut o1[..], &mut o2[..], &mut o3[..]];
+                    if k == 0 {
+                        copy_picks_portable(first, &a, sources, dst);
+                    } else {
+                        // SAFETY: AVX-512 F and VL (checked); indices below m.
+                        unsafe { copy_picks_avx512(first, &a, sources, dst) };
+                    }
+                }
+                assert_eq!(outs[0], outs[1], "M = {m}, chunk {c}");
             }
         }
     }
