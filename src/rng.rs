@@ -223,23 +223,30 @@ impl NormalTable {
         let c2 = _mm512_set1_epi64(0x94d0_49bb_1331_11eb_u64 as i64);
         let golden = _mm512_set1_epi64(0x9e37_79b9_7f4a_7c15_u64 as i64);
         let key = _mm512_set1_epi64(stream.key as i64);
-        let mix = |counter: __m512i| {
-            let mut z = _mm512_add_epi64(key, _mm512_mullo_epi64(counter, golden));
+        // The mixer's input key + counter · golden, kept as a running sum: + 8 · golden per
+        // eight counters (the same value mod 2^64, one multiplication fewer).
+        let mix = |mut z: __m512i| {
             z = _mm512_mullo_epi64(_mm512_xor_si512(z, _mm512_srli_epi64::<30>(z)), c1);
             z = _mm512_mullo_epi64(_mm512_xor_si512(z, _mm512_srli_epi64::<27>(z)), c2);
             _mm512_xor_si512(z, _mm512_srli_epi64::<31>(z))
         };
         let mask = _mm512_set1_epi64((TABLE_LEN - 1) as i64);
         let lanes = _mm512_setr_epi64(0, 1, 2, 3, 4, 5, 6, 7);
+        let mut z = _mm512_add_epi64(
+            key,
+            _mm512_mullo_epi64(
+                _mm512_add_epi64(_mm512_set1_epi64(base as i64), lanes),
+                golden,
+            ),
+        );
+        let eight = _mm512_set1_epi64(0x9e37_79b9_7f4a_7c15_u64.wrapping_mul(8) as i64);
         let table = self.table.as_ptr();
         let full = n - n % 16;
         for b in (0..full).step_by(16) {
-            let c = base.wrapping_add(b as u64);
-            let lo = mix(_mm512_add_epi64(_mm512_set1_epi64(c as i64), lanes));
-            let hi = mix(_mm512_add_epi64(
-                _mm512_set1_epi64(c.wrapping_add(8) as i64),
-                lanes,
-            ));
+            let lo = mix(z);
+            z = _mm512_add_epi64(z, eight);
+            let hi = mix(z);
+            z = _mm512_add_epi64(z, eight);
             macro_rules! column {
                 ($q:literal) => {{
                     const SHIFT: u32 = 16 * $q + 16 - TABLE_BITS;

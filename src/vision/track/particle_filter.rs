@@ -1554,10 +1554,11 @@ fn has_avx512() -> bool {
 fn copy_picks(first: u32, anc: &[u32], src: [&[f32]; 4], dst: [&mut [f32]; 4]) {
     let m = src[0].len();
     assert!(src.iter().all(|s| s.len() == m) && dst.iter().all(|d| d.len() == anc.len()));
-    assert!(anc.iter().all(|&a| (a as usize) < m) && (first as usize) < m.max(1));
+    assert!((first as usize) < m && m <= i32::MAX as usize);
     #[cfg(target_arch = "x86_64")]
     if has_avx512() {
-        // SAFETY: the CPU has AVX-512 F and VL; every index is below m (asserted).
+        // SAFETY: the CPU has AVX-512 F and VL; the sources are m long (asserted), and
+        // the kernel clamps its indices below m.
         unsafe { copy_picks_avx512(first, anc, src, dst) };
         return;
     }
@@ -1577,11 +1578,12 @@ fn copy_picks_portable(first: u32, anc: &[u32], src: [&[f32]; 4], dst: [&mut [f3
 }
 
 /// [`copy_picks`] sixteen slots at a time: the running maximum by four shifted maxima
-/// and a carry, the states read by gathers.
+/// and a carry, the states read by gathers (at indices clamped below the sources'
+/// length, which valid picks always are, so that a bad one cannot read outside them).
 ///
 /// # Safety
-/// The CPU has AVX-512 F and VL; every `anc` and `first` is below each source's length;
-/// each destination is `anc.len()` long.
+/// The CPU has AVX-512 F and VL; the four sources have one length, at most `i32::MAX`,
+/// and `first` is below it; each destination is `anc.len()` long.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512vl")]
 unsafe fn copy_picks_avx512(first: u32, anc: &[u32], src: [&[f32]; 4], dst: [&mut [f32]; 4]) {
@@ -1591,6 +1593,7 @@ unsafe fn copy_picks_avx512(first: u32, anc: &[u32], src: [&[f32]; 4], dst: [&mu
     let zero = _mm512_setzero_si512();
     let last = _mm512_set1_epi32(15);
     let mut running = _mm512_set1_epi32(first as i32);
+    let top = _mm512_set1_epi32(src[0].len() as i32 - 1);
     let [ox, oy, ovx, ovy] = dst;
     for b in (0..full).step_by(16) {
         // SAFETY: b + 16 ≤ full ≤ n, the length of anc and of every destination; the
@@ -1603,6 +1606,7 @@ unsafe fn copy_picks_avx512(first: u32, anc: &[u32], src: [&[f32]; 4], dst: [&mu
             let a = _mm512_max_epu32(a, _mm512_alignr_epi32::<8>(a, zero));
             let a = _mm512_max_epu32(a, running);
             running = _mm512_permutexvar_epi32(last, a);
+            let a = _mm512_min_epu32(a, top);
             for (s, d) in src.iter().zip([&mut *ox, &mut *oy, &mut *ovx, &mut *ovy]) {
                 let v = _mm512_i32gather_ps::<4>(a, s.as_ptr());
                 _mm512_storeu_ps(d.as_mut_ptr().add(b), v);
