@@ -1,13 +1,17 @@
 //! Particle updates per second (predict + weigh + estimate, resampling included) on one
-//! ROI, at M = 500, 5000 and 30 000, on 1 and 2 threads, beside the scalar reference
-//! (one particle at a time, the same arithmetic) in the same process.
+//! ROI, at M = 500, 5000 and 30 000, on 1 and 2 threads, for every kernel level the CPU
+//! runs (portable, AVX2, AVX-512), beside the scalar reference (one particle at a time,
+//! the same arithmetic) in the same process.
 //!
 //! `cargo bench --bench particle_filter`
 
 use std::time::Instant;
 
-use hedpf::rng::Stream;
-use hedpf::vision::track::particle_filter::{self, EdgeView, FilterParams};
+use std::sync::Arc;
+
+use hedpf::rng::{NormalTable, Stream};
+use hedpf::simd::Level;
+use hedpf::vision::track::particle_filter::{self, EdgeView, FilterParams, ParticleFilter};
 
 fn main() {
     let (w, h) = (40usize, 100usize);
@@ -35,24 +39,34 @@ fn main() {
         })
         .collect();
 
+    let levels = Level::available();
     println!(
-        "| M | scalar reference, 1 thread | filter, 1 thread | filter, 2 threads | 2 threads / reference |"
+        "Kernels: {} (every level computes the same bits).",
+        levels
+            .iter()
+            .map(|l| l.name())
+            .collect::<Vec<_>>()
+            .join(", ")
     );
-    println!("|---:|---:|---:|---:|---:|");
+    println!();
+    println!("| M | kernels | 1 thread | 2 threads | 2 threads / reference |");
+    println!("|---:|---|---:|---:|---:|");
     for m in [500usize, 5000, 30_000] {
         let params = FilterParams {
             particles: m,
             ..FilterParams::default()
         };
         let updates = (m * frames) as f64;
+        // Best of five timed runs after a warm-up: the machine's noise only slows runs.
         let rate = |f: &dyn Fn()| {
-            f(); // warm-up
-            let reps = 3;
-            let start = Instant::now();
-            for _ in 0..reps {
-                f();
-            }
-            updates * reps as f64 / start.elapsed().as_secs_f64() / 1e6
+            f();
+            (0..5)
+                .map(|_| {
+                    let start = Instant::now();
+                    f();
+                    updates / start.elapsed().as_secs_f64() / 1e6
+                })
+                .fold(0.0, f64::max)
         };
         let pool = |n: usize| {
             rayon::ThreadPoolBuilder::new()
@@ -72,31 +86,29 @@ fn main() {
                 ));
             })
         });
-        let r1 = one.install(|| {
-            rate(&|| {
-                std::hint::black_box(particle_filter::track(
-                    params,
-                    w,
-                    h,
-                    Stream::new(1, 0),
-                    views.iter().copied(),
-                ));
-            })
-        });
-        let r2 = two.install(|| {
-            rate(&|| {
-                std::hint::black_box(particle_filter::track(
-                    params,
-                    w,
-                    h,
-                    Stream::new(1, 0),
-                    views.iter().copied(),
-                ));
-            })
-        });
+        let resampled = particle_filter::reference::track(params, w, h, Stream::new(1, 0), &views)
+            .iter()
+            .filter(|e| e.ess < params.resample_below as f64 * m as f64)
+            .count();
         println!(
-            "| {m} | {reference:.1} M/s | {r1:.1} M/s | {r2:.1} M/s | {:.2}× |",
-            r2 / reference
+            "| {m} | scalar reference (resamples on {resampled} of {frames} frames) | {reference:.1} M/s | | 1× |"
         );
+        for &level in &levels {
+            let filter = || {
+                let normals = Arc::new(NormalTable::new());
+                let mut f = ParticleFilter::new(params, w, h, Stream::new(1, 0), normals)
+                    .with_kernels(level);
+                for v in &views {
+                    std::hint::black_box(f.step(v));
+                }
+            };
+            let r1 = one.install(|| rate(&filter));
+            let r2 = two.install(|| rate(&filter));
+            println!(
+                "| {m} | {} | {r1:.1} M/s | {r2:.1} M/s | {:.2}× |",
+                level.name(),
+                r2 / reference
+            );
+        }
     }
 }

@@ -22,5 +22,6 @@ pub mod modal;
 pub mod pipeline;
 pub mod queue;
 pub mod rng;
+pub mod simd;
 pub mod synth;
 pub mod vision;

@@ -3,6 +3,8 @@
 //! evaluation. The mixer is SplitMix64's finaliser, which passes BigCrush as a counter
 //! generator.
 
+use crate::simd::Level;
+
 /// A stream of draws identified by a key (derived from a seed and a purpose).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Stream {
@@ -91,8 +93,7 @@ impl NormalTable {
 
 impl NormalTable {
     /// `four(stream.bits(base + i))` for i in 0..n, column q into `out[q][i]`: the
-    /// particle filter's draws for a chunk. With AVX2, eight counters at a time (the
-    /// 64-bit products from 32-bit ones, the table read by gathers): the same bits.
+    /// particle filter's draws for a chunk, with the best kernels the CPU has.
     pub fn fill<const N: usize>(
         &self,
         stream: Stream,
@@ -100,21 +101,28 @@ impl NormalTable {
         n: usize,
         out: &mut [[f32; N]; 4],
     ) {
+        self.fill_at(Level::detected(), stream, base, n, out);
+    }
+
+    /// [`Self::fill`] with kernels of at most `level` (the same bits at every level).
+    /// With AVX2, eight counters at a time (the 64-bit products from 32-bit ones, the
+    /// table read by gathers); with AVX-512, sixteen.
+    pub fn fill_at<const N: usize>(
+        &self,
+        level: Level,
+        stream: Stream,
+        base: u64,
+        n: usize,
+        out: &mut [[f32; N]; 4],
+    ) {
         assert!(n <= N);
         #[cfg(target_arch = "x86_64")]
-        {
-            if std::arch::is_x86_feature_detected!("avx512f")
-                && std::arch::is_x86_feature_detected!("avx512dq")
-            {
-                // SAFETY: the CPU has AVX-512 F and DQ, checked just above.
-                unsafe { self.fill_avx512(stream, base, n, out) };
-                return;
-            }
-            if std::arch::is_x86_feature_detected!("avx2") {
-                // SAFETY: the CPU has AVX2, checked just above.
-                unsafe { self.fill_avx2(stream, base, n, out) };
-                return;
-            }
+        match level.min(Level::detected()) {
+            // SAFETY: the CPU has AVX-512 F and DQ (the detected level says so).
+            Level::Avx512 => return unsafe { self.fill_avx512(stream, base, n, out) },
+            // SAFETY: the CPU has AVX2 (the detected level says so).
+            Level::Avx2 => return unsafe { self.fill_avx2(stream, base, n, out) },
+            Level::Portable => {}
         }
         self.fill_portable(stream, base, 0, n, out);
     }
@@ -158,8 +166,8 @@ impl NormalTable {
         let c2 = _mm256_set1_epi64x(0x94d0_49bb_1331_11eb_u64 as i64);
         let golden = _mm256_set1_epi64x(0x9e37_79b9_7f4a_7c15_u64 as i64);
         let key = _mm256_set1_epi64x(stream.key as i64);
-        let mix = |counter: __m256i| {
-            let mut z = _mm256_add_epi64(key, mul(counter, golden));
+        // The mixer's input key + counter · golden as a running sum, as in `fill_avx512`.
+        let mix = |mut z: __m256i| {
             z = mul(_mm256_xor_si256(z, _mm256_srli_epi64::<30>(z)), c1);
             z = mul(_mm256_xor_si256(z, _mm256_srli_epi64::<27>(z)), c2);
             _mm256_xor_si256(z, _mm256_srli_epi64::<31>(z))
@@ -169,20 +177,16 @@ impl NormalTable {
         let low_dwords = _mm256_setr_epi32(0, 2, 4, 6, 0, 2, 4, 6);
         let table = self.table.as_ptr();
         let full = n - n % 8;
+        let start = |k: u64| {
+            let c = |j: u64| base.wrapping_add(k + j) as i64;
+            _mm256_add_epi64(key, mul(_mm256_setr_epi64x(c(0), c(1), c(2), c(3)), golden))
+        };
+        let (mut z_lo, mut z_hi) = (start(0), start(4));
+        let eight = _mm256_set1_epi64x(0x9e37_79b9_7f4a_7c15_u64.wrapping_mul(8) as i64);
         for b in (0..full).step_by(8) {
-            let c = base + b as u64;
-            let lo = mix(_mm256_setr_epi64x(
-                c as i64,
-                (c + 1) as i64,
-                (c + 2) as i64,
-                (c + 3) as i64,
-            ));
-            let hi = mix(_mm256_setr_epi64x(
-                (c + 4) as i64,
-                (c + 5) as i64,
-                (c + 6) as i64,
-                (c + 7) as i64,
-            ));
+            let (lo, hi) = (mix(z_lo), mix(z_hi));
+            z_lo = _mm256_add_epi64(z_lo, eight);
+            z_hi = _mm256_add_epi64(z_hi, eight);
             macro_rules! column {
                 ($q:literal) => {{
                     const SHIFT: i32 = 16 * $q + 16 - TABLE_BITS as i32;
@@ -383,25 +387,10 @@ mod tests {
         // checks the 64-bit products' carries.
         for base in [0u64, 5, (1 << 32) - 3, u64::MAX - 2000] {
             let mut kernels: Vec<(&str, Box<[[f32; 1003]; 4]>)> = Vec::new();
-            let mut fast = Box::new([[0f32; 1003]; 4]);
-            table.fill(stream, base, 1003, &mut fast);
-            kernels.push(("dispatched", fast));
-            #[cfg(target_arch = "x86_64")]
-            {
-                if std::arch::is_x86_feature_detected!("avx2") {
-                    let mut v = Box::new([[0f32; 1003]; 4]);
-                    // SAFETY: the CPU has AVX2 (checked).
-                    unsafe { table.fill_avx2(stream, base, 1003, &mut v) };
-                    kernels.push(("AVX2", v));
-                }
-                if std::arch::is_x86_feature_detected!("avx512f")
-                    && std::arch::is_x86_feature_detected!("avx512dq")
-                {
-                    let mut v = Box::new([[0f32; 1003]; 4]);
-                    // SAFETY: the CPU has AVX-512 F and DQ (checked).
-                    unsafe { table.fill_avx512(stream, base, 1003, &mut v) };
-                    kernels.push(("AVX-512", v));
-                }
+            for level in Level::available() {
+                let mut v = Box::new([[0f32; 1003]; 4]);
+                table.fill_at(level, stream, base, 1003, &mut v);
+                kernels.push((level.name(), v));
             }
             for (name, fast) in &kernels {
                 for i in 0..1003 {

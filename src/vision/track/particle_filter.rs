@@ -17,13 +17,16 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::rng::{NormalTable, Stream};
+use crate::simd::Level;
 
 /// Particles per chunk: the unit of summation order (fixed, so results do not depend on
 /// how chunks are shared among threads).
 const CHUNK: usize = 1024;
-/// Chunks one parallel task takes at least: below ~8k particles waking a second thread
-/// costs more than it saves (ROIs run in parallel anyway).
-const CHUNKS_PER_TASK: usize = 8;
+/// Chunks one parallel task takes at least, so one ROI's cloud goes to two threads from
+/// four chunks (~4k particles) on: on one ROI, M = 5000 runs 1.2× faster on two threads
+/// than on one, 10 000 1.55×, 30 000 1.7× (`cargo bench --bench particle_filter`; with 8
+/// per task, 5000 and 10 000 stayed on one thread). A job's ROIs run in parallel anyway.
+const CHUNKS_PER_TASK: usize = 2;
 
 /// Tuning of the filter. The defaults suit the built-in edge model (edge maps peaking
 /// near 0.93 with a ~1.5 px wide profile). σ_RGB is wide on purpose: the maximum of a
@@ -243,6 +246,8 @@ pub struct ParticleFilter {
     anchor: Anchor,
     /// The resampler's picks, one per particle.
     ancestors: Vec<u32>,
+    /// The vector kernels it runs (the same bits at every level).
+    kernels: Level,
 }
 
 /// A pull of strength `k` toward the ROI's centre (cx, cy) along the unit tangent (tx, ty)
@@ -342,6 +347,7 @@ struct Weigh<'a> {
     norm: f64,
     /// Index of the chunk's first particle.
     base: usize,
+    kernels: Level,
 }
 
 /// The sums of [`Sums`], one lane per particle of a block.
@@ -360,15 +366,12 @@ impl Weigh<'_> {
         w: &mut [f32],
     ) -> Sums {
         #[cfg(target_arch = "x86_64")]
-        {
-            if has_avx512() {
-                // SAFETY: the CPU has AVX-512 F and VL, checked just above.
-                return unsafe { self.run_avx512(x, y, vx, vy, w) };
-            }
-            if std::arch::is_x86_feature_detected!("avx2") {
-                // SAFETY: the CPU has AVX2, checked just above.
-                return unsafe { self.run_avx2(x, y, vx, vy, w) };
-            }
+        match self.kernels.min(Level::detected()) {
+            // SAFETY: the CPU has AVX-512 F and VL (the detected level says so).
+            Level::Avx512 => return unsafe { self.run_avx512(x, y, vx, vy, w) },
+            // SAFETY: the CPU has AVX2 (the detected level says so).
+            Level::Avx2 => return unsafe { self.run_avx2(x, y, vx, vy, w) },
+            Level::Portable => {}
         }
         self.blocks(
             x,
@@ -510,7 +513,8 @@ impl Weigh<'_> {
             // The draws first (integer hashing and table reads), then the arithmetic in a
             // loop of its own, which the compiler turns into vector code.
             let mut nrm = [[0f32; CHUNK]; 4];
-            self.normals.fill(self.draws, self.base as u64, n, &mut nrm);
+            self.normals
+                .fill_at(self.kernels, self.draws, self.base as u64, n, &mut nrm);
             move_(&nrm, x, y, vx, vy);
         }
         for i in 0..n {
@@ -847,6 +851,13 @@ fn weigh_avx2(
                 ps(255.0),
                 _mm256_add_ps(top, _mm256_mul_ps(fy, _mm256_sub_ps(bottom, top))),
             );
+            _mm256_storeu_ps(w.as_mut_ptr().add(b), value);
+        }
+    }
+    for b in (0..full).step_by(8) {
+        // SAFETY: b + 8 ≤ n ≤ every slice's length (asserted).
+        unsafe {
+            let value = _mm256_loadu_ps(w.as_ptr().add(b));
             // likelihood: ζ = |target − value|, d = ζ − μ, e^(−d·d·scale).
             let zeta = _mm256_andnot_ps(sign, _mm256_sub_ps(target, value));
             let d = _mm256_sub_ps(zeta, mu);
@@ -1190,7 +1201,15 @@ impl ParticleFilter {
             normals,
             anchor: Anchor::default(),
             ancestors: vec![0; m],
+            kernels: Level::detected(),
         }
+    }
+
+    /// The same filter on vector kernels of at most `level` (for comparisons: every
+    /// level gives the same bits).
+    pub fn with_kernels(mut self, level: Level) -> Self {
+        self.kernels = level.min(Level::detected());
+        self
     }
 
     /// One frame: predict (except on the first), weigh, estimate, resample if needed.
@@ -1203,6 +1222,7 @@ impl ParticleFilter {
         let normals = &*self.normals;
         let norm = self.norm;
         let anchor = self.anchor;
+        let kernels = self.kernels;
         let sums: Vec<Sums> = self
             .x
             .par_chunks_mut(CHUNK)
@@ -1224,6 +1244,7 @@ impl ParticleFilter {
                     height,
                     norm,
                     base: c * CHUNK,
+                    kernels,
                 };
                 ctx.run(x, y, vx, vy, w)
             })
@@ -1311,6 +1332,7 @@ impl ParticleFilter {
             chunk_totals,
             self.stream.child(self.frame).uniform(u64::MAX),
             m,
+            self.kernels,
         );
         let bounds = &plan.bounds;
         let [sx, sy, svx, svy] = &mut self.spare;
@@ -1328,7 +1350,13 @@ impl ParticleFilter {
                 let first = c * CHUNK;
                 let last = ((c + 1) * CHUNK).min(m);
                 plan.first_slots(c, &w[first..last], first as u32, anc);
-                copy_picks(first as u32, anc, [x, y, vx, vy], [ox, oy, ovx, ovy]);
+                copy_picks(
+                    plan.kernels,
+                    first as u32,
+                    anc,
+                    [x, y, vx, vy],
+                    [ox, oy, ovx, ovy],
+                );
             });
         std::mem::swap(&mut self.x, sx);
         std::mem::swap(&mut self.y, sy);
@@ -1356,10 +1384,11 @@ pub(crate) struct Resampling {
     m: usize,
     /// Each chunk's first slot, then M.
     bounds: Vec<usize>,
+    kernels: Level,
 }
 
 impl Resampling {
-    fn new(chunk_totals: &[f64], u0: f64, m: usize) -> Self {
+    fn new(chunk_totals: &[f64], u0: f64, m: usize, kernels: Level) -> Self {
         let mut starts = Vec::with_capacity(chunk_totals.len());
         let mut acc = 0.0;
         for t in chunk_totals {
@@ -1372,6 +1401,7 @@ impl Resampling {
             u0,
             m,
             bounds: Vec::new(),
+            kernels: kernels.min(Level::detected()),
         };
         let mut bounds: Vec<usize> = std::iter::once(0)
             .chain(plan.starts[1..].iter().map(|&c| plan.slots_below(c)))
@@ -1385,7 +1415,9 @@ impl Resampling {
     /// and a cast saturates at 0.
     #[inline(always)]
     fn slots_below(&self, c: f64) -> usize {
-        ((c * self.scale - self.u0 + 1.0) as usize).min(self.m)
+        // Through i64, which x86 converts in one instruction (usize takes a branch); the
+        // same value as `as usize` then `min(m)` for every input, NaN (0) included.
+        ((c * self.scale - self.u0 + 1.0) as i64).clamp(0, self.m as i64) as usize
     }
 
     /// The ancestors of chunk `c`'s slots, into `out` (one per slot): every particle
@@ -1406,10 +1438,12 @@ impl Resampling {
     /// the running maximum, which the filter takes while it copies.
     fn first_slots(&self, c: usize, w: &[f32], first: u32, out: &mut [u32]) {
         #[cfg(target_arch = "x86_64")]
-        if has_avx512() {
-            // SAFETY: the CPU has AVX-512 F and VL, checked just above.
-            unsafe { self.first_slots_avx512(c, w, first, out) };
-            return;
+        match self.kernels {
+            // SAFETY: the CPU has AVX-512 F and VL (the level is at most the detected one).
+            Level::Avx512 => return unsafe { self.first_slots_avx512(c, w, first, out) },
+            // SAFETY: the CPU has AVX2 (the level is at most the detected one).
+            Level::Avx2 => return unsafe { self.first_slots_avx2(c, w, first, out) },
+            Level::Portable => {}
         }
         self.first_slots_portable(c, w, first, out);
     }
@@ -1432,6 +1466,86 @@ impl Resampling {
                 }
             }
             offset += total;
+        }
+    }
+
+    /// [`Self::first_slots_portable`] with AVX2: a block's scan and slots in two vectors
+    /// of four f64 (the same operations), its writes one at a time.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn first_slots_avx2(&self, c: usize, w: &[f32], first: u32, out: &mut [u32]) {
+        use std::arch::x86_64::*;
+        const _: () = assert!(SCAN == 8);
+        let lo = self.bounds[c];
+        let n = out.len();
+        if n == 0 {
+            return;
+        }
+        assert!(n < i32::MAX as usize && self.m < i32::MAX as usize);
+        out.fill(0);
+        let zero = _mm256_setzero_pd();
+        // The eight lanes (l, h) shifted up by one lane, zero in.
+        let shift1 = |l: __m256d, h: __m256d| {
+            (
+                _mm256_blend_pd::<0b0001>(_mm256_permute4x64_pd::<0b10_01_00_00>(l), zero),
+                _mm256_blend_pd::<0b0001>(
+                    _mm256_permute4x64_pd::<0b10_01_00_00>(h),
+                    _mm256_permute4x64_pd::<0b11_11_11_11>(l),
+                ),
+            )
+        };
+        let (start, scale) = (_mm256_set1_pd(self.starts[c]), _mm256_set1_pd(self.scale));
+        let (u0, one) = (_mm256_set1_pd(self.u0), _mm256_set1_pd(1.0));
+        let (floor, m) = (_mm_setzero_si128(), _mm_set1_epi32(self.m as i32));
+        let lo_i = _mm_set1_epi32(lo as i32);
+        let mut offset = zero;
+        let full = w.len() - w.len() % SCAN;
+        for b in (0..full).step_by(SCAN) {
+            let mut slots = [0u32; SCAN];
+            // SAFETY: b + 8 ≤ full ≤ w.len(); the stores go to a local array of 8.
+            unsafe {
+                let l = _mm256_cvtps_pd(_mm_loadu_ps(w.as_ptr().add(b)));
+                let h = _mm256_cvtps_pd(_mm_loadu_ps(w.as_ptr().add(b + 4)));
+                let (sl, sh) = shift1(l, h);
+                let (l, h) = (_mm256_add_pd(l, sl), _mm256_add_pd(h, sh));
+                let (sl, sh) = (
+                    _mm256_permute2f128_pd::<0x08>(l, l),
+                    _mm256_permute2f128_pd::<0x21>(l, h),
+                );
+                let (l, h) = (_mm256_add_pd(l, sl), _mm256_add_pd(h, sh));
+                let (l, h) = (_mm256_add_pd(l, zero), _mm256_add_pd(h, l));
+                let (bl, bh) = shift1(l, h);
+                for (k, before) in [bl, bh].into_iter().enumerate() {
+                    let cum = _mm256_add_pd(start, _mm256_add_pd(offset, before));
+                    let t = _mm256_add_pd(_mm256_sub_pd(_mm256_mul_pd(cum, scale), u0), one);
+                    let slot = _mm_min_epi32(_mm_max_epi32(_mm256_cvttpd_epi32(t), floor), m);
+                    _mm_storeu_si128(
+                        slots.as_mut_ptr().add(4 * k) as *mut __m128i,
+                        _mm_sub_epi32(slot, lo_i),
+                    );
+                }
+                offset = _mm256_add_pd(offset, _mm256_permute4x64_pd::<0b11_11_11_11>(h));
+            }
+            for (k, &slot) in slots.iter().enumerate() {
+                if (slot as usize) < n {
+                    out[slot as usize] = first + (b + k) as u32;
+                }
+            }
+        }
+        if full < w.len() {
+            let mut rest = [0f64; 4];
+            // SAFETY: a vector of 4 f64 is the size of the array.
+            unsafe { _mm256_storeu_pd(rest.as_mut_ptr(), offset) };
+            let offset = rest[0];
+            let (before, _) = block_scan(&w[full..]);
+            for (k, &within) in before[..w.len() - full].iter().enumerate() {
+                let slot = self
+                    .slots_below(self.starts[c] + (offset + within))
+                    .wrapping_sub(lo);
+                if slot < n {
+                    out[slot] = first + (full + k) as u32;
+                }
+            }
         }
     }
 
@@ -1525,38 +1639,32 @@ const SCAN: usize = 8;
 /// block before, so only one addition per block is on the critical path.
 #[inline(always)]
 fn block_scan(block: &[f32]) -> ([f64; SCAN], f64) {
-    let mut v = [0f64; SCAN];
-    for (d, &w) in v.iter_mut().zip(block) {
-        *d = w as f64;
-    }
-    for d in [1, 2, 4] {
-        let prev = v;
-        for k in 0..SCAN {
-            v[k] = prev[k] + if k >= d { prev[k - d] } else { 0.0 };
-        }
-    }
-    let mut before = [0f64; SCAN];
-    before[1..].copy_from_slice(&v[..SCAN - 1]);
-    (before, v[SCAN - 1])
-}
-
-/// Whether the CPU runs the AVX-512 kernels (F and VL).
-#[cfg(target_arch = "x86_64")]
-#[inline(always)]
-fn has_avx512() -> bool {
-    std::arch::is_x86_feature_detected!("avx512f")
-        && std::arch::is_x86_feature_detected!("avx512vl")
+    const _: () = assert!(SCAN == 8);
+    let a: [f64; SCAN] = match block.try_into() {
+        Ok(full) => <[f32; SCAN]>::map(full, f64::from),
+        Err(_) => std::array::from_fn(|k| block.get(k).map_or(0.0, |&w| w as f64)),
+    };
+    // Written out, so that every value stays in a register; + 0.0 where the vector unit
+    // adds a lane shifted in from outside the block.
+    let [a0, a1, a2, a3, a4, a5, a6, a7] = a;
+    let (b0, b1, b2, b3) = (a0 + 0.0, a1 + a0, a2 + a1, a3 + a2);
+    let (b4, b5, b6, b7) = (a4 + a3, a5 + a4, a6 + a5, a7 + a6);
+    let (c0, c1, c2, c3) = (b0 + 0.0, b1 + 0.0, b2 + b0, b3 + b1);
+    let (c4, c5, c6, c7) = (b4 + b2, b5 + b3, b6 + b4, b7 + b5);
+    let (e0, e1, e2, e3) = (c0 + 0.0, c1 + 0.0, c2 + 0.0, c3 + 0.0);
+    let (e4, e5, e6, e7) = (c4 + c0, c5 + c1, c6 + c2, c7 + c3);
+    ([0.0, e0, e1, e2, e3, e4, e5, e6], e7)
 }
 
 /// The resampler's copy for one chunk's slots: `anc` holds each particle's index at its
 /// first slot (see [`Resampling::first_slots`]); slot i takes the state of the running
 /// maximum of `anc[..=i]` (at least `first`), from `src` (x, y, vx, vy) into `dst`.
-fn copy_picks(first: u32, anc: &[u32], src: [&[f32]; 4], dst: [&mut [f32]; 4]) {
+fn copy_picks(level: Level, first: u32, anc: &[u32], src: [&[f32]; 4], dst: [&mut [f32]; 4]) {
     let m = src[0].len();
     assert!(src.iter().all(|s| s.len() == m) && dst.iter().all(|d| d.len() == anc.len()));
     assert!((first as usize) < m && m <= i32::MAX as usize);
     #[cfg(target_arch = "x86_64")]
-    if has_avx512() {
+    if level.min(Level::detected()) == Level::Avx512 {
         // SAFETY: the CPU has AVX-512 F and VL; the sources are m long (asserted), and
         // the kernel clamps its indices below m.
         unsafe { copy_picks_avx512(first, anc, src, dst) };
@@ -1566,14 +1674,22 @@ fn copy_picks(first: u32, anc: &[u32], src: [&[f32]; 4], dst: [&mut [f32]; 4]) {
 }
 
 fn copy_picks_portable(first: u32, anc: &[u32], src: [&[f32]; 4], dst: [&mut [f32]; 4]) {
+    let n = anc.len();
+    let [sx, sy, svx, svy] = src;
     let [ox, oy, ovx, ovy] = dst;
+    let (ox, oy, ovx, ovy) = (&mut ox[..n], &mut oy[..n], &mut ovx[..n], &mut ovy[..n]);
+    // Indices clamped below the sources' length, as in the vector copy: valid picks
+    // always are, and the clamp lets the compiler drop the bounds checks.
+    let last = sx.len() - 1;
+    let (sx, sy, svx, svy) = (&sx[..=last], &sy[..=last], &svx[..=last], &svy[..=last]);
     let mut j = first as usize;
-    for (i, &a) in anc.iter().enumerate() {
-        j = j.max(a as usize);
-        ox[i] = src[0][j];
-        oy[i] = src[1][j];
-        ovx[i] = src[2][j];
-        ovy[i] = src[3][j];
+    for i in 0..n {
+        j = j.max(anc[i] as usize);
+        let k = j.min(last);
+        ox[i] = sx[k];
+        oy[i] = sy[k];
+        ovx[i] = svx[k];
+        ovy[i] = svy[k];
     }
 }
 
@@ -1755,8 +1871,12 @@ pub mod reference {
             });
             if ess < params.resample_below as f64 * m as f64 {
                 let totals: Vec<f64> = raw.chunks(CHUNK).map(chunk_total).collect();
-                let plan =
-                    Resampling::new(&totals, stream.child(frame as u64 + 1).uniform(u64::MAX), m);
+                let plan = Resampling::new(
+                    &totals,
+                    stream.child(frame as u64 + 1).uniform(u64::MAX),
+                    m,
+                    Level::detected(),
+                );
                 let mut picks = vec![0u32; m];
                 for (c, chunk) in raw.chunks(CHUNK).enumerate() {
                     let (lo, hi) = (plan.bounds[c], plan.bounds[c + 1]);
@@ -1842,7 +1962,7 @@ mod tests {
         let mut kernels = vec![("AVX2", vec![0f32; n])];
         // SAFETY: the CPU has AVX2 (checked above).
         unsafe { weigh_avx2(&map, &params, &prev, &x, &y, &mut kernels[0].1) };
-        if has_avx512() {
+        if Level::detected() == Level::Avx512 {
             let mut b = vec![0f32; n];
             // SAFETY: the CPU has AVX-512 F (checked).
             unsafe { weigh_avx512(&map, &params, &prev, &x, &y, &mut b) };
@@ -1867,7 +1987,7 @@ mod tests {
                 std::mem::transmute(exp_nonpositive_avx2(std::arch::x86_64::_mm256_set1_ps(v)))
             };
             assert_eq!(lanes[0].to_bits(), exp_nonpositive(v).to_bits(), "e^{v}");
-            if has_avx512() {
+            if Level::detected() == Level::Avx512 {
                 // SAFETY: the CPU has AVX-512 F (checked).
                 let lanes: [f32; 16] = unsafe {
                     std::mem::transmute(exp_nonpositive_avx512(std::arch::x86_64::_mm512_set1_ps(
@@ -2109,7 +2229,7 @@ mod tests {
                 .collect();
             let u0 = s.uniform(u64::MAX);
             let totals: Vec<f64> = w.chunks(CHUNK).map(chunk_total).collect();
-            let plan = Resampling::new(&totals, u0, m);
+            let plan = Resampling::new(&totals, u0, m, Level::detected());
             let mut picks = vec![0u32; m];
             for (c, chunk) in w.chunks(CHUNK).enumerate() {
                 let (lo, hi) = (plan.bounds[c], plan.bounds[c + 1]);
@@ -2130,13 +2250,52 @@ mod tests {
         }
     }
 
-    #[cfg(target_arch = "x86_64")]
+    /// The whole filter, frame after frame (prediction, weights, sums, resampling), on
+    /// every kernel level the CPU has and on one and two threads: the same bits.
     #[test]
-    fn the_avx512_resampler_picks_and_copies_what_the_portable_one_does() {
-        if !has_avx512() {
-            eprintln!("no AVX-512 here; nothing to compare");
-            return;
+    fn every_kernel_level_and_thread_count_tracks_the_same_bits() {
+        let centres: Vec<f64> = (0..24)
+            .map(|i| 20.0 + 0.8 * (i as f64 * 0.4).sin())
+            .collect();
+        let maps = ridge_maps(&centres, 40, 30);
+        // 9 chunks and a tail of 1003 (not a multiple of 8 or 16); resampling every frame.
+        let params = FilterParams {
+            particles: 8 * CHUNK + 1003,
+            ..FilterParams::default()
+        };
+        let run = |level: Level, threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .expect("pool");
+            pool.install(|| {
+                let normals = std::sync::Arc::new(NormalTable::new());
+                let mut f = ParticleFilter::new(params, 40, 30, Stream::new(5, 2), normals)
+                    .with_kernels(level);
+                views(&maps, 40, 30)
+                    .iter()
+                    .map(|m| {
+                        let e = f.step(m);
+                        [e.x, e.y, e.spread_x, e.spread_y, e.ess].map(f64::to_bits)
+                    })
+                    .collect::<Vec<_>>()
+            })
+        };
+        let want = run(Level::Portable, 1);
+        for level in Level::available() {
+            for threads in [1, 2] {
+                assert_eq!(
+                    run(level, threads),
+                    want,
+                    "{}, {threads} threads",
+                    level.name()
+                );
+            }
         }
+    }
+
+    #[test]
+    fn every_resampler_kernel_picks_and_copies_what_the_portable_one_does() {
         let s = Stream::new(22, 6);
         // M not a multiple of 8 or 16, so that both tails run; weights with zeros, heavy
         // particles (one owning many slots, across a chunk's end) and tiny ones (many
@@ -2161,18 +2320,29 @@ mod tests {
                 })
                 .collect();
             let totals: Vec<f64> = w.chunks(CHUNK).map(chunk_total).collect();
-            let plan = Resampling::new(&totals, s.uniform(u64::MAX - m as u64), m);
+            let u0 = s.uniform(u64::MAX - m as u64);
+            let plans: Vec<Resampling> = Level::available()
+                .into_iter()
+                .map(|level| Resampling::new(&totals, u0, m, level))
+                .collect();
+            let plan = &plans[0];
             let src: Vec<Vec<f32>> = (0..4)
                 .map(|q| (0..m).map(|i| (q * m + i) as f32).collect())
                 .collect();
             for (c, chunk) in w.chunks(CHUNK).enumerate() {
                 let (lo, hi) = (plan.bounds[c], plan.bounds[c + 1]);
                 let first = (c * CHUNK) as u32;
-                let (mut a, mut b) = (vec![0u32; hi - lo], vec![0u32; hi - lo]);
+                let mut a = vec![0u32; hi - lo];
                 plan.first_slots_portable(c, chunk, first, &mut a);
-                // SAFETY: the CPU has AVX-512 F and VL (checked above).
-                unsafe { plan.first_slots_avx512(c, chunk, first, &mut b) };
-                assert_eq!(a, b, "M = {m}, chunk {c}");
+                for other in &plans {
+                    assert_eq!(other.bounds, plan.bounds);
+                    let mut b = vec![0u32; hi - lo];
+                    other.first_slots(c, chunk, first, &mut b);
+                    assert_eq!(a, b, "{}: M = {m}, chunk {c}", other.kernels.name());
+                }
+                if Level::detected() < Level::Avx512 {
+                    continue;
+                }
                 let mut outs = [(); 2].map(|_| vec![vec![0f32; hi - lo]; 4]);
                 for (k, out) in outs.iter_mut().enumerate() {
                     let [o0, o1, o2, o3] = &mut out[..] else {
@@ -2242,6 +2412,7 @@ mod tests {
             height: 30.0,
             norm: 1.0,
             base: 0,
+            kernels: Level::Portable,
         };
         let (mut a, mut b) = (
             [x0.clone(), y0.clone(), vx0.clone(), vy0.clone()],
@@ -2254,7 +2425,7 @@ mod tests {
         // SAFETY: the CPU has AVX2 (checked above).
         unsafe { predict_avx2(&params, &anchor, &nrm, bx, by, bvx, bvy, 40.0, 30.0) };
         let mut kernels = vec![("AVX2", b)];
-        if has_avx512() {
+        if Level::detected() == Level::Avx512 {
             let mut c = c;
             let [cx, cy, cvx, cvy] = &mut c;
             // SAFETY: the CPU has AVX-512 F (checked).
@@ -2276,7 +2447,7 @@ mod tests {
         let portable = lane_sums_portable(&prev, &a[0], &a[1], &w);
         // SAFETY: the CPU has AVX2 (checked above).
         let mut sums = vec![("AVX2", unsafe { lane_sums_avx2(&prev, &a[0], &a[1], &w) })];
-        if has_avx512() {
+        if Level::detected() == Level::Avx512 {
             // SAFETY: the CPU has AVX-512 F (checked).
             sums.push(("AVX-512", unsafe {
                 lane_sums_avx512(&prev, &a[0], &a[1], &w)
