@@ -67,21 +67,22 @@ fn measured(cmd: &mut Command) -> anyhow::Result<(Duration, u64, String, String)
     ))
 }
 
-/// "stage times: decode 1.10 s, edges 8.50 s, track 4.60 s" → (1.1, 8.5, 4.6).
+/// "stage times: decode 1.10 s, magnify 0.00 s, edges 8.50 s, track 4.60 s" → the
+/// decode, edges and track seconds, each found by its name (NaN where it is missing).
 fn stage_times(stderr: &str) -> (f64, f64, f64) {
     let line = stderr
         .lines()
-        .find(|l| l.starts_with("stage times:"))
+        .find_map(|l| l.strip_prefix("stage times:"))
         .unwrap_or_default();
-    let nums: Vec<f64> = line
-        .split_whitespace()
-        .filter_map(|w| w.parse().ok())
-        .collect();
-    (
-        nums.first().copied().unwrap_or(f64::NAN),
-        nums.get(1).copied().unwrap_or(f64::NAN),
-        nums.get(2).copied().unwrap_or(f64::NAN),
-    )
+    let stage = |name: &str| {
+        line.split(',')
+            .find_map(|part| {
+                let mut words = part.split_whitespace();
+                (words.next() == Some(name)).then(|| words.next()?.parse().ok())?
+            })
+            .unwrap_or(f64::NAN)
+    };
+    (stage("decode"), stage("edges"), stage("track"))
 }
 
 fn tar_of_dir(dir: &Path, frames: usize) -> anyhow::Result<Vec<u8>> {

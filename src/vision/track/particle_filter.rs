@@ -19,6 +19,10 @@ use serde::{Deserialize, Serialize};
 use crate::rng::{NormalTable, Stream};
 use crate::simd::Level;
 
+mod kernels;
+#[cfg(target_arch = "x86_64")]
+use kernels::{avx2, avx512};
+
 /// Particles per chunk: the unit of summation order (fixed, so results do not depend on
 /// how chunks are shared among threads).
 const CHUNK: usize = 1024;
@@ -429,7 +433,7 @@ impl Weigh<'_> {
             w,
             (
                 |nrm, x, y, vx, vy| {
-                    predict_avx2(
+                    avx2::predict(
                         self.params,
                         &self.anchor,
                         nrm,
@@ -441,8 +445,8 @@ impl Weigh<'_> {
                         self.height,
                     )
                 },
-                |prev, x, y, w| weigh_avx2(self.map, self.params, prev, x, y, w),
-                |prev, x, y, w| lane_sums_avx2(prev, x, y, w),
+                |prev, x, y, w| avx2::weigh(self.map, self.params, prev, x, y, w),
+                |prev, x, y, w| avx2::lane_sums(prev, x, y, w),
             ),
         )
     }
@@ -465,7 +469,7 @@ impl Weigh<'_> {
             w,
             (
                 |nrm, x, y, vx, vy| {
-                    predict_avx512(
+                    avx512::predict(
                         self.params,
                         &self.anchor,
                         nrm,
@@ -477,8 +481,8 @@ impl Weigh<'_> {
                         self.height,
                     )
                 },
-                |prev, x, y, w| weigh_avx512(self.map, self.params, prev, x, y, w),
-                |prev, x, y, w| lane_sums_avx512(prev, x, y, w),
+                |prev, x, y, w| avx512::weigh(self.map, self.params, prev, x, y, w),
+                |prev, x, y, w| avx512::lane_sums(prev, x, y, w),
             ),
         )
     }
@@ -622,505 +626,6 @@ fn lane_sums_portable(prev: &[f32], x: &[f32], y: &[f32], w: &[f32]) -> LaneSums
         }
     }
     lanes
-}
-
-/// [`lane_sums_portable`] with AVX2: lanes 0–3 of every block of [`LANES`] = 8 in one
-/// pass, lanes 4–7 in another, one vector of four f64 per sum (twelve accumulators fit
-/// the sixteen registers; twenty-four would not). The same operations in the same order
-/// per lane, so the same bits.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn lane_sums_avx2(prev: &[f32], x: &[f32], y: &[f32], w: &[f32]) -> LaneSums {
-    use std::arch::x86_64::*;
-    const _: () = assert!(LANES == 8);
-    let n = w.len() - w.len() % LANES;
-    assert!(prev.len() >= n && x.len() >= n && y.len() >= n);
-    let mut lanes = LaneSums::default();
-    for half in [0, 4] {
-        let mut acc = [_mm256_setzero_pd(); 12];
-        for b in (half..n).step_by(LANES) {
-            // SAFETY: b + 4 ≤ n ≤ every slice's length (asserted).
-            unsafe {
-                let ld = |s: &[f32]| _mm256_cvtps_pd(_mm_loadu_ps(s.as_ptr().add(b)));
-                let (pd, xd, yd, wd) = (ld(prev), ld(x), ld(y), ld(w));
-                let (px, wx) = (_mm256_mul_pd(pd, xd), _mm256_mul_pd(wd, xd));
-                let terms = [
-                    pd,
-                    px,
-                    _mm256_mul_pd(pd, yd),
-                    _mm256_mul_pd(px, xd),
-                    _mm256_mul_pd(_mm256_mul_pd(pd, yd), yd),
-                    wd,
-                    wx,
-                    _mm256_mul_pd(wd, yd),
-                    _mm256_mul_pd(wx, xd),
-                    _mm256_mul_pd(_mm256_mul_pd(wd, yd), yd),
-                    _mm256_mul_pd(wd, wd),
-                    _mm256_mul_pd(wx, yd),
-                ];
-                for (a, t) in acc.iter_mut().zip(terms) {
-                    *a = _mm256_add_pd(*a, t);
-                }
-            }
-        }
-        for (lane, a) in lanes.s.iter_mut().zip(acc) {
-            // SAFETY: lanes half..half + 4 of an array of 8 f64.
-            unsafe { _mm256_storeu_pd(lane.as_mut_ptr().add(half), a) };
-        }
-    }
-    lanes
-}
-
-/// [`lane_sums_portable`] with AVX-512, one vector of [`LANES`] = 8 f64 per sum.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-fn lane_sums_avx512(prev: &[f32], x: &[f32], y: &[f32], w: &[f32]) -> LaneSums {
-    use std::arch::x86_64::*;
-    const _: () = assert!(LANES == 8);
-    let n = w.len() - w.len() % LANES;
-    assert!(prev.len() >= n && x.len() >= n && y.len() >= n);
-    let mut acc = [_mm512_setzero_pd(); 12];
-    for b in (0..n).step_by(LANES) {
-        // SAFETY: b + 8 ≤ n ≤ every slice's length (asserted).
-        unsafe {
-            let ld = |s: &[f32]| _mm512_cvtps_pd(_mm256_loadu_ps(s.as_ptr().add(b)));
-            let (pd, xd, yd, wd) = (ld(prev), ld(x), ld(y), ld(w));
-            let (px, wx) = (_mm512_mul_pd(pd, xd), _mm512_mul_pd(wd, xd));
-            let terms = [
-                pd,
-                px,
-                _mm512_mul_pd(pd, yd),
-                _mm512_mul_pd(px, xd),
-                _mm512_mul_pd(_mm512_mul_pd(pd, yd), yd),
-                wd,
-                wx,
-                _mm512_mul_pd(wd, yd),
-                _mm512_mul_pd(wx, xd),
-                _mm512_mul_pd(_mm512_mul_pd(wd, yd), yd),
-                _mm512_mul_pd(wd, wd),
-                _mm512_mul_pd(wx, yd),
-            ];
-            for (a, t) in acc.iter_mut().zip(terms) {
-                *a = _mm512_add_pd(*a, t);
-            }
-        }
-    }
-    let mut lanes = LaneSums::default();
-    for (lane, a) in lanes.s.iter_mut().zip(acc) {
-        // SAFETY: a lane array is 8 f64, the size of the vector.
-        unsafe { _mm512_storeu_pd(lane.as_mut_ptr(), a) };
-    }
-    lanes
-}
-
-/// [`predict_one`] eight particles at a time with AVX2: the same operations in the same
-/// order (no fused multiply-adds), so the same bits; the tail goes one at a time.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-#[allow(clippy::too_many_arguments)]
-fn predict_avx2(
-    p: &FilterParams,
-    a: &Anchor,
-    nrm: &[[f32; CHUNK]; 4],
-    x: &mut [f32],
-    y: &mut [f32],
-    vx: &mut [f32],
-    vy: &mut [f32],
-    width: f32,
-    height: f32,
-) {
-    use std::arch::x86_64::*;
-    let n = x.len();
-    assert!(y.len() == n && vx.len() == n && vy.len() == n && n <= CHUNK);
-    let full = n - n % 8;
-    let ps = _mm256_set1_ps;
-    let (vn, pn) = (ps(p.velocity_noise_px), ps(p.position_noise_px));
-    let (tx, ty, cx, cy, k) = (ps(a.tx), ps(a.ty), ps(a.cx), ps(a.cy), ps(a.k));
-    let sign = ps(-0.0);
-    let reflect8 = |v: __m256, limit: f32| {
-        let r = _mm256_andnot_ps(sign, v);
-        let far = _mm256_sub_ps(_mm256_sub_ps(ps(2.0 * limit), r), ps(1e-3));
-        let r = _mm256_blendv_ps(r, far, _mm256_cmp_ps::<_CMP_GE_OQ>(r, ps(limit)));
-        _mm256_min_ps(_mm256_max_ps(r, _mm256_setzero_ps()), ps(limit - 1e-3))
-    };
-    for b in (0..full).step_by(8) {
-        // SAFETY: b + 8 ≤ n ≤ every slice's length (asserted), so the unaligned loads and
-        // stores stay inside them.
-        unsafe {
-            let ld = |s: &[f32]| _mm256_loadu_ps(s.as_ptr().add(b));
-            let (n0, n1, n2, n3) = (ld(&nrm[0]), ld(&nrm[1]), ld(&nrm[2]), ld(&nrm[3]));
-            let mut ux = _mm256_add_ps(ld(vx), _mm256_mul_ps(vn, n2));
-            let mut uy = _mm256_add_ps(ld(vy), _mm256_mul_ps(vn, n3));
-            let sv = _mm256_mul_ps(
-                k,
-                _mm256_add_ps(_mm256_mul_ps(ux, tx), _mm256_mul_ps(uy, ty)),
-            );
-            ux = _mm256_sub_ps(ux, _mm256_mul_ps(sv, tx));
-            uy = _mm256_sub_ps(uy, _mm256_mul_ps(sv, ty));
-            let mut px = _mm256_add_ps(_mm256_add_ps(ld(x), ux), _mm256_mul_ps(pn, n0));
-            let mut py = _mm256_add_ps(_mm256_add_ps(ld(y), uy), _mm256_mul_ps(pn, n1));
-            let sp = _mm256_mul_ps(
-                k,
-                _mm256_add_ps(
-                    _mm256_mul_ps(_mm256_sub_ps(px, cx), tx),
-                    _mm256_mul_ps(_mm256_sub_ps(py, cy), ty),
-                ),
-            );
-            px = _mm256_sub_ps(px, _mm256_mul_ps(sp, tx));
-            py = _mm256_sub_ps(py, _mm256_mul_ps(sp, ty));
-            _mm256_storeu_ps(vx.as_mut_ptr().add(b), ux);
-            _mm256_storeu_ps(vy.as_mut_ptr().add(b), uy);
-            _mm256_storeu_ps(x.as_mut_ptr().add(b), reflect8(px, width));
-            _mm256_storeu_ps(y.as_mut_ptr().add(b), reflect8(py, height));
-        }
-    }
-    for i in full..n {
-        predict_one(
-            p,
-            a,
-            [nrm[0][i], nrm[1][i], nrm[2][i], nrm[3][i]],
-            &mut x[i],
-            &mut y[i],
-            &mut vx[i],
-            &mut vy[i],
-            width,
-            height,
-        );
-    }
-}
-
-/// [`weigh_portable`] eight particles at a time with AVX2: the same operations in the
-/// same order (the map's four neighbours read with gathers), so the same bits.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn weigh_avx2(
-    map: &EdgeView<'_>,
-    params: &FilterParams,
-    prev: &[f32],
-    x: &[f32],
-    y: &[f32],
-    w: &mut [f32],
-) {
-    use std::arch::x86_64::*;
-    let n = w.len();
-    assert!(prev.len() >= n && x.len() >= n && y.len() >= n);
-    assert!(map.is_valid() && map.width * map.height < i32::MAX as usize);
-    let full = n - n % 8;
-    let ps = _mm256_set1_ps;
-    let (roi_x, roi_y, half) = (ps(map.roi_x as f32), ps(map.roi_y as f32), ps(0.5));
-    let (wmax, hmax) = (ps((map.width - 1) as f32), ps((map.height - 1) as f32));
-    let (wmax_i, hmax_i) = (
-        _mm256_set1_epi32(map.width as i32 - 1),
-        _mm256_set1_epi32(map.height as i32 - 1),
-    );
-    let width_i = _mm256_set1_epi32(map.width as i32);
-    let one_i = _mm256_set1_epi32(1);
-    let zero = _mm256_setzero_ps();
-    let sign = ps(-0.0);
-    let (target, mu) = (ps(params.target), ps(params.mu));
-    let scale = ps(0.5 / (params.sigma_rgb * params.sigma_rgb));
-    let data = map.data.as_ptr();
-    for b in (0..full).step_by(8) {
-        // SAFETY: b + 8 ≤ n ≤ every slice's length (asserted), so the unaligned loads and
-        // the store stay inside them; the gather indices are row · width + column with
-        // the row and column clamped into the map, which holds width × height values.
-        unsafe {
-            let px = _mm256_loadu_ps(x.as_ptr().add(b));
-            let py = _mm256_loadu_ps(y.as_ptr().add(b));
-            let u = _mm256_sub_ps(_mm256_add_ps(px, roi_x), half);
-            let v = _mm256_sub_ps(_mm256_add_ps(py, roi_y), half);
-            // max(·, 0) first: a NaN becomes 0, as f32::max does.
-            let u = _mm256_min_ps(_mm256_max_ps(u, zero), wmax);
-            let v = _mm256_min_ps(_mm256_max_ps(v, zero), hmax);
-            let (x0, y0) = (_mm256_cvttps_epi32(u), _mm256_cvttps_epi32(v));
-            let x1 = _mm256_min_epi32(_mm256_add_epi32(x0, one_i), wmax_i);
-            let y1 = _mm256_min_epi32(_mm256_add_epi32(y0, one_i), hmax_i);
-            let fx = _mm256_sub_ps(u, _mm256_cvtepi32_ps(x0));
-            let fy = _mm256_sub_ps(v, _mm256_cvtepi32_ps(y0));
-            let (row0, row1) = (
-                _mm256_mullo_epi32(y0, width_i),
-                _mm256_mullo_epi32(y1, width_i),
-            );
-            let a00 = _mm256_i32gather_ps::<4>(data, _mm256_add_epi32(row0, x0));
-            let a01 = _mm256_i32gather_ps::<4>(data, _mm256_add_epi32(row0, x1));
-            let a10 = _mm256_i32gather_ps::<4>(data, _mm256_add_epi32(row1, x0));
-            let a11 = _mm256_i32gather_ps::<4>(data, _mm256_add_epi32(row1, x1));
-            let top = _mm256_add_ps(a00, _mm256_mul_ps(fx, _mm256_sub_ps(a01, a00)));
-            let bottom = _mm256_add_ps(a10, _mm256_mul_ps(fx, _mm256_sub_ps(a11, a10)));
-            let value = _mm256_mul_ps(
-                ps(255.0),
-                _mm256_add_ps(top, _mm256_mul_ps(fy, _mm256_sub_ps(bottom, top))),
-            );
-            _mm256_storeu_ps(w.as_mut_ptr().add(b), value);
-        }
-    }
-    for b in (0..full).step_by(8) {
-        // SAFETY: b + 8 ≤ n ≤ every slice's length (asserted).
-        unsafe {
-            let value = _mm256_loadu_ps(w.as_ptr().add(b));
-            // likelihood: ζ = |target − value|, d = ζ − μ, e^(−d·d·scale).
-            let zeta = _mm256_andnot_ps(sign, _mm256_sub_ps(target, value));
-            let d = _mm256_sub_ps(zeta, mu);
-            let arg = _mm256_mul_ps(_mm256_mul_ps(_mm256_xor_ps(d, sign), d), scale);
-            let lik = exp_nonpositive_avx2(arg);
-            let prev = _mm256_loadu_ps(prev.as_ptr().add(b));
-            _mm256_storeu_ps(w.as_mut_ptr().add(b), _mm256_mul_ps(prev, lik));
-        }
-    }
-    weigh_portable(
-        map,
-        params,
-        &prev[full..n],
-        &x[full..n],
-        &y[full..n],
-        &mut w[full..n],
-    );
-}
-
-/// [`exp_nonpositive`] on eight lanes, operation for operation.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn exp_nonpositive_avx2(x: std::arch::x86_64::__m256) -> std::arch::x86_64::__m256 {
-    use std::arch::x86_64::*;
-    let ps = _mm256_set1_ps;
-    let x = _mm256_max_ps(_mm256_min_ps(x, ps(0.0)), ps(-87.0));
-    let round = ps(12_582_912.0);
-    let n = _mm256_sub_ps(
-        _mm256_add_ps(_mm256_mul_ps(x, ps(std::f32::consts::LOG2_E)), round),
-        round,
-    );
-    let r = _mm256_sub_ps(
-        _mm256_sub_ps(x, _mm256_mul_ps(n, ps(0.693_145_75))),
-        _mm256_mul_ps(n, ps(1.428_606_8e-6)),
-    );
-    let term = |c: f32, inner: __m256| _mm256_add_ps(ps(c), _mm256_mul_ps(r, inner));
-    let p = term(
-        1.0,
-        term(
-            1.0,
-            term(
-                0.5,
-                term(
-                    1.0 / 6.0,
-                    term(
-                        1.0 / 24.0,
-                        term(1.0 / 120.0, term(1.0 / 720.0, ps(1.0 / 5040.0))),
-                    ),
-                ),
-            ),
-        ),
-    );
-    let bits = _mm256_slli_epi32::<23>(_mm256_add_epi32(
-        _mm256_cvttps_epi32(n),
-        _mm256_set1_epi32(127),
-    ));
-    _mm256_mul_ps(p, _mm256_castsi256_ps(bits))
-}
-
-/// [`predict_one`] sixteen particles at a time with AVX-512: the same operations in the
-/// same order (no fused multiply-adds), so the same bits; the tail goes one at a time.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-#[allow(clippy::too_many_arguments)]
-fn predict_avx512(
-    p: &FilterParams,
-    a: &Anchor,
-    nrm: &[[f32; CHUNK]; 4],
-    x: &mut [f32],
-    y: &mut [f32],
-    vx: &mut [f32],
-    vy: &mut [f32],
-    width: f32,
-    height: f32,
-) {
-    use std::arch::x86_64::*;
-    let n = x.len();
-    assert!(y.len() == n && vx.len() == n && vy.len() == n && n <= CHUNK);
-    let full = n - n % 16;
-    let ps = _mm512_set1_ps;
-    let (vn, pn) = (ps(p.velocity_noise_px), ps(p.position_noise_px));
-    let (tx, ty, cx, cy, k) = (ps(a.tx), ps(a.ty), ps(a.cx), ps(a.cy), ps(a.k));
-    let reflect16 = |v: __m512, limit: f32| {
-        let r = _mm512_abs_ps(v);
-        let far = _mm512_sub_ps(_mm512_sub_ps(ps(2.0 * limit), r), ps(1e-3));
-        let r = _mm512_mask_blend_ps(_mm512_cmp_ps_mask::<_CMP_GE_OQ>(r, ps(limit)), r, far);
-        _mm512_min_ps(_mm512_max_ps(r, _mm512_setzero_ps()), ps(limit - 1e-3))
-    };
-    for b in (0..full).step_by(16) {
-        // SAFETY: b + 16 ≤ n ≤ every slice's length (asserted), so the unaligned loads
-        // and stores stay inside them.
-        unsafe {
-            let ld = |s: &[f32]| _mm512_loadu_ps(s.as_ptr().add(b));
-            let (n0, n1, n2, n3) = (ld(&nrm[0]), ld(&nrm[1]), ld(&nrm[2]), ld(&nrm[3]));
-            let mut ux = _mm512_add_ps(ld(vx), _mm512_mul_ps(vn, n2));
-            let mut uy = _mm512_add_ps(ld(vy), _mm512_mul_ps(vn, n3));
-            let sv = _mm512_mul_ps(
-                k,
-                _mm512_add_ps(_mm512_mul_ps(ux, tx), _mm512_mul_ps(uy, ty)),
-            );
-            ux = _mm512_sub_ps(ux, _mm512_mul_ps(sv, tx));
-            uy = _mm512_sub_ps(uy, _mm512_mul_ps(sv, ty));
-            let mut px = _mm512_add_ps(_mm512_add_ps(ld(x), ux), _mm512_mul_ps(pn, n0));
-            let mut py = _mm512_add_ps(_mm512_add_ps(ld(y), uy), _mm512_mul_ps(pn, n1));
-            let sp = _mm512_mul_ps(
-                k,
-                _mm512_add_ps(
-                    _mm512_mul_ps(_mm512_sub_ps(px, cx), tx),
-                    _mm512_mul_ps(_mm512_sub_ps(py, cy), ty),
-                ),
-            );
-            px = _mm512_sub_ps(px, _mm512_mul_ps(sp, tx));
-            py = _mm512_sub_ps(py, _mm512_mul_ps(sp, ty));
-            _mm512_storeu_ps(vx.as_mut_ptr().add(b), ux);
-            _mm512_storeu_ps(vy.as_mut_ptr().add(b), uy);
-            _mm512_storeu_ps(x.as_mut_ptr().add(b), reflect16(px, width));
-            _mm512_storeu_ps(y.as_mut_ptr().add(b), reflect16(py, height));
-        }
-    }
-    for i in full..n {
-        predict_one(
-            p,
-            a,
-            [nrm[0][i], nrm[1][i], nrm[2][i], nrm[3][i]],
-            &mut x[i],
-            &mut y[i],
-            &mut vx[i],
-            &mut vy[i],
-            width,
-            height,
-        );
-    }
-}
-
-/// [`weigh_portable`] sixteen particles at a time with AVX-512: the same operations in
-/// the same order, so the same bits. Two passes, the map's reading (gathers) into `w`,
-/// then the likelihood: each loop's dependency chain is half as long as the fused one's,
-/// so more iterations overlap (about 7 % faster).
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-fn weigh_avx512(
-    map: &EdgeView<'_>,
-    params: &FilterParams,
-    prev: &[f32],
-    x: &[f32],
-    y: &[f32],
-    w: &mut [f32],
-) {
-    use std::arch::x86_64::*;
-    let n = w.len();
-    assert!(prev.len() >= n && x.len() >= n && y.len() >= n);
-    assert!(map.is_valid() && map.width * map.height < i32::MAX as usize);
-    let full = n - n % 16;
-    let ps = _mm512_set1_ps;
-    let (roi_x, roi_y, half) = (ps(map.roi_x as f32), ps(map.roi_y as f32), ps(0.5));
-    let (wmax, hmax) = (ps((map.width - 1) as f32), ps((map.height - 1) as f32));
-    let (wmax_i, hmax_i) = (
-        _mm512_set1_epi32(map.width as i32 - 1),
-        _mm512_set1_epi32(map.height as i32 - 1),
-    );
-    let width_i = _mm512_set1_epi32(map.width as i32);
-    let one_i = _mm512_set1_epi32(1);
-    let zero = _mm512_setzero_ps();
-    let data = map.data.as_ptr();
-    for b in (0..full).step_by(16) {
-        // SAFETY: b + 16 ≤ n ≤ every slice's length (asserted), so the unaligned loads and
-        // the store stay inside them; the gather indices are row · width + column with
-        // the row and column clamped into the map, which holds width × height values.
-        unsafe {
-            let px = _mm512_loadu_ps(x.as_ptr().add(b));
-            let py = _mm512_loadu_ps(y.as_ptr().add(b));
-            let u = _mm512_sub_ps(_mm512_add_ps(px, roi_x), half);
-            let v = _mm512_sub_ps(_mm512_add_ps(py, roi_y), half);
-            // max(·, 0) first: a NaN becomes 0, as f32::max does.
-            let u = _mm512_min_ps(_mm512_max_ps(u, zero), wmax);
-            let v = _mm512_min_ps(_mm512_max_ps(v, zero), hmax);
-            let (x0, y0) = (_mm512_cvttps_epi32(u), _mm512_cvttps_epi32(v));
-            let x1 = _mm512_min_epi32(_mm512_add_epi32(x0, one_i), wmax_i);
-            let y1 = _mm512_min_epi32(_mm512_add_epi32(y0, one_i), hmax_i);
-            let fx = _mm512_sub_ps(u, _mm512_cvtepi32_ps(x0));
-            let fy = _mm512_sub_ps(v, _mm512_cvtepi32_ps(y0));
-            let (row0, row1) = (
-                _mm512_mullo_epi32(y0, width_i),
-                _mm512_mullo_epi32(y1, width_i),
-            );
-            let a00 = _mm512_i32gather_ps::<4>(_mm512_add_epi32(row0, x0), data);
-            let a01 = _mm512_i32gather_ps::<4>(_mm512_add_epi32(row0, x1), data);
-            let a10 = _mm512_i32gather_ps::<4>(_mm512_add_epi32(row1, x0), data);
-            let a11 = _mm512_i32gather_ps::<4>(_mm512_add_epi32(row1, x1), data);
-            let top = _mm512_add_ps(a00, _mm512_mul_ps(fx, _mm512_sub_ps(a01, a00)));
-            let bottom = _mm512_add_ps(a10, _mm512_mul_ps(fx, _mm512_sub_ps(a11, a10)));
-            let value = _mm512_mul_ps(
-                ps(255.0),
-                _mm512_add_ps(top, _mm512_mul_ps(fy, _mm512_sub_ps(bottom, top))),
-            );
-            _mm512_storeu_ps(w.as_mut_ptr().add(b), value);
-        }
-    }
-    let (target, mu) = (ps(params.target), ps(params.mu));
-    let scale = ps(0.5 / (params.sigma_rgb * params.sigma_rgb));
-    let sign = _mm512_set1_epi32(i32::MIN);
-    for b in (0..full).step_by(16) {
-        // SAFETY: b + 16 ≤ n ≤ every slice's length (asserted).
-        unsafe {
-            let value = _mm512_loadu_ps(w.as_ptr().add(b));
-            // likelihood: ζ = |target − value|, d = ζ − μ, e^(−d·d·scale).
-            let zeta = _mm512_abs_ps(_mm512_sub_ps(target, value));
-            let d = _mm512_sub_ps(zeta, mu);
-            let minus_d = _mm512_castsi512_ps(_mm512_xor_si512(_mm512_castps_si512(d), sign));
-            let arg = _mm512_mul_ps(_mm512_mul_ps(minus_d, d), scale);
-            let lik = exp_nonpositive_avx512(arg);
-            let prev = _mm512_loadu_ps(prev.as_ptr().add(b));
-            _mm512_storeu_ps(w.as_mut_ptr().add(b), _mm512_mul_ps(prev, lik));
-        }
-    }
-    weigh_portable(
-        map,
-        params,
-        &prev[full..n],
-        &x[full..n],
-        &y[full..n],
-        &mut w[full..n],
-    );
-}
-
-/// [`exp_nonpositive`] on sixteen lanes, operation for operation.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-fn exp_nonpositive_avx512(x: std::arch::x86_64::__m512) -> std::arch::x86_64::__m512 {
-    use std::arch::x86_64::*;
-    let ps = _mm512_set1_ps;
-    let x = _mm512_max_ps(_mm512_min_ps(x, ps(0.0)), ps(-87.0));
-    let round = ps(12_582_912.0);
-    let n = _mm512_sub_ps(
-        _mm512_add_ps(_mm512_mul_ps(x, ps(std::f32::consts::LOG2_E)), round),
-        round,
-    );
-    let r = _mm512_sub_ps(
-        _mm512_sub_ps(x, _mm512_mul_ps(n, ps(0.693_145_75))),
-        _mm512_mul_ps(n, ps(1.428_606_8e-6)),
-    );
-    let term = |c: f32, inner: __m512| _mm512_add_ps(ps(c), _mm512_mul_ps(r, inner));
-    let p = term(
-        1.0,
-        term(
-            1.0,
-            term(
-                0.5,
-                term(
-                    1.0 / 6.0,
-                    term(
-                        1.0 / 24.0,
-                        term(1.0 / 120.0, term(1.0 / 720.0, ps(1.0 / 5040.0))),
-                    ),
-                ),
-            ),
-        ),
-    );
-    let bits = _mm512_slli_epi32::<23>(_mm512_add_epi32(
-        _mm512_cvttps_epi32(n),
-        _mm512_set1_epi32(127),
-    ));
-    _mm512_mul_ps(p, _mm512_castsi512_ps(bits))
 }
 
 /// Reflects `v` into [0, limit).
@@ -1961,11 +1466,11 @@ mod tests {
         weigh_portable(&map, &params, &prev, &x, &y, &mut a);
         let mut kernels = vec![("AVX2", vec![0f32; n])];
         // SAFETY: the CPU has AVX2 (checked above).
-        unsafe { weigh_avx2(&map, &params, &prev, &x, &y, &mut kernels[0].1) };
+        unsafe { avx2::weigh(&map, &params, &prev, &x, &y, &mut kernels[0].1) };
         if Level::detected() == Level::Avx512 {
             let mut b = vec![0f32; n];
             // SAFETY: the CPU has AVX-512 F (checked).
-            unsafe { weigh_avx512(&map, &params, &prev, &x, &y, &mut b) };
+            unsafe { avx512::weigh(&map, &params, &prev, &x, &y, &mut b) };
             kernels.push(("AVX-512", b));
         }
         for (name, b) in &kernels {
@@ -1984,13 +1489,13 @@ mod tests {
             let v = -90.0 * k as f32 / 10_000.0;
             // SAFETY: as above.
             let lanes: [f32; 8] = unsafe {
-                std::mem::transmute(exp_nonpositive_avx2(std::arch::x86_64::_mm256_set1_ps(v)))
+                std::mem::transmute(avx2::exp_nonpositive(std::arch::x86_64::_mm256_set1_ps(v)))
             };
             assert_eq!(lanes[0].to_bits(), exp_nonpositive(v).to_bits(), "e^{v}");
             if Level::detected() == Level::Avx512 {
                 // SAFETY: the CPU has AVX-512 F (checked).
                 let lanes: [f32; 16] = unsafe {
-                    std::mem::transmute(exp_nonpositive_avx512(std::arch::x86_64::_mm512_set1_ps(
+                    std::mem::transmute(avx512::exp_nonpositive(std::arch::x86_64::_mm512_set1_ps(
                         v,
                     )))
                 };
@@ -2423,13 +1928,13 @@ mod tests {
         let c = b.clone();
         let [bx, by, bvx, bvy] = &mut b;
         // SAFETY: the CPU has AVX2 (checked above).
-        unsafe { predict_avx2(&params, &anchor, &nrm, bx, by, bvx, bvy, 40.0, 30.0) };
+        unsafe { avx2::predict(&params, &anchor, &nrm, bx, by, bvx, bvy, 40.0, 30.0) };
         let mut kernels = vec![("AVX2", b)];
         if Level::detected() == Level::Avx512 {
             let mut c = c;
             let [cx, cy, cvx, cvy] = &mut c;
             // SAFETY: the CPU has AVX-512 F (checked).
-            unsafe { predict_avx512(&params, &anchor, &nrm, cx, cy, cvx, cvy, 40.0, 30.0) };
+            unsafe { avx512::predict(&params, &anchor, &nrm, cx, cy, cvx, cvy, 40.0, 30.0) };
             kernels.push(("AVX-512", c));
         }
         for (name, b) in &kernels {
@@ -2446,11 +1951,11 @@ mod tests {
         let (prev, w) = (draw(9, 0.0, 1.0), draw(10, 0.0, 1.0));
         let portable = lane_sums_portable(&prev, &a[0], &a[1], &w);
         // SAFETY: the CPU has AVX2 (checked above).
-        let mut sums = vec![("AVX2", unsafe { lane_sums_avx2(&prev, &a[0], &a[1], &w) })];
+        let mut sums = vec![("AVX2", unsafe { avx2::lane_sums(&prev, &a[0], &a[1], &w) })];
         if Level::detected() == Level::Avx512 {
             // SAFETY: the CPU has AVX-512 F (checked).
             sums.push(("AVX-512", unsafe {
-                lane_sums_avx512(&prev, &a[0], &a[1], &w)
+                avx512::lane_sums(&prev, &a[0], &a[1], &w)
             }));
         }
         for (name, vector) in &sums {
