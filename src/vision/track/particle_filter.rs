@@ -372,9 +372,9 @@ impl Weigh<'_> {
         #[cfg(target_arch = "x86_64")]
         match self.kernels.min(Level::detected()) {
             // SAFETY: the CPU has AVX-512 F and VL (the detected level says so).
-            Level::Avx512 => return unsafe { self.run_avx512(x, y, vx, vy, w) },
+            Level::Avx512 => return unsafe { avx512::run(self, x, y, vx, vy, w) },
             // SAFETY: the CPU has AVX2 (the detected level says so).
-            Level::Avx2 => return unsafe { self.run_avx2(x, y, vx, vy, w) },
+            Level::Avx2 => return unsafe { avx2::run(self, x, y, vx, vy, w) },
             Level::Portable => {}
         }
         self.blocks(
@@ -413,78 +413,6 @@ impl Weigh<'_> {
                 self.height,
             );
         }
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    fn run_avx2(
-        &self,
-        x: &mut [f32],
-        y: &mut [f32],
-        vx: &mut [f32],
-        vy: &mut [f32],
-        w: &mut [f32],
-    ) -> Sums {
-        self.blocks(
-            x,
-            y,
-            vx,
-            vy,
-            w,
-            (
-                |nrm, x, y, vx, vy| {
-                    avx2::predict(
-                        self.params,
-                        &self.anchor,
-                        nrm,
-                        x,
-                        y,
-                        vx,
-                        vy,
-                        self.width,
-                        self.height,
-                    )
-                },
-                |prev, x, y, w| avx2::weigh(self.map, self.params, prev, x, y, w),
-                |prev, x, y, w| avx2::lane_sums(prev, x, y, w),
-            ),
-        )
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx512f,avx512vl")]
-    fn run_avx512(
-        &self,
-        x: &mut [f32],
-        y: &mut [f32],
-        vx: &mut [f32],
-        vy: &mut [f32],
-        w: &mut [f32],
-    ) -> Sums {
-        self.blocks(
-            x,
-            y,
-            vx,
-            vy,
-            w,
-            (
-                |nrm, x, y, vx, vy| {
-                    avx512::predict(
-                        self.params,
-                        &self.anchor,
-                        nrm,
-                        x,
-                        y,
-                        vx,
-                        vy,
-                        self.width,
-                        self.height,
-                    )
-                },
-                |prev, x, y, w| avx512::weigh(self.map, self.params, prev, x, y, w),
-                |prev, x, y, w| avx512::lane_sums(prev, x, y, w),
-            ),
-        )
     }
 
     // The loops index several per-particle arrays in step; zipped iterators would hide it.
@@ -940,31 +868,46 @@ impl Resampling {
     }
 
     /// Each particle's index at its first slot (0 elsewhere): [`Self::ancestors`] before
-    /// the running maximum, which the filter takes while it copies.
+    /// the running maximum, which the filter takes while it copies. The whole blocks of
+    /// [`SCAN`] particles go to the kernels, the rest one at a time.
     fn first_slots(&self, c: usize, w: &[f32], first: u32, out: &mut [u32]) {
-        #[cfg(target_arch = "x86_64")]
-        match self.kernels {
-            // SAFETY: the CPU has AVX-512 F and VL (the level is at most the detected one).
-            Level::Avx512 => return unsafe { self.first_slots_avx512(c, w, first, out) },
-            // SAFETY: the CPU has AVX2 (the level is at most the detected one).
-            Level::Avx2 => return unsafe { self.first_slots_avx2(c, w, first, out) },
-            Level::Portable => {}
-        }
-        self.first_slots_portable(c, w, first, out);
-    }
-
-    fn first_slots_portable(&self, c: usize, w: &[f32], first: u32, out: &mut [u32]) {
-        let lo = self.bounds[c];
-        let n = out.len();
+        let (lo, n) = (self.bounds[c], out.len());
         if n == 0 {
             return;
         }
+        assert!(n < i32::MAX as usize && self.m < i32::MAX as usize);
         out.fill(0);
-        let start = self.starts[c];
+        let full = w.len() - w.len() % SCAN;
+        let blocks = &w[..full];
+        // The running weight after the whole blocks.
+        let offset = match self.kernels {
+            // SAFETY: the CPU has AVX-512 F and VL (the level is at most the detected one).
+            #[cfg(target_arch = "x86_64")]
+            Level::Avx512 => unsafe { self.slots_avx512(c, blocks, first, out) },
+            // SAFETY: the CPU has AVX2 (the level is at most the detected one).
+            #[cfg(target_arch = "x86_64")]
+            Level::Avx2 => unsafe { self.slots_avx2(c, blocks, first, out) },
+            _ => self.slots_portable(c, blocks, first, out),
+        };
+        let (before, _) = block_scan(&w[full..]);
+        for (k, &within) in before[..w.len() - full].iter().enumerate() {
+            let slot = self
+                .slots_below(self.starts[c] + (offset + within))
+                .wrapping_sub(lo);
+            if slot < n {
+                out[slot] = first + (full + k) as u32;
+            }
+        }
+    }
+
+    /// [`Self::first_slots`] over whole blocks, one particle at a time; returns the
+    /// running weight at their end.
+    fn slots_portable(&self, c: usize, blocks: &[f32], first: u32, out: &mut [u32]) -> f64 {
+        let (lo, n, start) = (self.bounds[c], out.len(), self.starts[c]);
         let mut offset = 0.0f64;
-        for (b, block) in w.chunks(SCAN).enumerate() {
+        for (b, block) in blocks.chunks_exact(SCAN).enumerate() {
             let (before, total) = block_scan(block);
-            for (k, &within) in before[..block.len()].iter().enumerate() {
+            for (k, &within) in before.iter().enumerate() {
                 let slot = self.slots_below(start + (offset + within)).wrapping_sub(lo);
                 if slot < n {
                     out[slot] = first + (SCAN * b + k) as u32;
@@ -972,22 +915,17 @@ impl Resampling {
             }
             offset += total;
         }
+        offset
     }
 
-    /// [`Self::first_slots_portable`] with AVX2: a block's scan and slots in two vectors
-    /// of four f64 (the same operations), its writes one at a time.
+    /// [`Self::slots_portable`] with AVX2: a block's scan and slots in two vectors of four
+    /// f64 (the same operations), its writes one at a time.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    fn first_slots_avx2(&self, c: usize, w: &[f32], first: u32, out: &mut [u32]) {
+    fn slots_avx2(&self, c: usize, w: &[f32], first: u32, out: &mut [u32]) -> f64 {
         use std::arch::x86_64::*;
         const _: () = assert!(SCAN == 8);
-        let lo = self.bounds[c];
-        let n = out.len();
-        if n == 0 {
-            return;
-        }
-        assert!(n < i32::MAX as usize && self.m < i32::MAX as usize);
-        out.fill(0);
+        let (lo, n) = (self.bounds[c], out.len());
         let zero = _mm256_setzero_pd();
         // The eight lanes (l, h) shifted up by one lane, zero in.
         let shift1 = |l: __m256d, h: __m256d| {
@@ -1037,39 +975,19 @@ impl Resampling {
                 }
             }
         }
-        if full < w.len() {
-            let mut rest = [0f64; 4];
-            // SAFETY: a vector of 4 f64 is the size of the array.
-            unsafe { _mm256_storeu_pd(rest.as_mut_ptr(), offset) };
-            let offset = rest[0];
-            let (before, _) = block_scan(&w[full..]);
-            for (k, &within) in before[..w.len() - full].iter().enumerate() {
-                let slot = self
-                    .slots_below(self.starts[c] + (offset + within))
-                    .wrapping_sub(lo);
-                if slot < n {
-                    out[slot] = first + (full + k) as u32;
-                }
-            }
-        }
+        _mm256_cvtsd_f64(offset)
     }
 
-    /// [`Self::first_slots_portable`] with AVX-512, a block of [`SCAN`] particles per
+    /// [`Self::slots_portable`] with AVX-512, a block of [`SCAN`] particles per
     /// vector: the same scan, the same f64 operations, so the same slots; a block's
     /// writes go out by one scatter, whose overlapping lanes land in lane order, so a slot
     /// keeps the last particle that starts there, as in the one-at-a-time loop.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f,avx512vl")]
-    fn first_slots_avx512(&self, c: usize, w: &[f32], first: u32, out: &mut [u32]) {
+    fn slots_avx512(&self, c: usize, w: &[f32], first: u32, out: &mut [u32]) -> f64 {
         use std::arch::x86_64::*;
         const _: () = assert!(SCAN == 8);
-        let lo = self.bounds[c];
-        let n = out.len();
-        if n == 0 {
-            return;
-        }
-        assert!(n < i32::MAX as usize && self.m < i32::MAX as usize);
-        out.fill(0);
+        let (lo, n) = (self.bounds[c], out.len());
         let zero = _mm512_setzero_pd();
         // Lane k takes lane k − d (0 below d): the scan's shifted copy.
         let shift = |v: __m512d, d: i32| -> __m512d {
@@ -1117,21 +1035,7 @@ impl Resampling {
             }
             index = _mm256_add_epi32(index, step);
         }
-        if full < w.len() {
-            let mut rest = [0f64; SCAN];
-            // SAFETY: a vector of 8 f64 is the size of the array.
-            unsafe { _mm512_storeu_pd(rest.as_mut_ptr(), offset) };
-            let offset = rest[0];
-            let (before, _) = block_scan(&w[full..]);
-            for (k, &within) in before[..w.len() - full].iter().enumerate() {
-                let slot = self
-                    .slots_below(self.starts[c] + (offset + within))
-                    .wrapping_sub(lo);
-                if slot < n {
-                    out[slot] = first + (full + k) as u32;
-                }
-            }
-        }
+        _mm512_cvtsd_f64(offset)
     }
 }
 
@@ -1838,7 +1742,7 @@ mod tests {
                 let (lo, hi) = (plan.bounds[c], plan.bounds[c + 1]);
                 let first = (c * CHUNK) as u32;
                 let mut a = vec![0u32; hi - lo];
-                plan.first_slots_portable(c, chunk, first, &mut a);
+                plan.first_slots(c, chunk, first, &mut a);
                 for other in &plans {
                     assert_eq!(other.bounds, plan.bounds);
                     let mut b = vec![0u32; hi - lo];

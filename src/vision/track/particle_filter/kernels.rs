@@ -12,8 +12,45 @@
 macro_rules! kernels {
     ($feature:literal) => {
         use crate::vision::track::particle_filter::{
-            Anchor, CHUNK, EdgeView, FilterParams, LANES, LaneSums, predict_one, weigh_portable,
+            Anchor, CHUNK, EdgeView, FilterParams, LANES, LaneSums, Sums, Weigh, predict_one,
+            weigh_portable,
         };
+
+        /// One chunk's step ([`Weigh::blocks`]) on these kernels.
+        #[target_feature(enable = $feature)]
+        pub(crate) fn run(
+            ctx: &Weigh<'_>,
+            x: &mut [f32],
+            y: &mut [f32],
+            vx: &mut [f32],
+            vy: &mut [f32],
+            w: &mut [f32],
+        ) -> Sums {
+            ctx.blocks(
+                x,
+                y,
+                vx,
+                vy,
+                w,
+                (
+                    |nrm, x, y, vx, vy| {
+                        predict(
+                            ctx.params,
+                            &ctx.anchor,
+                            nrm,
+                            x,
+                            y,
+                            vx,
+                            vy,
+                            ctx.width,
+                            ctx.height,
+                        )
+                    },
+                    |prev, x, y, w| weigh(ctx.map, ctx.params, prev, x, y, w),
+                    |prev, x, y, w| lane_sums(prev, x, y, w),
+                ),
+            )
+        }
 
         /// [`predict_one`] `W` particles at a time; the tail one at a time.
         #[target_feature(enable = $feature)]
@@ -241,6 +278,24 @@ macro_rules! ops {
     };
 }
 
+/// The same for the operations that read or write through a pointer; each one's safety
+/// contract is its doc line.
+#[cfg(target_arch = "x86_64")]
+macro_rules! unsafe_ops {
+    ($feature:literal; $(#[doc = $doc:literal] $name:ident($($arg:ident: $ty:ty),*) -> $ret:ty = $body:expr;)*) => {
+        $(
+            /// # Safety
+            #[doc = $doc]
+            #[inline]
+            #[target_feature(enable = $feature)]
+            unsafe fn $name($($arg: $ty),*) -> $ret {
+                // SAFETY: by the caller's contract, the doc line above.
+                unsafe { $body }
+            }
+        )*
+    };
+}
+
 #[cfg(target_arch = "x86_64")]
 pub(crate) mod avx2 {
     use std::arch::x86_64::*;
@@ -274,45 +329,17 @@ pub(crate) mod avx2 {
         dmul(a: D, b: D) -> D = _mm256_mul_pd(a, b);
     }
 
-    /// # Safety
-    /// `at + W ≤ s.len()` (and the CPU has AVX2).
-    #[inline]
-    #[target_feature(enable = "avx2")]
-    unsafe fn load(s: &[f32], at: usize) -> V {
-        // SAFETY: by the caller's contract.
-        unsafe { _mm256_loadu_ps(s.as_ptr().add(at)) }
-    }
-    /// # Safety
-    /// `at + W ≤ s.len()`.
-    #[inline]
-    #[target_feature(enable = "avx2")]
-    unsafe fn store(s: &mut [f32], at: usize, v: V) {
-        // SAFETY: by the caller's contract.
-        unsafe { _mm256_storeu_ps(s.as_mut_ptr().add(at), v) }
-    }
-    /// # Safety
-    /// Every index is inside the allocation `data` points into.
-    #[inline]
-    #[target_feature(enable = "avx2")]
-    unsafe fn gather(data: *const f32, idx: I) -> V {
-        // SAFETY: by the caller's contract.
-        unsafe { _mm256_i32gather_ps::<4>(data, idx) }
-    }
-    /// # Safety
-    /// `at + DW ≤ s.len()`.
-    #[inline]
-    #[target_feature(enable = "avx2")]
-    unsafe fn load_wide(s: &[f32], at: usize) -> D {
-        // SAFETY: by the caller's contract.
-        unsafe { _mm256_cvtps_pd(_mm_loadu_ps(s.as_ptr().add(at))) }
-    }
-    /// # Safety
-    /// `at + DW ≤ s.len()`.
-    #[inline]
-    #[target_feature(enable = "avx2")]
-    unsafe fn dstore(s: &mut [f64], at: usize, v: D) {
-        // SAFETY: by the caller's contract.
-        unsafe { _mm256_storeu_pd(s.as_mut_ptr().add(at), v) }
+    unsafe_ops! { "avx2";
+        /// `at + W ≤ s.len()`.
+        load(s: &[f32], at: usize) -> V = _mm256_loadu_ps(s.as_ptr().add(at));
+        /// `at + W ≤ s.len()`.
+        store(s: &mut [f32], at: usize, v: V) -> () = _mm256_storeu_ps(s.as_mut_ptr().add(at), v);
+        /// Every index is inside the allocation `data` points into.
+        gather(data: *const f32, idx: I) -> V = _mm256_i32gather_ps::<4>(data, idx);
+        /// `at + DW ≤ s.len()`.
+        load_wide(s: &[f32], at: usize) -> D = _mm256_cvtps_pd(_mm_loadu_ps(s.as_ptr().add(at)));
+        /// `at + DW ≤ s.len()`.
+        dstore(s: &mut [f64], at: usize, v: D) -> () = _mm256_storeu_pd(s.as_mut_ptr().add(at), v);
     }
 
     kernels!("avx2");
@@ -354,45 +381,17 @@ pub(crate) mod avx512 {
         dmul(a: D, b: D) -> D = _mm512_mul_pd(a, b);
     }
 
-    /// # Safety
-    /// `at + W ≤ s.len()` (and the CPU has AVX-512 F).
-    #[inline]
-    #[target_feature(enable = "avx512f")]
-    unsafe fn load(s: &[f32], at: usize) -> V {
-        // SAFETY: by the caller's contract.
-        unsafe { _mm512_loadu_ps(s.as_ptr().add(at)) }
-    }
-    /// # Safety
-    /// `at + W ≤ s.len()`.
-    #[inline]
-    #[target_feature(enable = "avx512f")]
-    unsafe fn store(s: &mut [f32], at: usize, v: V) {
-        // SAFETY: by the caller's contract.
-        unsafe { _mm512_storeu_ps(s.as_mut_ptr().add(at), v) }
-    }
-    /// # Safety
-    /// Every index is inside the allocation `data` points into.
-    #[inline]
-    #[target_feature(enable = "avx512f")]
-    unsafe fn gather(data: *const f32, idx: I) -> V {
-        // SAFETY: by the caller's contract.
-        unsafe { _mm512_i32gather_ps::<4>(idx, data) }
-    }
-    /// # Safety
-    /// `at + DW ≤ s.len()`.
-    #[inline]
-    #[target_feature(enable = "avx512f")]
-    unsafe fn load_wide(s: &[f32], at: usize) -> D {
-        // SAFETY: by the caller's contract.
-        unsafe { _mm512_cvtps_pd(_mm256_loadu_ps(s.as_ptr().add(at))) }
-    }
-    /// # Safety
-    /// `at + DW ≤ s.len()`.
-    #[inline]
-    #[target_feature(enable = "avx512f")]
-    unsafe fn dstore(s: &mut [f64], at: usize, v: D) {
-        // SAFETY: by the caller's contract.
-        unsafe { _mm512_storeu_pd(s.as_mut_ptr().add(at), v) }
+    unsafe_ops! { "avx512f";
+        /// `at + W ≤ s.len()`.
+        load(s: &[f32], at: usize) -> V = _mm512_loadu_ps(s.as_ptr().add(at));
+        /// `at + W ≤ s.len()`.
+        store(s: &mut [f32], at: usize, v: V) -> () = _mm512_storeu_ps(s.as_mut_ptr().add(at), v);
+        /// Every index is inside the allocation `data` points into.
+        gather(data: *const f32, idx: I) -> V = _mm512_i32gather_ps::<4>(idx, data);
+        /// `at + DW ≤ s.len()`.
+        load_wide(s: &[f32], at: usize) -> D = _mm512_cvtps_pd(_mm256_loadu_ps(s.as_ptr().add(at)));
+        /// `at + DW ≤ s.len()`.
+        dstore(s: &mut [f64], at: usize, v: D) -> () = _mm512_storeu_pd(s.as_mut_ptr().add(at), v);
     }
 
     kernels!("avx512f");
