@@ -334,8 +334,9 @@ const LANES: usize = 8;
 
 /// One chunk's share of a step, in passes over its particles: the draws
 /// ([`NormalTable::fill`]); the prediction; the weights; the f64 sums, in [`LANES`]
-/// lanes. On CPUs with AVX2 each pass runs eight particles per instruction (four f64 lanes
-/// for the sums, the maps read by gathers), else one at a time; both give the same bits.
+/// lanes. With AVX2 each pass runs eight particles per instruction (four f64 lanes for the
+/// sums, the maps read by gathers), with AVX-512 sixteen (eight), else one at a time
+/// ([`kernels`]); every level gives the same bits.
 /// Each particle's arithmetic is exactly the scalar reference's, so the f32 states are
 /// bit-identical to it on any CPU; only the order of the f64 sums differs (fixed by the
 /// chunk, so not by the thread count).
@@ -587,7 +588,7 @@ fn exp_nonpositive(x: f32) -> f32 {
     const LN2_LO: f32 = 1.428_606_8e-6;
     // Adding and subtracting 1.5·2^23 rounds to the nearest integer.
     const ROUND: f32 = 12_582_912.0;
-    // min then max rather than clamp: a NaN comes out as 1, exactly as in the AVX2 code.
+    // min then max rather than clamp: a NaN comes out as 1, exactly as in the vector code.
     #[allow(clippy::manual_clamp)]
     let x = x.min(0.0).max(-87.0);
     let n = (x * LOG2E + ROUND) - ROUND;
