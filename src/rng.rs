@@ -11,10 +11,16 @@ pub struct Stream {
     key: u64,
 }
 
+/// The golden-ratio increment of SplitMix64 (a counter's step) and its finaliser's two
+/// multipliers; the vector draws in [`NormalTable::fill_at`] use the same three.
+const GOLDEN: u64 = 0x9e37_79b9_7f4a_7c15;
+const MIX1: u64 = 0xbf58_476d_1ce4_e5b9;
+const MIX2: u64 = 0x94d0_49bb_1331_11eb;
+
 #[inline(always)]
 fn mix(mut z: u64) -> u64 {
-    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z = (z ^ (z >> 30)).wrapping_mul(MIX1);
+    z = (z ^ (z >> 27)).wrapping_mul(MIX2);
     z ^ (z >> 31)
 }
 
@@ -22,8 +28,7 @@ impl Stream {
     /// A stream for `seed` and a purpose tag (e.g. ROI index, "noise" vs "resample").
     pub fn new(seed: u64, purpose: u64) -> Self {
         Self {
-            key: mix(mix(seed ^ 0x9e37_79b9_7f4a_7c15)
-                .wrapping_add(purpose.wrapping_mul(0xd1b5_4a32_d192_ed03))),
+            key: mix(mix(seed ^ GOLDEN).wrapping_add(purpose.wrapping_mul(0xd1b5_4a32_d192_ed03))),
         }
     }
 
@@ -37,9 +42,7 @@ impl Stream {
     /// 64 random bits for `counter`.
     #[inline(always)]
     pub fn bits(self, counter: u64) -> u64 {
-        mix(self
-            .key
-            .wrapping_add(counter.wrapping_mul(0x9e37_79b9_7f4a_7c15)))
+        mix(self.key.wrapping_add(counter.wrapping_mul(GOLDEN)))
     }
 
     /// Uniform in [0, 1).
@@ -89,9 +92,7 @@ impl NormalTable {
             self.table[lane(3)],
         ]
     }
-}
 
-impl NormalTable {
     /// `four(stream.bits(base + i))` for i in 0..n, column q into `out[q][i]`: the
     /// particle filter's draws for a chunk, with the best kernels the CPU has.
     pub fn fill<const N: usize>(
@@ -136,7 +137,7 @@ impl NormalTable {
         out: &mut [[f32; N]; 4],
     ) {
         for i in from..n {
-            let q = self.four(stream.bits(base + i as u64));
+            let q = self.four(stream.bits(base.wrapping_add(i as u64)));
             for (column, v) in out.iter_mut().zip(q) {
                 column[i] = v;
             }
@@ -162,9 +163,9 @@ impl NormalTable {
             );
             _mm256_add_epi64(lo, _mm256_slli_epi64::<32>(cross))
         };
-        let c1 = _mm256_set1_epi64x(0xbf58_476d_1ce4_e5b9_u64 as i64);
-        let c2 = _mm256_set1_epi64x(0x94d0_49bb_1331_11eb_u64 as i64);
-        let golden = _mm256_set1_epi64x(0x9e37_79b9_7f4a_7c15_u64 as i64);
+        let c1 = _mm256_set1_epi64x(MIX1 as i64);
+        let c2 = _mm256_set1_epi64x(MIX2 as i64);
+        let golden = _mm256_set1_epi64x(GOLDEN as i64);
         let key = _mm256_set1_epi64x(stream.key as i64);
         // The mixer's input key + counter · golden as a running sum, as in `fill_avx512`.
         let mix = |mut z: __m256i| {
@@ -182,7 +183,7 @@ impl NormalTable {
             _mm256_add_epi64(key, mul(_mm256_setr_epi64x(c(0), c(1), c(2), c(3)), golden))
         };
         let (mut z_lo, mut z_hi) = (start(0), start(4));
-        let eight = _mm256_set1_epi64x(0x9e37_79b9_7f4a_7c15_u64.wrapping_mul(8) as i64);
+        let eight = _mm256_set1_epi64x(GOLDEN.wrapping_mul(8) as i64);
         for b in (0..full).step_by(8) {
             let (lo, hi) = (mix(z_lo), mix(z_hi));
             z_lo = _mm256_add_epi64(z_lo, eight);
@@ -223,9 +224,9 @@ impl NormalTable {
         out: &mut [[f32; N]; 4],
     ) {
         use std::arch::x86_64::*;
-        let c1 = _mm512_set1_epi64(0xbf58_476d_1ce4_e5b9_u64 as i64);
-        let c2 = _mm512_set1_epi64(0x94d0_49bb_1331_11eb_u64 as i64);
-        let golden = _mm512_set1_epi64(0x9e37_79b9_7f4a_7c15_u64 as i64);
+        let c1 = _mm512_set1_epi64(MIX1 as i64);
+        let c2 = _mm512_set1_epi64(MIX2 as i64);
+        let golden = _mm512_set1_epi64(GOLDEN as i64);
         let key = _mm512_set1_epi64(stream.key as i64);
         // The mixer's input key + counter · golden, kept as a running sum: + 8 · golden per
         // eight counters (the same value mod 2^64, one multiplication fewer).
@@ -243,7 +244,7 @@ impl NormalTable {
                 golden,
             ),
         );
-        let eight = _mm512_set1_epi64(0x9e37_79b9_7f4a_7c15_u64.wrapping_mul(8) as i64);
+        let eight = _mm512_set1_epi64(GOLDEN.wrapping_mul(8) as i64);
         let table = self.table.as_ptr();
         let full = n - n % 16;
         for b in (0..full).step_by(16) {
