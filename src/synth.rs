@@ -112,10 +112,16 @@ fn blurred_ramp(v: f64, a: f64, sigma: f64) -> f64 {
     }
 }
 
-/// Adds to `rows[y]` how much of row y (the span [y, y + 1)) the blurred interval
-/// [a0, a1) covers, for every row: [`blurred_overlap`] with each row boundary's ramps
-/// computed once.
+/// Adds `weight` times how much of row y (the span [y, y + 1)) the blurred interval
+/// [a0, a1) covers to `rows[y]`, for every row: [`blurred_overlap`] with each row
+/// boundary's ramps computed once (with σ = 0, the plain overlap).
 fn add_blurred_column(rows: &mut [f64], a0: f64, a1: f64, sigma: f64, weight: f64) {
+    if sigma <= 0.0 {
+        for (y, row) in rows.iter_mut().enumerate() {
+            *row += weight * overlap(y as f64, y as f64 + 1.0, a0, a1);
+        }
+        return;
+    }
     let at = |v: f64| blurred_ramp(v, a0, sigma) - blurred_ramp(v, a1, sigma);
     let mut below = at(0.0);
     for (y, row) in rows.iter_mut().enumerate() {
@@ -563,13 +569,7 @@ impl Scene for Cantilever {
                 let xs = x as f64 + (s as f64 + 0.5) / SUB as f64;
                 let c = self.center_y + self.deflection(xs, t);
                 let (top, bottom) = (c - self.thickness_px / 2.0, c + self.thickness_px / 2.0);
-                if self.psf_px > 0.0 {
-                    add_blurred_column(rows, top, bottom, self.psf_px, weight);
-                } else {
-                    for (y, row) in rows.iter_mut().enumerate() {
-                        *row += weight * overlap(y as f64, y as f64 + 1.0, top, bottom);
-                    }
-                }
+                add_blurred_column(rows, top, bottom, self.psf_px, weight);
             }
         }
         let mut pixels = Vec::with_capacity(w * h);
