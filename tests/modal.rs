@@ -152,11 +152,10 @@ fn the_cantilever_s_modes_are_found_to_a_hundredth_of_a_percent_with_their_shape
         );
     }
     // #5's bound for every mode. (Measured 0.9992, 0.9988, 0.9988, 0.9976 on this scene.)
-    let floor = [0.99; 4];
     for (k, row) in mac.values.iter().enumerate() {
-        assert!(row[k] >= floor[k], "mode {k}: MAC {}", row[k]);
+        assert!(row[k] >= 0.99, "mode {k}: MAC {}", row[k]);
         assert!(
-            row[4 + k] >= floor[k],
+            row[4 + k] >= 0.99,
             "mode {k}: MAC vs the analytic shape {}",
             row[4 + k]
         );

@@ -529,7 +529,7 @@ fn a_magnified_job_gives_bit_identical_series_on_one_and_two_threads() {
 /// Each gain carries the tracker's noise: its standard error is the error's RMS over
 /// A·√(N/2). Asserted, with 3 of those: at 1 px both read within 1 %; behind the lens
 /// every amplitude reads within the 4 % peak-locking budget the README states; a perfect
-/// step reads 0.02 px lower than 1 px does (the locking itself).
+/// step reads a 0.02 px motion with a lower gain than a 1 px one (the locking itself).
 #[test]
 #[ignore = "eight 500-frame runs"]
 fn small_motions_read_with_a_gain_that_depends_on_the_edge_s_sharpness() {
@@ -548,7 +548,8 @@ fn small_motions_read_with_a_gain_that_depends_on_the_edge_s_sharpness() {
             let out = run(&square, &job_for(&truth, &[1], 20_000, 3));
             let got = &out.series[0].dy;
             let gain = amplitude_at(got, 5.0, 250.0) / amplitude_px;
-            let se = rmse(got, &truth.rois[1].dy) / (amplitude_px * (250.0f64).sqrt());
+            let half_n = (truth.frame_count as f64 / 2.0).sqrt();
+            let se = rmse(got, &truth.rois[1].dy) / (amplitude_px * half_n);
             line += &format!("  {amplitude_px} px → gain {gain:.3} (± {se:.3})");
             gains.push((amplitude_px, gain, se));
         }
