@@ -462,21 +462,7 @@ impl Weigh<'_> {
             *total = lane.iter().sum();
         }
         for i in full..n {
-            let (pd, xd, yd, wd) = (prev[i] as f64, x[i] as f64, y[i] as f64, w[i] as f64);
-            for (total, v) in t.iter_mut().zip([
-                pd,
-                pd * xd,
-                pd * yd,
-                pd * xd * xd,
-                pd * yd * yd,
-                wd,
-                wd * xd,
-                wd * yd,
-                wd * xd * xd,
-                wd * yd * yd,
-                wd * wd,
-                wd * xd * yd,
-            ]) {
+            for (total, v) in t.iter_mut().zip(terms(prev[i], x[i], y[i], w[i])) {
                 *total += v;
             }
         }
@@ -535,26 +521,37 @@ fn chunk_total(w: &[f32]) -> f64 {
 #[inline(always)]
 fn lane_sums_portable(prev: &[f32], x: &[f32], y: &[f32], w: &[f32]) -> LaneSums {
     let mut lanes = LaneSums::default();
-    let ls = &mut lanes.s;
     for b in (0..w.len() - w.len() % LANES).step_by(LANES) {
         for k in 0..LANES {
             let i = b + k;
-            let (pd, xd, yd, wd) = (prev[i] as f64, x[i] as f64, y[i] as f64, w[i] as f64);
-            ls[0][k] += pd;
-            ls[1][k] += pd * xd;
-            ls[2][k] += pd * yd;
-            ls[3][k] += pd * xd * xd;
-            ls[4][k] += pd * yd * yd;
-            ls[5][k] += wd;
-            ls[6][k] += wd * xd;
-            ls[7][k] += wd * yd;
-            ls[8][k] += wd * xd * xd;
-            ls[9][k] += wd * yd * yd;
-            ls[10][k] += wd * wd;
-            ls[11][k] += wd * xd * yd;
+            for (sum, v) in lanes.s.iter_mut().zip(terms(prev[i], x[i], y[i], w[i])) {
+                sum[k] += v;
+            }
         }
     }
     lanes
+}
+
+/// The twelve f64 terms one particle adds to the sums, in [`LaneSums`] order: the prior's
+/// weight p, p·x, p·y, p·x², p·y², then the posterior's w, w·x, w·y, w·x², w·y², w²,
+/// w·x·y. The vector kernels form the same products in the same order.
+#[inline(always)]
+fn terms(prev: f32, x: f32, y: f32, w: f32) -> [f64; 12] {
+    let (pd, xd, yd, wd) = (prev as f64, x as f64, y as f64, w as f64);
+    [
+        pd,
+        pd * xd,
+        pd * yd,
+        pd * xd * xd,
+        pd * yd * yd,
+        wd,
+        wd * xd,
+        wd * yd,
+        wd * xd * xd,
+        wd * yd * yd,
+        wd * wd,
+        wd * xd * yd,
+    ]
 }
 
 /// Reflects `v` into [0, limit).
@@ -806,7 +803,7 @@ impl ParticleFilter {
 /// [0, M]), so particle j, whose weight spans (C_{j−1}, C_j], owns the slots from
 /// `slots_below(C_{j−1})` to `slots_below(C_j)`. The cumulative weight runs per chunk:
 /// C = the chunk's start (from the chunk totals the weighing pass summed) + the chunk's
-/// own running sum, taken by blocks of four. The two sums may differ in the last bits at
+/// own running sum, taken by blocks of [`SCAN`]. The two sums may differ in the last bits at
 /// a chunk's end, so each chunk keeps to its own slots, [its start's slot, the next
 /// chunk's): a slot past them is the next chunk's, and one its particles do not reach
 /// takes its last particle. The scalar reference resamples with the same arithmetic.
@@ -872,7 +869,7 @@ impl Resampling {
     /// the running maximum, which the filter takes while it copies. The whole blocks of
     /// [`SCAN`] particles go to the kernels, the rest one at a time.
     fn first_slots(&self, c: usize, w: &[f32], first: u32, out: &mut [u32]) {
-        let (lo, n) = (self.bounds[c], out.len());
+        let n = out.len();
         if n == 0 {
             return;
         }
@@ -888,27 +885,20 @@ impl Resampling {
             // SAFETY: the CPU has AVX2 (the level is at most the detected one).
             #[cfg(target_arch = "x86_64")]
             Level::Avx2 => unsafe { self.slots_avx2(c, blocks, first, out) },
-            _ => self.slots_portable(c, blocks, first, out),
+            _ => self.slots_portable(c, blocks, first, 0.0, out),
         };
-        let (before, _) = block_scan(&w[full..]);
-        for (k, &within) in before[..w.len() - full].iter().enumerate() {
-            let slot = self
-                .slots_below(self.starts[c] + (offset + within))
-                .wrapping_sub(lo);
-            if slot < n {
-                out[slot] = first + (full + k) as u32;
-            }
-        }
+        self.slots_portable(c, &w[full..], first + full as u32, offset, out);
     }
 
-    /// [`Self::first_slots`] over whole blocks, one particle at a time; returns the
-    /// running weight at their end.
-    fn slots_portable(&self, c: usize, blocks: &[f32], first: u32, out: &mut [u32]) -> f64 {
+    /// [`Self::first_slots`] one particle at a time, for particles `first`… of chunk
+    /// `c` whose running weight within the chunk starts at `offset`; returns it at their
+    /// end. A last block shorter than [`SCAN`] is scanned as if zero-padded.
+    fn slots_portable(&self, c: usize, w: &[f32], first: u32, offset: f64, out: &mut [u32]) -> f64 {
         let (lo, n, start) = (self.bounds[c], out.len(), self.starts[c]);
-        let mut offset = 0.0f64;
-        for (b, block) in blocks.chunks_exact(SCAN).enumerate() {
+        let mut offset = offset;
+        for (b, block) in w.chunks(SCAN).enumerate() {
             let (before, total) = block_scan(block);
-            for (k, &within) in before.iter().enumerate() {
+            for (k, &within) in before[..block.len()].iter().enumerate() {
                 let slot = self.slots_below(start + (offset + within)).wrapping_sub(lo);
                 if slot < n {
                     out[slot] = first + (SCAN * b + k) as u32;
@@ -1139,17 +1129,19 @@ unsafe fn copy_picks_avx512(first: u32, anc: &[u32], src: [&[f32]; 4], dst: [&mu
             }
         }
     }
-    let mut carry = [0u32; 16];
-    // SAFETY: a vector of 16 u32 is the size of the array.
-    unsafe { _mm512_storeu_si512(carry.as_mut_ptr() as *mut _, running) };
-    let mut j = carry[0] as usize;
-    for i in full..n {
-        j = j.max(anc[i] as usize);
-        ox[i] = src[0][j];
-        oy[i] = src[1][j];
-        ovx[i] = src[2][j];
-        ovy[i] = src[3][j];
-    }
+    // The tail one at a time, from the running maximum so far.
+    let carry = _mm_cvtsi128_si32(_mm512_castsi512_si128(running)) as u32;
+    copy_picks_portable(
+        carry,
+        &anc[full..],
+        src,
+        [
+            &mut ox[full..],
+            &mut oy[full..],
+            &mut ovx[full..],
+            &mut ovy[full..],
+        ],
+    );
 }
 
 /// `v` cut into consecutive slices at `bounds` (which start at 0 and end at v.len()).
@@ -1285,7 +1277,7 @@ pub mod reference {
                     &totals,
                     stream.child(frame as u64 + 1).uniform(u64::MAX),
                     m,
-                    Level::detected(),
+                    Level::Portable,
                 );
                 let mut picks = vec![0u32; m];
                 for (c, chunk) in raw.chunks(CHUNK).enumerate() {
@@ -1324,15 +1316,7 @@ mod tests {
     }
 
     fn views(maps: &[Vec<f32>], w: usize, h: usize) -> Vec<EdgeView<'_>> {
-        maps.iter()
-            .map(|d| EdgeView {
-                data: d,
-                width: w,
-                height: h,
-                roi_x: 0,
-                roi_y: 0,
-            })
-            .collect()
+        maps.iter().map(|d| view(d, w, h)).collect()
     }
 
     #[cfg(target_arch = "x86_64")]
@@ -1473,18 +1457,12 @@ mod tests {
                     })
                     .collect();
                 let e = crate::vision::edges::builtin::reference(&img, ih, iw);
-                let view = EdgeView {
-                    data: &e,
-                    width: w,
-                    height: h,
-                    roi_x: 0,
-                    roi_y: 0,
-                };
+                let map = view(&e, w, h);
                 let (mut s, mut sx) = (0f64, 0f64);
                 for j in 0..8000 {
                     let x = 14.0 + 20.0 * j as f64 / 8000.0;
                     let prior = (-(x - c).powi(2) / (2.0 * s2)).exp();
-                    let l = likelihood(&params, view.sample(x as f32, 16.0)) as f64 * prior;
+                    let l = likelihood(&params, map.sample(x as f32, 16.0)) as f64 * prior;
                     s += l;
                     sx += l * (x - c);
                 }
