@@ -1300,6 +1300,14 @@ pub mod reference {
 mod tests {
     use super::*;
 
+    /// 40×30 maps of a ridge wobbling 0.8 px about x = 20, `frames` of them.
+    fn wobbling_ridge(frames: usize) -> Vec<Vec<f32>> {
+        let centres: Vec<f64> = (0..frames)
+            .map(|i| 20.0 + 0.8 * (i as f64 * 0.4).sin())
+            .collect();
+        ridge_maps(&centres, 40, 30)
+    }
+
     /// A vertical ridge at x = c(t) with a Gaussian profile, as an edge model gives.
     fn ridge_maps(centres: &[f64], w: usize, h: usize) -> Vec<Vec<f32>> {
         centres
@@ -1409,10 +1417,7 @@ mod tests {
 
     #[test]
     fn the_chunked_parallel_filter_equals_the_scalar_reference() {
-        let centres: Vec<f64> = (0..30)
-            .map(|i| 20.0 + 0.8 * (i as f64 * 0.4).sin())
-            .collect();
-        let maps = ridge_maps(&centres, 40, 30);
+        let maps = wobbling_ridge(30);
         let params = FilterParams {
             particles: 3000,
             ..FilterParams::default()
@@ -1642,10 +1647,7 @@ mod tests {
     /// every kernel level the CPU has and on one and two threads: the same bits.
     #[test]
     fn every_kernel_level_and_thread_count_tracks_the_same_bits() {
-        let centres: Vec<f64> = (0..24)
-            .map(|i| 20.0 + 0.8 * (i as f64 * 0.4).sin())
-            .collect();
-        let maps = ridge_maps(&centres, 40, 30);
+        let maps = wobbling_ridge(24);
         // 9 chunks and a tail of 1003 (not a multiple of 8 or 16); resampling every frame.
         let params = FilterParams {
             particles: 8 * CHUNK + 1003,
