@@ -384,9 +384,12 @@ async fn a_cancelled_job_stops_is_never_picked_up_again_and_serves_no_results() 
     let queued = app.submit(&spec).await;
     let queued = queued["id"].as_str().unwrap().to_owned();
 
+    // Running and 20 frames in, in whichever stage: the progress is stored every 250 ms,
+    // and tracking a chunk of frames now takes a few milliseconds against the edges'
+    // tens, so a poll for the "track" stage could miss it until the job had finished.
     let seen = app
         .wait_job(&running, |j| {
-            j["progress"]["stage"] == "track" && j["progress"]["done"].as_u64().unwrap() >= 20
+            j["state"] == "running" && j["progress"]["done"].as_u64().unwrap() >= 20
         })
         .await;
     assert_problem(
