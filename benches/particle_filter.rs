@@ -54,7 +54,7 @@ fn main() {
     for m in [500usize, 5000, 30_000] {
         let params = FilterParams {
             particles: m,
-            ..FilterParams::default()
+            ..FilterParams::map_reading()
         };
         let updates = (m * frames) as f64;
         // Best of five timed runs after a warm-up: the machine's noise only slows runs.

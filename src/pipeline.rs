@@ -21,11 +21,11 @@ use crate::rng::{NormalTable, Stream};
 use crate::vision::edges::{CropBatch, EdgeError, EdgeModel};
 use crate::vision::pmm::pyramid::fast_size;
 use crate::vision::pmm::{LevelReport, Magnifier};
-use crate::vision::track::particle_filter::{EdgeView, ParticleFilter};
+use crate::vision::track::particle_filter::{EdgeView, FilterParams, ParticleFilter, Reading};
 use crate::vision::track::pme::Pme;
 use crate::vision::track::template::Template;
 use crate::vision::track::threshold::Threshold;
-use crate::vision::track::{GrayView, Measurement, Tracker};
+use crate::vision::track::{GrayView, HedPf, Measurement, Tracker};
 
 /// Frames handled per batch: edges for all ROIs of these frames in one model run.
 const CHUNK_FRAMES: usize = 16;
@@ -628,13 +628,31 @@ pub fn run_timed(
             let r = &job.rois[t % rois];
             let (w, h) = (r.width as usize, r.height as usize);
             match job.method {
-                Method::HedPf => Tracker::HedPf(ParticleFilter::new(
-                    job.filter,
-                    w,
-                    h,
-                    Stream::new(job.seed, t as u64),
-                    normals.clone(),
-                )),
+                Method::HedPf => {
+                    // Magnified crops are read on the map: magnification's ghosts are no
+                    // step between two levels, and α·δ may be many pixels a frame.
+                    let params = if t >= rois && job.filter.reading == Reading::Subpixel {
+                        FilterParams {
+                            reading: Reading::Map,
+                            position_noise_px: FilterParams::map_reading().position_noise_px,
+                            ..job.filter
+                        }
+                    } else {
+                        job.filter
+                    };
+                    Tracker::HedPf(Box::new(HedPf::new(
+                        ParticleFilter::new(
+                            params,
+                            w,
+                            h,
+                            Stream::new(job.seed, t as u64),
+                            normals.clone(),
+                        ),
+                        params,
+                        w,
+                        h,
+                    )))
+                }
                 Method::Pme(o) => Tracker::Pme(Pme::new(&o, w, h)),
                 Method::Threshold(o) => Tracker::Threshold(Threshold::new(o, w, h)),
                 Method::Template(o) => Tracker::Template(Template::new(o, w, h)),

@@ -4,10 +4,12 @@
 
 pub mod particle_filter;
 pub mod pme;
+pub mod subpixel;
 pub mod template;
 pub mod threshold;
 
-use particle_filter::{EdgeView, ParticleFilter};
+use particle_filter::{EdgeView, FilterParams, ParticleFilter, Reading};
+use subpixel::{Across, EdgeReading, Unreadable};
 
 /// One ROI's gray crop (0–255), with the ROI's top-left corner in it.
 pub struct GrayView<'a> {
@@ -35,8 +37,91 @@ pub struct Measurement {
     pub dropouts: Option<u32>,
 }
 
+/// HED-PF: the particle filter and what its likelihood reads.
+pub struct HedPf {
+    filter: ParticleFilter,
+    params: FilterParams,
+    width: usize,
+    height: usize,
+    reading: ReadingState,
+}
+
+/// The sub-pixel reading is set up on the first frame; an ROI where it finds no edge to
+/// read is tracked on the map.
+enum ReadingState {
+    Pending,
+    Subpixel(Box<EdgeReading>),
+    Map(Option<Unreadable>),
+}
+
+impl HedPf {
+    pub fn new(filter: ParticleFilter, params: FilterParams, width: usize, height: usize) -> Self {
+        Self {
+            filter,
+            params,
+            width,
+            height,
+            reading: ReadingState::Pending,
+        }
+    }
+
+    /// Why the sub-pixel reading was not used on this ROI, if it was asked for and not.
+    pub fn unreadable(&self) -> Option<&Unreadable> {
+        match &self.reading {
+            ReadingState::Map(why) => why.as_ref(),
+            _ => None,
+        }
+    }
+
+    fn step(&mut self, gray: &GrayView<'_>, map: &EdgeView<'_>) -> Measurement {
+        if let ReadingState::Pending = self.reading {
+            self.reading = match self.params.reading {
+                Reading::Map => ReadingState::Map(None),
+                Reading::Subpixel => match EdgeReading::new(
+                    gray,
+                    map,
+                    self.width,
+                    self.height,
+                    self.params.window_px as usize,
+                    &self.params,
+                ) {
+                    Ok(r) => ReadingState::Subpixel(Box::new(r)),
+                    Err(why) => ReadingState::Map(Some(why)),
+                },
+            };
+        }
+        let (e, located) = match &mut self.reading {
+            ReadingState::Subpixel(r) => {
+                let across = r.across();
+                let (located, field) = r.read(gray);
+                (self.filter.step(&field), Some((across, located)))
+            }
+            _ => (self.filter.step(map), None),
+        };
+        let (mut std_x, mut std_y) = (e.std_x(), e.std_y());
+        // The reading's own error (the lines' scatter about the fit) adds to the filter's
+        // Monte Carlo error across the edge.
+        if let Some((across, l)) = located {
+            let add = |s: f64| (s * s + l.std_err * l.std_err).sqrt();
+            match across {
+                Across::Y => std_y = add(std_y),
+                Across::X => std_x = add(std_x),
+            }
+        }
+        Measurement {
+            x: e.x,
+            y: e.y,
+            std_x,
+            std_y,
+            spread: Some((e.spread_x, e.spread_y)),
+            ess: Some(e.ess),
+            ..Measurement::default()
+        }
+    }
+}
+
 pub enum Tracker {
-    HedPf(ParticleFilter),
+    HedPf(Box<HedPf>),
     Pme(pme::Pme),
     Threshold(threshold::Threshold),
     Template(template::Template),
@@ -48,18 +133,7 @@ impl Tracker {
     pub fn step(&mut self, gray: &GrayView<'_>, edges: Option<&EdgeView<'_>>) -> Measurement {
         let edges = || edges.expect("an edge-based method is given edge maps");
         match self {
-            Tracker::HedPf(f) => {
-                let e = f.step(edges());
-                Measurement {
-                    x: e.x,
-                    y: e.y,
-                    std_x: e.std_x(),
-                    std_y: e.std_y(),
-                    spread: Some((e.spread_x, e.spread_y)),
-                    ess: Some(e.ess),
-                    ..Measurement::default()
-                }
-            }
+            Tracker::HedPf(f) => f.step(gray, edges()),
             Tracker::Threshold(t) => t.step(edges()),
             Tracker::Pme(p) => p.step(gray),
             Tracker::Template(t) => t.step(gray),

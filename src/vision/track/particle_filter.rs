@@ -32,7 +32,15 @@ const CHUNK: usize = 1024;
 /// per task, 5000 and 10 000 stayed on one thread). A job's ROIs run in parallel anyway.
 const CHUNKS_PER_TASK: usize = 2;
 
-/// Tuning of the filter. The defaults suit the built-in edge model (edge maps peaking
+/// Tuning of the filter. By default the likelihood reads the sub-pixel edge reading's
+/// field ([`Reading::Subpixel`]): a Gaussian of `edge_sigma_px` about the located edge,
+/// the same at every sub-pixel phase, so the cloud can be narrow and the process noise
+/// small (0.3 px: a cloud of ±0.9 px after prediction still covers an edge moving half a
+/// pixel per frame, and at M = 5000 the Monte Carlo error is about 0.002 px; on the
+/// square 0.5 px and s = 0.1 gave RMSE 0.0057 against 0.0053 px).
+///
+/// Reading the map itself ([`Reading::Map`], [`FilterParams::map_reading`]): the
+/// settings below suit the built-in edge model (edge maps peaking
 /// near 0.93 with a ~1.5 px wide profile). σ_RGB is wide on purpose: the maximum of a
 /// bilinearly interpolated map always sits on a pixel centre, so a sharp likelihood locks
 /// estimates to pixel centres (0.07 px bias at σ_RGB = 20 on the built-in map, < 0.01 px
@@ -68,6 +76,27 @@ pub struct FilterParams {
     /// the series describes that point of the structure instead of the ROI's centre.
     /// Acts only along the edge's direction (found in the first frame), never across it.
     pub along_edge_pull: f32,
+    /// What the likelihood reads: the field built from the sub-pixel edge reading
+    /// (default; see [`super::subpixel`]) or the edge map itself (eq. 17 as it is).
+    pub reading: Reading,
+    /// Width s of the likelihood across the located edge with the sub-pixel reading, px.
+    pub edge_sigma_px: f32,
+    /// Half-length of each line's window of the sub-pixel reading, px: the edge's
+    /// transition (lens blur) must fit in it with a pixel to spare.
+    pub window_px: u32,
+}
+
+/// What the particle filter's likelihood reads.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Reading {
+    /// The edge map chooses the edge and the lines across it; the image's area sums
+    /// locate it (exactly linear in its position, no peak locking); the filter reads a
+    /// plane whose likelihood is a Gaussian of width `edge_sigma_px` about it.
+    #[default]
+    Subpixel,
+    /// The edge map, by bilinear interpolation (eq. 17). Wants `position_noise_px` ≈ 2.5.
+    Map,
 }
 
 #[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq, Default)]
@@ -90,11 +119,26 @@ impl Default for FilterParams {
             target: 255.0,
             mu: 0.0,
             sigma_rgb: 60.0,
-            position_noise_px: 2.5,
+            position_noise_px: 0.3,
             velocity_noise_px: 0.01,
             resample_below: 0.5,
             estimate: EstimateKind::Corrected,
             along_edge_pull: 0.2,
+            reading: Reading::Subpixel,
+            edge_sigma_px: 0.05,
+            window_px: 4,
+        }
+    }
+}
+
+impl FilterParams {
+    /// The defaults for reading the edge map itself ([`Reading::Map`]): the process noise
+    /// the map's wide likelihood needs (chosen on the square; see above).
+    pub fn map_reading() -> Self {
+        Self {
+            reading: Reading::Map,
+            position_noise_px: 2.5,
+            ..Self::default()
         }
     }
 }
@@ -1358,7 +1402,7 @@ mod tests {
         let prev: Vec<f32> = (0..n)
             .map(|i| s.uniform(30_000 + i as u64) as f32)
             .collect();
-        let params = FilterParams::default();
+        let params = FilterParams::map_reading();
         let mut a = vec![0f32; n];
         weigh_portable(&map, &params, &prev, &x, &y, &mut a);
         let mut kernels = vec![("AVX2", vec![0f32; n])];
@@ -1420,7 +1464,7 @@ mod tests {
         let maps = wobbling_ridge(30);
         let params = FilterParams {
             particles: 3000,
-            ..FilterParams::default()
+            ..FilterParams::map_reading()
         };
         let fast = track(params, 40, 30, Stream::new(9, 1), views(&maps, 40, 30));
         let slow = reference::track(params, 40, 30, Stream::new(9, 1), &views(&maps, 40, 30));
@@ -1444,7 +1488,7 @@ mod tests {
     #[test]
     fn sub_pixel_bias_stays_under_a_hundredth_of_a_pixel_and_its_slope_is_smaller_behind_a_lens() {
         let (w, h) = (48usize, 32usize);
-        let params = FilterParams::default();
+        let params = FilterParams::map_reading();
         let s2 = (params.position_noise_px as f64).powi(2);
         let curve = |psf: f64| {
             let mut worst = 0f64;
@@ -1501,7 +1545,7 @@ mod tests {
             .collect();
         let maps = ridge_maps(&centres, 40, 60);
         let est = track(
-            FilterParams::default(),
+            FilterParams::map_reading(),
             40,
             60,
             Stream::new(3, 0),
@@ -1551,11 +1595,11 @@ mod tests {
             };
             let free = FilterParams {
                 along_edge_pull: 0.0,
-                ..FilterParams::default()
+                ..FilterParams::map_reading()
             };
             let drift = track(free, w, h, Stream::new(8, 0), views(&maps, w, h));
             let held = track(
-                FilterParams::default(),
+                FilterParams::map_reading(),
                 w,
                 h,
                 Stream::new(8, 0),
@@ -1579,7 +1623,7 @@ mod tests {
         let normals = std::sync::Arc::new(NormalTable::new());
         let first = |map: &[f32]| {
             let mut f = ParticleFilter::new(
-                FilterParams::default(),
+                FilterParams::map_reading(),
                 w,
                 h,
                 Stream::new(1, 2),
@@ -1651,7 +1695,7 @@ mod tests {
         // 9 chunks and a tail of 1003 (not a multiple of 8 or 16); resampling every frame.
         let params = FilterParams {
             particles: 8 * CHUNK + 1003,
-            ..FilterParams::default()
+            ..FilterParams::map_reading()
         };
         let run = |level: Level, threads: usize| {
             let pool = rayon::ThreadPoolBuilder::new()
@@ -1777,7 +1821,7 @@ mod tests {
             draw(7, -0.5, 0.5),
             draw(8, -0.5, 0.5),
         );
-        let params = FilterParams::default();
+        let params = FilterParams::map_reading();
         let anchor = Anchor {
             tx: 0.8,
             ty: 0.6,

@@ -1,0 +1,662 @@
+//! The sub-pixel edge reading of HED-PF: where the edge map says the edge is, the image
+//! says, to a small fraction of a pixel and linearly, how far it has moved; the particle
+//! filter then reads a field built from that measurement instead of the map itself.
+//!
+//! Why. A camera integrates light over each pixel's area, so a perfectly sharp edge at
+//! position c gives pixel values that are piecewise linear in c, with kinks whenever the
+//! edge crosses a pixel boundary; every linear filter of them (the edge model's
+//! derivative-of-Gaussian bank included) inherits those kinks, and any non-linear reading
+//! of the result (a sigmoid, the likelihood of eq. 17, a peak fit) turns them into a bias
+//! that depends on where the edge sits within its pixel: peak locking. For motions of
+//! hundredths of a pixel about one position that is a gain error of 10–30 %.
+//!
+//! What is exactly linear is the area itself. Along one line of pixels across an edge
+//! that steps from level A (low indices) to level B, the normalised sum
+//! S = Σ_k (I_k − A)/(B − A) over a window [k0, k1] that holds the whole transition is
+//! k1 + 1 − c, whatever the lens blur (any blur that conserves light) and whatever c's
+//! sub-pixel phase. So each line's edge position is c = k1 + 1 − S, with no table, fit or
+//! interpolation. The edge map chooses the edge (the ridge nearest the ROI's centre, which
+//! is where a user draws the ROI), its direction and the lines that see it; the first
+//! frame fixes each line's window and its two levels; after that only sums are taken.
+//!
+//! The lines' displacements since the first frame are combined by a robust straight-line
+//! fit along the edge (Tukey's biweight, weights by contrast²), so lines crossed by an
+//! occluder, a clipped highlight or clutter count little or nothing; a line whose window
+//! holds a saturated pixel is left out of that frame. The filter then reads, instead of
+//! the map, a plane: its value at a point is T + σ_RGB·d/s in 255ths, d the point's
+//! signed distance across the located edge. Bilinear interpolation reproduces a plane
+//! exactly, so the likelihood of eq. 17 becomes exp(−d²/2s²) around the located edge at
+//! every sub-pixel phase: narrow (s = `edge_sigma_px`), so the cloud and its Monte Carlo
+//! error are small, and without the pixel-centre locking a narrow likelihood gives on
+//! the map itself.
+
+use super::GrayView;
+use super::particle_filter::{EdgeView, FilterParams};
+
+/// Which of the ROI's axes runs across its edge.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Across {
+    /// A horizontal edge: lines are the ROI's columns; the edge's position is a y.
+    Y,
+    /// A vertical edge: lines are rows; the position is an x.
+    X,
+}
+
+/// One line of pixels across the edge.
+#[derive(Debug, Clone)]
+struct Line {
+    /// Its position along the edge, ROI pixels (the line's centre).
+    along: f64,
+    /// Its index along the edge in crop pixels.
+    along_px: usize,
+    /// First pixel of the window, crop pixels across the edge (the window is
+    /// `2·half + 1` long and moves only when the edge nears its end).
+    start: usize,
+    /// Levels before (low indices) and after the edge, from the first frame.
+    low: f64,
+    high: f64,
+    /// The edge's position across in the first frame, ROI pixels.
+    first: f64,
+    /// Its position in the last frame read and the one before, crop pixels.
+    last: f64,
+    prev: f64,
+    /// Weight in the fit: contrast².
+    weight: f64,
+}
+
+/// What the reading found in one frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Located {
+    /// The edge's displacement across itself since the first frame at the ROI's centre
+    /// along the edge (px) and its slope along the edge (px/px).
+    pub offset: f64,
+    pub slope: f64,
+    /// Standard error of `offset` from the scatter of the lines about the fit.
+    pub std_err: f64,
+    /// Lines that counted (robust weight above a half) and lines tried.
+    pub lines_used: usize,
+    pub lines: usize,
+    /// Lines left out of this frame for a saturated pixel.
+    pub saturated: usize,
+}
+
+/// Why an ROI cannot be read at sub-pixel level (it is then read on the map).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Unreadable {
+    NoEdge,
+    TooFewLines,
+}
+
+/// The reading of one ROI, set up on its first frame.
+#[derive(Debug, Clone)]
+pub struct EdgeReading {
+    across: Across,
+    half: usize,
+    lines: Vec<Line>,
+    /// The first frame's edge: position across at `centre` along, and slope.
+    base: (f64, f64),
+    centre: f64,
+    /// Pixels whose centre lies further than this from a line's predicted position are taken
+    /// at their plateau's value (0 or 1) rather than read, px.
+    margin: f64,
+    roi_w: usize,
+    roi_h: usize,
+    field: Vec<f32>,
+    target: f32,
+    scale: f32,
+    last: Option<Located>,
+}
+
+/// Fewest lines a reading needs.
+const MIN_LINES: usize = 3;
+/// Pixels on each side of a window whose mean gives a level.
+const LEVEL_PX: usize = 3;
+/// Smallest |B − A| for a line to count, gray levels.
+const MIN_CONTRAST: f64 = 8.0;
+/// The window moves by whole pixels once the edge is this far from its centre, px.
+const RECENTRE_PX: f64 = 1.0;
+/// Values at or beyond these are taken as clipped.
+const DARK: f32 = 0.5;
+const BRIGHT: f32 = 254.5;
+/// Floor of the robust scale of the lines' residuals, px.
+const SCALE_FLOOR: f64 = 0.005;
+
+impl EdgeReading {
+    /// Sets the reading up on the first frame's crop and edge map: the ROI's across axis,
+    /// the ridge to follow, and per line its window and levels. `half` is the window's
+    /// half-length in pixels (default 4: the transition of a lens blur up to σ ≈ 0.8 px
+    /// plus a pixel of motion before the window moves).
+    pub fn new(
+        gray: &GrayView<'_>,
+        map: &EdgeView<'_>,
+        roi_w: usize,
+        roi_h: usize,
+        half: usize,
+        params: &FilterParams,
+    ) -> Result<Self, Unreadable> {
+        let e = |x: usize, y: usize| map.data[(map.roi_y + y) * map.width + map.roi_x + x];
+        let rows: Vec<f32> = (0..roi_h)
+            .map(|y| (0..roi_w).map(|x| e(x, y)).sum::<f32>() / roi_w as f32)
+            .collect();
+        let cols: Vec<f32> = (0..roi_w)
+            .map(|x| (0..roi_h).map(|y| e(x, y)).sum::<f32>() / roi_h as f32)
+            .collect();
+        let range = |p: &[f32]| {
+            p.iter().copied().fold(f32::MIN, f32::max) - p.iter().copied().fold(f32::MAX, f32::min)
+        };
+        let across = if range(&rows) >= range(&cols) {
+            Across::Y
+        } else {
+            Across::X
+        };
+        let (profile, n_across, n_along) = match across {
+            Across::Y => (&rows, roi_h, roi_w),
+            Across::X => (&cols, roi_w, roi_h),
+        };
+        let ridge = chosen_ridge(profile).ok_or(Unreadable::NoEdge)?;
+        // Map value at (along a, across c), ROI pixels.
+        let at = |a: usize, c: usize| match across {
+            Across::Y => e(a, c),
+            Across::X => e(c, a),
+        };
+        // The ridge line by line, from the middle outwards, each line searched near its
+        // neighbour's ridge (so a slanted edge is followed).
+        let mut ridges = vec![0usize; n_along];
+        let search = |a: usize, near: usize, reach: usize| {
+            let lo = near.saturating_sub(reach);
+            let hi = (near + reach).min(n_across - 1);
+            (lo..=hi)
+                .max_by(|&i, &j| at(a, i).total_cmp(&at(a, j)))
+                .expect("a non-empty range")
+        };
+        let mid = n_along / 2;
+        ridges[mid] = search(mid, ridge, 3);
+        for a in mid + 1..n_along {
+            ridges[a] = search(a, ridges[a - 1], 2);
+        }
+        for a in (0..mid).rev() {
+            ridges[a] = search(a, ridges[a + 1], 2);
+        }
+        let peaks: Vec<f32> = (0..n_along).map(|a| at(a, ridges[a])).collect();
+        let mut sorted = peaks.clone();
+        sorted.sort_by(f32::total_cmp);
+        let median = sorted[sorted.len() / 2];
+        let floor = sorted[0].min(profile.iter().copied().fold(f32::MAX, f32::min));
+
+        let (crop_across, along_off, across_off) = match across {
+            Across::Y => (gray.height, gray.roi_x, gray.roi_y),
+            Across::X => (gray.width, gray.roi_y, gray.roi_x),
+        };
+        let px = |a: usize, c: usize| match across {
+            Across::Y => gray.data[c * gray.width + a],
+            Across::X => gray.data[a * gray.width + c],
+        };
+        let mut lines = Vec::new();
+        for a in 0..n_along {
+            // A line whose ridge is much weaker than the median one does not see the edge.
+            if peaks[a] - floor < 0.5 * (median - floor) {
+                continue;
+            }
+            let centre = ridges[a] + across_off;
+            let Some(start) = centre.checked_sub(half + LEVEL_PX) else {
+                continue;
+            };
+            if centre + half + LEVEL_PX >= crop_across {
+                continue;
+            }
+            let along_px = a + along_off;
+            let mean = |from: usize| {
+                (from..from + LEVEL_PX)
+                    .map(|c| px(along_px, c) as f64)
+                    .sum::<f64>()
+                    / LEVEL_PX as f64
+            };
+            let (low, high) = (mean(start), mean(centre + half + 1));
+            let clipped = (start..start + 2 * (half + LEVEL_PX) + 1)
+                .any(|c| !(DARK..BRIGHT).contains(&px(along_px, c)));
+            if (high - low).abs() < MIN_CONTRAST || clipped {
+                continue;
+            }
+            let mut line = Line {
+                along: a as f64 + 0.5,
+                along_px,
+                start: centre - half,
+                low,
+                high,
+                first: 0.0,
+                last: 0.0,
+                prev: 0.0,
+                weight: (high - low) * (high - low),
+            };
+            line.last = position(&line, half, f64::INFINITY, |c| px(along_px, c));
+            line.prev = line.last;
+            line.first = line.last - across_off as f64;
+            lines.push(line);
+        }
+        if lines.len() < MIN_LINES {
+            return Err(Unreadable::TooFewLines);
+        }
+        // How far the transition reaches from the edge: a lens blur σ gives Σ f(1 − f)
+        // ≈ σ/√π over the line, a sharp step φ(1 − φ) ≤ 1/4 at sub-pixel phase φ, so
+        // σ ≈ √π·Σ f(1 − f) errs wide (by up to 0.44 px for a sharp edge at mid-pixel,
+        // which costs noise, not accuracy); then three σ and a pixel (half a pixel for the
+        // pixel that holds the edge, half for the motion from one frame to the next).
+        let spread = lines
+            .iter()
+            .map(|l| {
+                let span = l.high - l.low;
+                (l.start..l.start + 2 * half + 1)
+                    .map(|c| {
+                        let f = ((px(l.along_px, c) as f64 - l.low) / span).clamp(0.0, 1.0);
+                        f * (1.0 - f)
+                    })
+                    .sum::<f64>()
+            })
+            .sum::<f64>()
+            / lines.len() as f64;
+        let margin = (1.0 + 3.0 * std::f64::consts::PI.sqrt() * spread).min(half as f64);
+        let centre = n_along as f64 / 2.0;
+        let points: Vec<(f64, f64, f64)> = lines
+            .iter()
+            .map(|l| (l.along - centre, l.first, l.weight))
+            .collect();
+        let fit = robust_line(&points);
+        let mut reading = Self {
+            across,
+            half,
+            lines,
+            base: (fit.offset, fit.slope),
+            centre,
+            margin,
+            roi_w,
+            roi_h,
+            field: vec![0.0; (roi_w + 2) * (roi_h + 2)],
+            target: params.target,
+            scale: params.sigma_rgb / params.edge_sigma_px,
+            last: None,
+        };
+        reading.fill_field(0.0, 0.0);
+        Ok(reading)
+    }
+
+    /// The axis across the edge.
+    pub fn across(&self) -> Across {
+        self.across
+    }
+
+    /// The first frame's edge: its position across (ROI pixels) at the ROI's centre along
+    /// it, and its slope.
+    pub fn first_edge(&self) -> (f64, f64) {
+        self.base
+    }
+
+    /// What the last frame's reading found.
+    pub fn last(&self) -> Option<Located> {
+        self.last
+    }
+
+    /// Reads one frame's crop (the first frame included) and returns the field for the
+    /// filter: a map the size of the ROI plus a pixel on every side.
+    pub fn read(&mut self, gray: &GrayView<'_>) -> (Located, EdgeView<'_>) {
+        let (across_off, crop_across) = match self.across {
+            Across::Y => (gray.roi_y, gray.height),
+            Across::X => (gray.roi_x, gray.width),
+        };
+        let across = self.across;
+        let half = self.half;
+        let margin = self.margin;
+        let mut points = Vec::with_capacity(self.lines.len());
+        let mut saturated = 0;
+        for line in &mut self.lines {
+            let along_px = line.along_px;
+            let px = |c: usize| match across {
+                Across::Y => gray.data[c * gray.width + along_px],
+                Across::X => gray.data[along_px * gray.width + c],
+            };
+            if (line.start..line.start + 2 * half + 1).any(|c| !(DARK..BRIGHT).contains(&px(c))) {
+                saturated += 1;
+                continue;
+            }
+            let c = position(line, half, margin, px);
+            (line.prev, line.last) = (line.last, c);
+            let c = c - across_off as f64;
+            points.push((line.along - self.centre, c - line.first, line.weight));
+            // Keep the edge inside its window: move the window by whole pixels when the
+            // edge has gone more than a pixel from its centre (levels stay those of the
+            // first frame, so the reading stays continuous).
+            let mid = (line.start + half) as f64 + 0.5 - across_off as f64;
+            let off = c - mid;
+            if off.abs() > RECENTRE_PX {
+                let step = off.round() as isize;
+                let start = line.start as isize + step;
+                if start >= 0 && (start as usize + 2 * half) < crop_across {
+                    line.start = start as usize;
+                }
+            }
+        }
+        // Too few lines this frame (a passing occluder, a clipped highlight): hold the last
+        // reading, with the error of knowing only that the edge is in the ROI.
+        let unknown = match self.across {
+            Across::Y => self.roi_h,
+            Across::X => self.roi_w,
+        } as f64
+            / 12f64.sqrt();
+        let fit = if points.len() >= MIN_LINES {
+            robust_line(&points)
+        } else {
+            let (offset, slope) = self.last.map_or((0.0, 0.0), |l| (l.offset, l.slope));
+            Fit {
+                offset,
+                slope,
+                std_err: unknown,
+                used: 0,
+            }
+        };
+        let located = Located {
+            offset: fit.offset,
+            slope: fit.slope,
+            std_err: fit.std_err,
+            lines_used: fit.used,
+            lines: self.lines.len(),
+            saturated,
+        };
+        self.last = Some(located);
+        self.fill_field(fit.offset, fit.slope);
+        let view = EdgeView {
+            data: &self.field,
+            width: self.roi_w + 2,
+            height: self.roi_h + 2,
+            roi_x: 1,
+            roi_y: 1,
+        };
+        (located, view)
+    }
+
+    /// The plane T + σ_RGB·d/s (in 255ths) over the ROI and a pixel round it, d the
+    /// signed distance across the edge at (offset, slope) from the first frame's.
+    fn fill_field(&mut self, offset: f64, slope: f64) {
+        let (c0, s0) = self.base;
+        let (w, h) = (self.roi_w + 2, self.roi_h + 2);
+        for j in 0..h {
+            for i in 0..w {
+                // ROI coordinates of this value's pixel centre.
+                let (x, y) = (i as f64 - 0.5, j as f64 - 0.5);
+                let (along, across) = match self.across {
+                    Across::Y => (x, y),
+                    Across::X => (y, x),
+                };
+                let u = along - self.centre;
+                let edge = c0 + offset + (s0 + slope) * u;
+                let d = (across - edge) as f32;
+                self.field[j * w + i] = (self.target + self.scale * d) / 255.0;
+            }
+        }
+    }
+}
+
+/// The edge's position across one line (crop pixels, pixel k covering [k, k + 1)):
+/// k1 + 1 − Σ f_k over the window [k0, k1], f_k = (I_k − A)/(B − A). Pixels whose centre
+/// is more than `margin` from the line's predicted position hold no part of the transition, and
+/// are taken at their plateau's value (0 before it, 1 after) instead of read: the sum is
+/// the same but for their noise, which would otherwise add up over the window. The last
+/// position is carried forward by the last frame's motion (constant velocity).
+fn position(line: &Line, half: usize, margin: f64, px: impl Fn(usize) -> f32) -> f64 {
+    let span = line.high - line.low;
+    let end = line.start + 2 * half + 1;
+    let predicted = 2.0 * line.last - line.prev;
+    let s: f64 = (line.start..end)
+        .map(|c| {
+            let d = c as f64 + 0.5 - predicted;
+            if d < -margin {
+                0.0
+            } else if d > margin {
+                1.0
+            } else {
+                (px(c) as f64 - line.low) / span
+            }
+        })
+        .sum();
+    end as f64 - s
+}
+
+/// The ridge of a mean profile across the edge that the ROI was drawn on: of the strong
+/// local maxima, the one nearest the profile's centre (ties to the stronger).
+pub fn chosen_ridge(profile: &[f32]) -> Option<usize> {
+    let floor = profile.iter().copied().fold(f32::MAX, f32::min);
+    let top = profile.iter().copied().fold(f32::MIN, f32::max);
+    // A faint edge (a quarter of the light) still stands 0.1 above the map's floor.
+    if (top - floor).is_nan() || top - floor < 0.05 {
+        return None;
+    }
+    let level = floor + 0.5 * (top - floor);
+    let centre = (profile.len() as f64 - 1.0) / 2.0;
+    (0..profile.len())
+        .filter(|&i| {
+            profile[i] >= level
+                && (i == 0 || profile[i] >= profile[i - 1])
+                && (i + 1 == profile.len() || profile[i] > profile[i + 1])
+        })
+        .min_by(|&i, &j| {
+            let (di, dj) = ((i as f64 - centre).abs(), (j as f64 - centre).abs());
+            di.total_cmp(&dj).then(profile[j].total_cmp(&profile[i]))
+        })
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Fit {
+    offset: f64,
+    slope: f64,
+    std_err: f64,
+    used: usize,
+}
+
+/// Weighted least squares of c = offset + slope·u over (u, c, weight).
+fn weighted_line(points: &[(f64, f64, f64)], robust: &[f64]) -> (f64, f64) {
+    let (mut sw, mut su, mut sc) = (0.0, 0.0, 0.0);
+    for (&(u, c, w), &r) in points.iter().zip(robust) {
+        let w = w * r;
+        sw += w;
+        su += w * u;
+        sc += w * c;
+    }
+    if sw.is_nan() || sw <= 0.0 {
+        return (0.0, 0.0);
+    }
+    let (mu, mc) = (su / sw, sc / sw);
+    let (mut suu, mut suc) = (0.0, 0.0);
+    for (&(u, c, w), &r) in points.iter().zip(robust) {
+        let w = w * r;
+        suu += w * (u - mu) * (u - mu);
+        suc += w * (u - mu) * (c - mc);
+    }
+    let slope = if suu > 1e-12 * sw { suc / suu } else { 0.0 };
+    (mc - slope * mu, slope)
+}
+
+/// A straight line through (u, c, weight) by iteratively reweighted least squares with
+/// Tukey's biweight (c = 4.685 robust scales, the scale 1.4826 × the median absolute
+/// residual, at least [`SCALE_FLOOR`]), from the plain weighted fit.
+fn robust_line(points: &[(f64, f64, f64)]) -> Fit {
+    let mut robust = vec![1.0; points.len()];
+    let (mut offset, mut slope) = weighted_line(points, &robust);
+    let mut scale = SCALE_FLOOR;
+    for _ in 0..4 {
+        let mut res: Vec<f64> = points
+            .iter()
+            .map(|&(u, c, _)| (c - offset - slope * u).abs())
+            .collect();
+        res.sort_by(f64::total_cmp);
+        scale = (1.4826 * res[res.len() / 2]).max(SCALE_FLOOR);
+        let k = 4.685 * scale;
+        for (r, &(u, c, _)) in robust.iter_mut().zip(points) {
+            let t = (c - offset - slope * u) / k;
+            *r = if t.abs() < 1.0 {
+                (1.0 - t * t).powi(2)
+            } else {
+                0.0
+            };
+        }
+        (offset, slope) = weighted_line(points, &robust);
+    }
+    // Standard error of the offset: the weighted residual scatter over the effective
+    // number of lines.
+    let (mut sw, mut sw2, mut swr) = (0.0, 0.0, 0.0);
+    for (&(u, c, w), &r) in points.iter().zip(&robust) {
+        let w = w * r;
+        let e = c - offset - slope * u;
+        sw += w;
+        sw2 += w * w;
+        swr += w * e * e;
+    }
+    let n_eff = if sw2 > 0.0 { sw * sw / sw2 } else { 0.0 };
+    let std_err = if n_eff > 2.0 {
+        (swr / sw / (n_eff - 2.0)).sqrt()
+    } else {
+        scale
+    };
+    Fit {
+        offset,
+        slope,
+        std_err,
+        used: robust.iter().filter(|&&r| r > 0.5).count(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synth::blurred_overlap;
+
+    /// A crop with a horizontal edge at `edge` (crop pixels, from level 40 above to 200
+    /// below), seen through a lens of σ `psf`; 40 × 40 with the ROI at (10, 10), 20 × 20.
+    fn crop(edge: f64, psf: f64) -> Vec<f32> {
+        let (w, h) = (40usize, 40usize);
+        let mut v = vec![0f32; w * h];
+        for y in 0..h {
+            let cover = blurred_overlap(y as f64, y as f64 + 1.0, edge, 1e9, psf);
+            for x in 0..w {
+                v[y * w + x] = (40.0 + 160.0 * cover) as f32;
+            }
+        }
+        v
+    }
+
+    /// An edge map of the crop: a ridge at the edge (the reading only uses it to choose).
+    fn map(edge: f64) -> Vec<f32> {
+        let (w, h) = (22usize, 22usize);
+        let mut v = vec![0f32; w * h];
+        for y in 0..h {
+            let d = y as f64 + 0.5 - 1.0 - (edge - 10.0);
+            for x in 0..w {
+                v[y * w + x] = (0.1 + 0.8 * (-d * d / 2.0).exp()) as f32;
+            }
+        }
+        v
+    }
+
+    fn reading_at(edge: f64, psf: f64) -> EdgeReading {
+        reading_with(edge, psf, 3)
+    }
+
+    fn reading_with(edge: f64, psf: f64, half: usize) -> EdgeReading {
+        let g = crop(edge, psf);
+        let m = map(edge);
+        let gray = GrayView {
+            data: &g,
+            width: 40,
+            height: 40,
+            roi_x: 10,
+            roi_y: 10,
+        };
+        let view = EdgeView {
+            data: &m,
+            width: 22,
+            height: 22,
+            roi_x: 1,
+            roi_y: 1,
+        };
+        EdgeReading::new(&gray, &view, 20, 20, half, &FilterParams::default()).expect("an edge")
+    }
+
+    #[test]
+    fn the_area_reading_is_linear_in_the_edge_at_every_sub_pixel_phase_and_blur() {
+        // A window of ±3 px holds a blur of σ ≤ 0.5 px moving ±0.75 px; σ = 0.8 wants ±4
+        // (with ±3 its tail beyond the window reads 1e-4 px).
+        for (psf, half) in [(0.0, 3), (0.3, 3), (0.5, 3), (0.8, 4)] {
+            let start = 19.37;
+            let mut r = reading_with(start, psf, half);
+            assert_eq!(r.across(), Across::Y);
+            let (first, _) = r.first_edge();
+            assert!(
+                (first - (start - 10.0)).abs() < 1e-4,
+                "psf {psf}: first {first}"
+            );
+            let mut worst = 0f64;
+            // From the first frame's position out to +0.75 px, back to −0.75 px and home,
+            // 0.025 px a frame.
+            for k in 0..=120 {
+                let shift = 0.75 * (std::f64::consts::TAU * k as f64 / 120.0).sin();
+                let g = crop(start + shift, psf);
+                let gray = GrayView {
+                    data: &g,
+                    width: 40,
+                    height: 40,
+                    roi_x: 10,
+                    roi_y: 10,
+                };
+                let (loc, _) = r.read(&gray);
+                worst = worst.max((loc.offset - shift).abs());
+                assert_eq!(loc.lines_used, 20);
+            }
+            // f32 pixels: 160 levels of contrast to 1e-7 relative, summed over 7 pixels.
+            assert!(worst < 2e-5, "psf {psf}: worst error {worst} px");
+        }
+    }
+
+    #[test]
+    fn the_field_is_the_plane_whose_likelihood_centres_on_the_located_edge() {
+        let mut r = reading_at(20.0, 0.0);
+        let g = crop(20.3, 0.0);
+        let gray = GrayView {
+            data: &g,
+            width: 40,
+            height: 40,
+            roi_x: 10,
+            roi_y: 10,
+        };
+        let params = FilterParams::default();
+        let (loc, view) = r.read(&gray);
+        assert!((loc.offset - 0.3).abs() < 1e-4);
+        // At the located edge (ROI y = 10.3) the field reads T; s further, T + σ_RGB.
+        let at = |y: f64| {
+            let v = (y + 1.0 - 0.5) as usize;
+            let f = (y + 1.0 - 0.5) - v as f64;
+            let row = |j: usize| view.data[j * view.width + 5] as f64;
+            255.0 * (row(v) + f * (row(v + 1) - row(v)))
+        };
+        assert!((at(10.3) - params.target as f64).abs() < 1e-2);
+        let s = params.edge_sigma_px as f64;
+        assert!((at(10.3 + s) - params.target as f64 - params.sigma_rgb as f64).abs() < 1e-2);
+    }
+
+    #[test]
+    fn the_robust_line_ignores_lines_that_disagree_with_most() {
+        let mut points: Vec<(f64, f64, f64)> = (0..20)
+            .map(|i| (i as f64 - 9.5, 0.1 + 0.01 * (i as f64 - 9.5), 1.0))
+            .collect();
+        points[3].1 = 2.0;
+        points[11].1 = -1.5;
+        let fit = robust_line(&points);
+        assert!((fit.offset - 0.1).abs() < 1e-9 && (fit.slope - 0.01).abs() < 1e-9);
+        assert_eq!(fit.used, 18);
+    }
+
+    #[test]
+    fn the_ridge_nearest_the_centre_is_chosen() {
+        let mut p = vec![0.1f32; 20];
+        p[4] = 0.9;
+        p[11] = 0.7;
+        assert_eq!(chosen_ridge(&p), Some(11));
+        assert_eq!(chosen_ridge(&[0.1f32; 20]), None);
+    }
+}
