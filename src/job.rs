@@ -466,7 +466,7 @@ impl Job {
         if !(filter.sigma_rgb > 0.0 && filter.sigma_rgb.is_finite()) {
             return Err(reject("filter.sigma_rgb", "must be > 0"));
         }
-        if !(filter.position_noise_px >= 0.0 && filter.velocity_noise_px >= 0.0) {
+        if !(filter.position_noise() >= 0.0 && filter.velocity_noise_px >= 0.0) {
             return Err(reject("filter", "process noise must be ≥ 0"));
         }
         let modal = modal_spec(spec)?;

@@ -21,8 +21,9 @@ use crate::rng::{NormalTable, Stream};
 use crate::vision::edges::{CropBatch, EdgeError, EdgeModel};
 use crate::vision::pmm::pyramid::fast_size;
 use crate::vision::pmm::{LevelReport, Magnifier};
-use crate::vision::track::particle_filter::{EdgeView, FilterParams, ParticleFilter, Reading};
+use crate::vision::track::particle_filter::EdgeView;
 use crate::vision::track::pme::Pme;
+use crate::vision::track::subpixel::{mean_profiles, strong_peaks};
 use crate::vision::track::template::Template;
 use crate::vision::track::threshold::Threshold;
 use crate::vision::track::{GrayView, HedPf, Measurement, Tracker};
@@ -344,16 +345,16 @@ fn check_single_edge(
     map_w: usize,
     offset: usize,
 ) -> Result<(), PipelineError> {
-    let (w, h) = (roi.width as usize, roi.height as usize);
-    let at = |x: usize, y: usize| map[(offset + y) * map_w + offset + x];
-    let rows: Vec<f32> = (0..h)
-        .map(|y| (0..w).map(|x| at(x, y)).sum::<f32>() / w as f32)
-        .collect();
-    let cols: Vec<f32> = (0..w)
-        .map(|x| (0..h).map(|y| at(x, y)).sum::<f32>() / h as f32)
-        .collect();
+    let view = EdgeView {
+        data: map,
+        width: map_w,
+        height: map.len() / map_w,
+        roi_x: offset,
+        roi_y: offset,
+    };
+    let (rows, cols) = mean_profiles(&view, roi.width as usize, roi.height as usize);
     for (profile, across) in [(&rows, "rows"), (&cols, "columns")] {
-        let peaks = strong_peaks(profile);
+        let peaks = strong_peaks(profile, 0.2);
         if peaks.len() >= 2 {
             return Err(PipelineError::Roi {
                 index,
@@ -367,26 +368,6 @@ fn check_single_edge(
         }
     }
     Ok(())
-}
-
-/// Local maxima at least half as strong as the strongest and clearly above the floor.
-fn strong_peaks(profile: &[f32]) -> Vec<usize> {
-    let floor = profile.iter().copied().fold(f32::MAX, f32::min);
-    let top = profile.iter().copied().fold(f32::MIN, f32::max);
-    if top - floor < 0.2 {
-        return Vec::new();
-    }
-    let level = floor + 0.5 * (top - floor);
-    let mut peaks: Vec<usize> = Vec::new();
-    for i in 1..profile.len().saturating_sub(1) {
-        if profile[i] >= level && profile[i] >= profile[i - 1] && profile[i] > profile[i + 1] {
-            // Peaks closer than 4 px are one edge.
-            if peaks.last().is_none_or(|&p| i - p >= 4) {
-                peaks.push(i);
-            }
-        }
-    }
-    peaks
 }
 
 /// Wall time spent in each stage of a run.
@@ -628,31 +609,14 @@ pub fn run_timed(
             let r = &job.rois[t % rois];
             let (w, h) = (r.width as usize, r.height as usize);
             match job.method {
-                Method::HedPf => {
-                    // Magnified crops are read on the map: magnification's ghosts are no
-                    // step between two levels, and α·δ may be many pixels a frame.
-                    let params = if t >= rois && job.filter.reading == Reading::Subpixel {
-                        FilterParams {
-                            reading: Reading::Map,
-                            position_noise_px: FilterParams::map_reading().position_noise_px,
-                            ..job.filter
-                        }
-                    } else {
-                        job.filter
-                    };
-                    Tracker::HedPf(Box::new(HedPf::new(
-                        ParticleFilter::new(
-                            params,
-                            w,
-                            h,
-                            Stream::new(job.seed, t as u64),
-                            normals.clone(),
-                        ),
-                        params,
-                        w,
-                        h,
-                    )))
-                }
+                Method::HedPf => Tracker::HedPf(Box::new(HedPf::new(
+                    job.filter,
+                    w,
+                    h,
+                    Stream::new(job.seed, t as u64),
+                    normals.clone(),
+                    t >= rois,
+                ))),
                 Method::Pme(o) => Tracker::Pme(Pme::new(&o, w, h)),
                 Method::Threshold(o) => Tracker::Threshold(Threshold::new(o, w, h)),
                 Method::Template(o) => Tracker::Template(Template::new(o, w, h)),

@@ -48,6 +48,15 @@ fn run(scene: &dyn Scene, job: &Job) -> Displacements {
         .displacements
 }
 
+/// A square job's two series across their edges (right edge dx, bottom edge dy), each
+/// with its truth.
+fn across_edges<'a>(out: &'a Displacements, truth: &'a Truth) -> [(&'a [f64], &'a [f64]); 2] {
+    [
+        (&out.series[0].dx, &truth.rois[0].dx),
+        (&out.series[1].dy, &truth.rois[1].dy),
+    ]
+}
+
 #[test]
 fn the_square_is_tracked_to_a_hundredth_of_its_amplitude() {
     let square = Square {
@@ -62,14 +71,10 @@ fn the_square_is_tracked_to_a_hundredth_of_its_amplitude() {
     let truth = square.truth();
     let job = job_for(&truth, &[0, 1], 5000, 0);
     let out = run(&square, &job);
-    let right = &out.series[0];
-    let bottom = &out.series[1];
-    let true_x = &truth.rois[0].dx;
-    let true_y = &truth.rois[1].dy;
-    for (name, got, want) in [
-        ("right dx", &right.dx, true_x),
-        ("bottom dy", &bottom.dy, true_y),
-    ] {
+    for (name, (got, want)) in ["right dx", "bottom dy"]
+        .into_iter()
+        .zip(across_edges(&out, &truth))
+    {
         let t = trac(got, want);
         let amp = amplitude_at(got, 5.0, 250.0);
         let e = rmse(got, want);
@@ -91,11 +96,7 @@ fn square_rmse(square: &Square, methods: &[serde_json::Value]) -> Vec<[f64; 2]> 
         .iter()
         .map(|extra| {
             let out = run(square, &job_with(&truth, &[0, 1], extra.clone()));
-            let s = &out.series;
-            [
-                rmse(&s[0].dx, &truth.rois[0].dx),
-                rmse(&s[1].dy, &truth.rois[1].dy),
-            ]
+            across_edges(&out, &truth).map(|(got, want)| rmse(got, want))
         })
         .collect()
 }
@@ -106,7 +107,7 @@ fn square_rmse(square: &Square, methods: &[serde_json::Value]) -> Vec<[f64; 2]> 
 /// 0.010 px has a wide margin; TRAC ≥ 0.9995 follows (1 − TRAC ≈ RMSE²/(A²/2) = 4e-4 at
 /// 0.01 px). Template matching on the same frames is the peer.
 #[test]
-fn sharp_edges_are_tracked_without_peak_locking_as_well_as_template_matching() {
+fn sharp_edges_are_tracked_without_peak_locking_within_twice_template_matching_s_error() {
     let square = Square {
         noise_sigma: 3.0,
         amplitude_px: 0.7,
@@ -118,20 +119,19 @@ fn sharp_edges_are_tracked_without_peak_locking_as_well_as_template_matching() {
     let truth = square.truth();
     let out = run(&square, &job_for(&truth, &[0, 1], 5000, 4));
     let mut hed = [0.0; 2];
-    for (k, (got, want)) in [
-        (&out.series[0].dx, &truth.rois[0].dx),
-        (&out.series[1].dy, &truth.rois[1].dy),
-    ]
-    .into_iter()
-    .enumerate()
-    {
+    for (k, (got, want)) in across_edges(&out, &truth).into_iter().enumerate() {
         let t = trac(got, want);
         let e = rmse(got, want);
         let amp = amplitude_at(got, 7.0, 250.0) / 0.7;
-        eprintln!("hed-pf edge {k}: TRAC {t:.6} RMSE {e:.4} px gain {amp:.4}");
+        // The gain's own standard error: the RMSE over √(N/2), relative to 0.7 px.
+        let se = e / (0.7 * (got.len() as f64 / 2.0).sqrt());
+        eprintln!("hed-pf edge {k}: TRAC {t:.6} RMSE {e:.4} px gain {amp:.4} ± {se:.4}");
         assert!(t >= 0.9995, "edge {k}: TRAC {t}");
         assert!(e <= 0.010, "edge {k}: RMSE {e}");
-        assert!((amp - 1.0).abs() <= 0.01, "edge {k}: gain {amp}");
+        assert!(
+            (amp - 1.0).abs() <= 0.002 + 3.0 * se,
+            "edge {k}: gain {amp} ± {se}"
+        );
         hed[k] = e;
     }
     let template = square_rmse(&square, &[serde_json::json!({ "method": "template" })])[0];
@@ -189,7 +189,7 @@ fn the_bias_curve_across_one_pixel_is_flat_with_the_sub_pixel_reading() {
     let spread = |c: &[f64; 10]| {
         c.iter().copied().fold(f64::MIN, f64::max) - c.iter().copied().fold(f64::MAX, f64::min)
     };
-    let map = curve(serde_json::json!({ "reading": "map", "position_noise_px": 2.5 }));
+    let map = curve(serde_json::json!({ "reading": "map" }));
     let sub = curve(serde_json::json!({}));
     let show = |c: &[f64; 10]| {
         c.iter()
@@ -232,7 +232,7 @@ fn more_particles_give_a_smaller_reported_std_that_matches_the_observed_error() 
             &truth,
             &[0],
             serde_json::json!({ "particles": m, "seed": 1,
-                "filter": { "reading": "map", "position_noise_px": 2.5 } }),
+                "filter": { "reading": "map" } }),
         );
         let out = run(&square, &job);
         let s = &out.series[0];
@@ -680,10 +680,7 @@ fn small_motions_read_with_unit_gain_on_sharp_and_blurred_edges() {
     for (psf_px, filter) in [
         (0.0, serde_json::json!({})),
         (0.5, serde_json::json!({})),
-        (
-            0.0,
-            serde_json::json!({ "reading": "map", "position_noise_px": 2.5 }),
-        ),
+        (0.0, serde_json::json!({ "reading": "map" })),
     ] {
         let mut line = format!("psf {psf_px} px, filter {filter}:");
         let mut gains = Vec::new();

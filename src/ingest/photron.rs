@@ -268,8 +268,8 @@ mod tests {
 
     #[test]
     fn the_fixture_header_gives_150_fps() {
-        let path = Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("tests/fixtures/photron/data_showcase.cih");
+        let path =
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/photron/data_showcase.cih");
         let Ok(bytes) = std::fs::read(&path) else {
             panic!("fixture missing at {}", path.display());
         };

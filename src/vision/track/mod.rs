@@ -8,8 +8,11 @@ pub mod subpixel;
 pub mod template;
 pub mod threshold;
 
+use std::sync::Arc;
+
+use crate::rng::{NormalTable, Stream};
 use particle_filter::{EdgeView, FilterParams, ParticleFilter, Reading};
-use subpixel::{Across, EdgeReading, Unreadable};
+use subpixel::{Across, EdgeReading};
 
 /// One ROI's gray crop (0–255), with the ROI's top-left corner in it.
 pub struct GrayView<'a> {
@@ -47,47 +50,51 @@ pub struct HedPf {
 }
 
 /// The sub-pixel reading is set up on the first frame; an ROI where it finds no edge to
-/// read is tracked on the map.
+/// read (see [`subpixel::Unreadable`]) is tracked on the map.
 enum ReadingState {
     Pending,
     Subpixel(Box<EdgeReading>),
-    Map(Option<Unreadable>),
+    Map,
 }
 
 impl HedPf {
-    pub fn new(filter: ParticleFilter, params: FilterParams, width: usize, height: usize) -> Self {
+    /// A filter over a `width` × `height` ROI. Magnified crops are read on the map
+    /// whatever `params.reading` says: magnification's ghosts are no step between two
+    /// levels, and α·δ may be many pixels a frame.
+    pub fn new(
+        params: FilterParams,
+        width: usize,
+        height: usize,
+        stream: Stream,
+        normals: Arc<NormalTable>,
+        magnified: bool,
+    ) -> Self {
+        let params = if magnified {
+            FilterParams {
+                reading: Reading::Map,
+                ..params
+            }
+        } else {
+            params
+        };
         Self {
-            filter,
+            filter: ParticleFilter::new(params, width, height, stream, normals),
             params,
             width,
             height,
-            reading: ReadingState::Pending,
-        }
-    }
-
-    /// Why the sub-pixel reading was not used on this ROI, if it was asked for and not.
-    pub fn unreadable(&self) -> Option<&Unreadable> {
-        match &self.reading {
-            ReadingState::Map(why) => why.as_ref(),
-            _ => None,
+            reading: match params.reading {
+                Reading::Subpixel => ReadingState::Pending,
+                Reading::Map => ReadingState::Map,
+            },
         }
     }
 
     fn step(&mut self, gray: &GrayView<'_>, map: &EdgeView<'_>) -> Measurement {
         if let ReadingState::Pending = self.reading {
-            self.reading = match self.params.reading {
-                Reading::Map => ReadingState::Map(None),
-                Reading::Subpixel => match EdgeReading::new(
-                    gray,
-                    map,
-                    self.width,
-                    self.height,
-                    self.params.window_px as usize,
-                    &self.params,
-                ) {
-                    Ok(r) => ReadingState::Subpixel(Box::new(r)),
-                    Err(why) => ReadingState::Map(Some(why)),
-                },
+            self.reading = match EdgeReading::new(gray, map, self.width, self.height, &self.params)
+            {
+                Ok(r) => ReadingState::Subpixel(Box::new(r)),
+                Err(_) => ReadingState::Map,
             };
         }
         let (e, located) = match &mut self.reading {

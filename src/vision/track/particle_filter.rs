@@ -62,8 +62,10 @@ pub struct FilterParams {
     /// μ and σ_RGB of eq. 17.
     pub mu: f32,
     pub sigma_rgb: f32,
-    /// Process noise per frame: position (px) and velocity (px/frame).
-    pub position_noise_px: f32,
+    /// Process noise per frame: position (px; unset, the reading's own default: see
+    /// [`FilterParams::position_noise`]) and velocity (px/frame).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub position_noise_px: Option<f32>,
     pub velocity_noise_px: f32,
     /// Resample when ESS < this fraction of M.
     pub resample_below: f32,
@@ -95,7 +97,7 @@ pub enum Reading {
     /// plane whose likelihood is a Gaussian of width `edge_sigma_px` about it.
     #[default]
     Subpixel,
-    /// The edge map, by bilinear interpolation (eq. 17). Wants `position_noise_px` ≈ 2.5.
+    /// The edge map, by bilinear interpolation (eq. 17).
     Map,
 }
 
@@ -119,7 +121,7 @@ impl Default for FilterParams {
             target: 255.0,
             mu: 0.0,
             sigma_rgb: 60.0,
-            position_noise_px: 0.3,
+            position_noise_px: None,
             velocity_noise_px: 0.01,
             resample_below: 0.5,
             estimate: EstimateKind::Corrected,
@@ -132,14 +134,22 @@ impl Default for FilterParams {
 }
 
 impl FilterParams {
-    /// The defaults for reading the edge map itself ([`Reading::Map`]): the process noise
-    /// the map's wide likelihood needs (chosen on the square; see above).
+    /// The defaults for reading the edge map itself ([`Reading::Map`]).
     pub fn map_reading() -> Self {
         Self {
             reading: Reading::Map,
-            position_noise_px: 2.5,
             ..Self::default()
         }
+    }
+
+    /// The position noise per frame, px: as set, or the reading's own default (0.3 px on
+    /// the sub-pixel field, 2.5 px on the map; see above).
+    #[inline(always)]
+    pub fn position_noise(&self) -> f32 {
+        self.position_noise_px.unwrap_or(match self.reading {
+            Reading::Subpixel => 0.3,
+            Reading::Map => 2.5,
+        })
     }
 }
 
@@ -362,8 +372,9 @@ fn predict_one(
     let sv = a.k * (ux * a.tx + uy * a.ty);
     ux -= sv * a.tx;
     uy -= sv * a.ty;
-    let mut px = *x + ux + p.position_noise_px * nrm[0];
-    let mut py = *y + uy + p.position_noise_px * nrm[1];
+    let noise = p.position_noise();
+    let mut px = *x + ux + noise * nrm[0];
+    let mut py = *y + uy + noise * nrm[1];
     let sp = a.k * ((px - a.cx) * a.tx + (py - a.cy) * a.ty);
     px -= sp * a.tx;
     py -= sp * a.ty;
@@ -1489,7 +1500,7 @@ mod tests {
     fn sub_pixel_bias_stays_under_a_hundredth_of_a_pixel_and_its_slope_is_smaller_behind_a_lens() {
         let (w, h) = (48usize, 32usize);
         let params = FilterParams::map_reading();
-        let s2 = (params.position_noise_px as f64).powi(2);
+        let s2 = (params.position_noise() as f64).powi(2);
         let curve = |psf: f64| {
             let mut worst = 0f64;
             let mut biases = Vec::new();

@@ -73,11 +73,8 @@ pub struct Located {
     pub slope: f64,
     /// Standard error of `offset` from the scatter of the lines about the fit.
     pub std_err: f64,
-    /// Lines that counted (robust weight above a half) and lines tried.
+    /// Lines that counted (robust weight above a half).
     pub lines_used: usize,
-    pub lines: usize,
-    /// Lines left out of this frame for a saturated pixel.
-    pub saturated: usize,
 }
 
 /// Why an ROI cannot be read at sub-pixel level (it is then read on the map).
@@ -123,24 +120,19 @@ const SCALE_FLOOR: f64 = 0.005;
 
 impl EdgeReading {
     /// Sets the reading up on the first frame's crop and edge map: the ROI's across axis,
-    /// the ridge to follow, and per line its window and levels. `half` is the window's
-    /// half-length in pixels (default 4: the transition of a lens blur up to σ ≈ 0.8 px
+    /// the ridge to follow, and per line its window and levels. The window's half-length
+    /// is `params.window_px` (default 4: the transition of a lens blur up to σ ≈ 0.8 px
     /// plus a pixel of motion before the window moves).
     pub fn new(
         gray: &GrayView<'_>,
         map: &EdgeView<'_>,
         roi_w: usize,
         roi_h: usize,
-        half: usize,
         params: &FilterParams,
     ) -> Result<Self, Unreadable> {
+        let half = params.window_px as usize;
         let e = |x: usize, y: usize| map.data[(map.roi_y + y) * map.width + map.roi_x + x];
-        let rows: Vec<f32> = (0..roi_h)
-            .map(|y| (0..roi_w).map(|x| e(x, y)).sum::<f32>() / roi_w as f32)
-            .collect();
-        let cols: Vec<f32> = (0..roi_w)
-            .map(|x| (0..roi_h).map(|y| e(x, y)).sum::<f32>() / roi_h as f32)
-            .collect();
+        let (rows, cols) = mean_profiles(map, roi_w, roi_h);
         let range = |p: &[f32]| {
             p.iter().copied().fold(f32::MIN, f32::max) - p.iter().copied().fold(f32::MAX, f32::min)
         };
@@ -261,7 +253,7 @@ impl EdgeReading {
             .map(|l| (l.along - centre, l.first, l.weight))
             .collect();
         let fit = robust_line(&points);
-        let mut reading = Self {
+        Ok(Self {
             across,
             half,
             lines,
@@ -274,25 +266,12 @@ impl EdgeReading {
             target: params.target,
             scale: params.sigma_rgb / params.edge_sigma_px,
             last: None,
-        };
-        reading.fill_field(0.0, 0.0);
-        Ok(reading)
+        })
     }
 
     /// The axis across the edge.
     pub fn across(&self) -> Across {
         self.across
-    }
-
-    /// The first frame's edge: its position across (ROI pixels) at the ROI's centre along
-    /// it, and its slope.
-    pub fn first_edge(&self) -> (f64, f64) {
-        self.base
-    }
-
-    /// What the last frame's reading found.
-    pub fn last(&self) -> Option<Located> {
-        self.last
     }
 
     /// Reads one frame's crop (the first frame included) and returns the field for the
@@ -306,7 +285,6 @@ impl EdgeReading {
         let half = self.half;
         let margin = self.margin;
         let mut points = Vec::with_capacity(self.lines.len());
-        let mut saturated = 0;
         for line in &mut self.lines {
             let along_px = line.along_px;
             let px = |c: usize| match across {
@@ -314,7 +292,6 @@ impl EdgeReading {
                 Across::X => gray.data[along_px * gray.width + c],
             };
             if (line.start..line.start + 2 * half + 1).any(|c| !(DARK..BRIGHT).contains(&px(c))) {
-                saturated += 1;
                 continue;
             }
             let c = position(line, half, margin, px);
@@ -334,21 +311,20 @@ impl EdgeReading {
                 }
             }
         }
-        // Too few lines this frame (a passing occluder, a clipped highlight): hold the last
-        // reading, with the error of knowing only that the edge is in the ROI.
-        let unknown = match self.across {
-            Across::Y => self.roi_h,
-            Across::X => self.roi_w,
-        } as f64
-            / 12f64.sqrt();
         let fit = if points.len() >= MIN_LINES {
             robust_line(&points)
         } else {
+            // Too few lines this frame (a passing occluder, a clipped highlight): hold the
+            // last reading, with the error of knowing only that the edge is in the ROI.
+            let extent = match self.across {
+                Across::Y => self.roi_h,
+                Across::X => self.roi_w,
+            };
             let (offset, slope) = self.last.map_or((0.0, 0.0), |l| (l.offset, l.slope));
             Fit {
                 offset,
                 slope,
-                std_err: unknown,
+                std_err: extent as f64 / 12f64.sqrt(),
                 used: 0,
             }
         };
@@ -357,8 +333,6 @@ impl EdgeReading {
             slope: fit.slope,
             std_err: fit.std_err,
             lines_used: fit.used,
-            lines: self.lines.len(),
-            saturated,
         };
         self.last = Some(located);
         self.fill_field(fit.offset, fit.slope);
@@ -419,27 +393,49 @@ fn position(line: &Line, half: usize, margin: f64, px: impl Fn(usize) -> f32) ->
     end as f64 - s
 }
 
-/// The ridge of a mean profile across the edge that the ROI was drawn on: of the strong
-/// local maxima, the one nearest the profile's centre (ties to the stronger).
-pub fn chosen_ridge(profile: &[f32]) -> Option<usize> {
+/// The means of an ROI's edge map along each of its rows and each of its columns.
+pub fn mean_profiles(map: &EdgeView<'_>, roi_w: usize, roi_h: usize) -> (Vec<f32>, Vec<f32>) {
+    let e = |x: usize, y: usize| map.data[(map.roi_y + y) * map.width + map.roi_x + x];
+    let rows = (0..roi_h)
+        .map(|y| (0..roi_w).map(|x| e(x, y)).sum::<f32>() / roi_w as f32)
+        .collect();
+    let cols = (0..roi_w)
+        .map(|x| (0..roi_h).map(|y| e(x, y)).sum::<f32>() / roi_h as f32)
+        .collect();
+    (rows, cols)
+}
+
+/// A mean profile's interior local maxima at least half as strong as the strongest, when
+/// the strongest stands at least `min_range` above the floor; peaks closer than 4 px are
+/// one edge.
+pub fn strong_peaks(profile: &[f32], min_range: f32) -> Vec<usize> {
     let floor = profile.iter().copied().fold(f32::MAX, f32::min);
     let top = profile.iter().copied().fold(f32::MIN, f32::max);
-    // A faint edge (a quarter of the light) still stands 0.1 above the map's floor.
-    if (top - floor).is_nan() || top - floor < 0.05 {
-        return None;
+    if top.is_nan() || floor.is_nan() || top - floor < min_range {
+        return Vec::new();
     }
     let level = floor + 0.5 * (top - floor);
+    let mut peaks: Vec<usize> = Vec::new();
+    for i in 1..profile.len().saturating_sub(1) {
+        let peak =
+            profile[i] >= level && profile[i] >= profile[i - 1] && profile[i] > profile[i + 1];
+        if peak && peaks.last().is_none_or(|&p| i - p >= 4) {
+            peaks.push(i);
+        }
+    }
+    peaks
+}
+
+/// The ridge of a mean profile across the edge that the ROI was drawn on: of its strong
+/// peaks, the one nearest the profile's centre (ties to the stronger). A faint edge (a
+/// quarter of the light) still stands 0.1 above the built-in map's floor, so 0.05 is
+/// asked, where the parallel-edge check asks 0.2.
+pub fn chosen_ridge(profile: &[f32]) -> Option<usize> {
     let centre = (profile.len() as f64 - 1.0) / 2.0;
-    (0..profile.len())
-        .filter(|&i| {
-            profile[i] >= level
-                && (i == 0 || profile[i] >= profile[i - 1])
-                && (i + 1 == profile.len() || profile[i] > profile[i + 1])
-        })
-        .min_by(|&i, &j| {
-            let (di, dj) = ((i as f64 - centre).abs(), (j as f64 - centre).abs());
-            di.total_cmp(&dj).then(profile[j].total_cmp(&profile[i]))
-        })
+    strong_peaks(profile, 0.05).into_iter().min_by(|&i, &j| {
+        let (di, dj) = ((i as f64 - centre).abs(), (j as f64 - centre).abs());
+        di.total_cmp(&dj).then(profile[j].total_cmp(&profile[i]))
+    })
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -554,6 +550,17 @@ mod tests {
         v
     }
 
+    /// The test crops' view: 40 × 40 with the ROI at (10, 10).
+    fn gray(data: &[f32]) -> GrayView<'_> {
+        GrayView {
+            data,
+            width: 40,
+            height: 40,
+            roi_x: 10,
+            roi_y: 10,
+        }
+    }
+
     fn reading_at(edge: f64, psf: f64) -> EdgeReading {
         reading_with(edge, psf, 3)
     }
@@ -561,13 +568,7 @@ mod tests {
     fn reading_with(edge: f64, psf: f64, half: usize) -> EdgeReading {
         let g = crop(edge, psf);
         let m = map(edge);
-        let gray = GrayView {
-            data: &g,
-            width: 40,
-            height: 40,
-            roi_x: 10,
-            roi_y: 10,
-        };
+        let gray = gray(&g);
         let view = EdgeView {
             data: &m,
             width: 22,
@@ -575,7 +576,11 @@ mod tests {
             roi_x: 1,
             roi_y: 1,
         };
-        EdgeReading::new(&gray, &view, 20, 20, half, &FilterParams::default()).expect("an edge")
+        let params = FilterParams {
+            window_px: half as u32,
+            ..FilterParams::default()
+        };
+        EdgeReading::new(&gray, &view, 20, 20, &params).expect("an edge")
     }
 
     #[test]
@@ -586,7 +591,7 @@ mod tests {
             let start = 19.37;
             let mut r = reading_with(start, psf, half);
             assert_eq!(r.across(), Across::Y);
-            let (first, _) = r.first_edge();
+            let (first, _) = r.base;
             assert!(
                 (first - (start - 10.0)).abs() < 1e-4,
                 "psf {psf}: first {first}"
@@ -597,13 +602,7 @@ mod tests {
             for k in 0..=120 {
                 let shift = 0.75 * (std::f64::consts::TAU * k as f64 / 120.0).sin();
                 let g = crop(start + shift, psf);
-                let gray = GrayView {
-                    data: &g,
-                    width: 40,
-                    height: 40,
-                    roi_x: 10,
-                    roi_y: 10,
-                };
+                let gray = gray(&g);
                 let (loc, _) = r.read(&gray);
                 worst = worst.max((loc.offset - shift).abs());
                 assert_eq!(loc.lines_used, 20);
@@ -617,13 +616,7 @@ mod tests {
     fn the_field_is_the_plane_whose_likelihood_centres_on_the_located_edge() {
         let mut r = reading_at(20.0, 0.0);
         let g = crop(20.3, 0.0);
-        let gray = GrayView {
-            data: &g,
-            width: 40,
-            height: 40,
-            roi_x: 10,
-            roi_y: 10,
-        };
+        let gray = gray(&g);
         let params = FilterParams::default();
         let (loc, view) = r.read(&gray);
         assert!((loc.offset - 0.3).abs() < 1e-4);

@@ -69,7 +69,7 @@ macro_rules! kernels {
             let n = x.len();
             assert!(y.len() == n && vx.len() == n && vy.len() == n && n <= CHUNK);
             let full = n - n % W;
-            let (vn, pn) = (splat(p.velocity_noise_px), splat(p.position_noise_px));
+            let (vn, pn) = (splat(p.velocity_noise_px), splat(p.position_noise()));
             let (tx, ty) = (splat(a.tx), splat(a.ty));
             let (cx, cy, k) = (splat(a.cx), splat(a.cy), splat(a.k));
             // reflect: |v|, past the limit folded back, clamped into [0, limit − 1e-3].
