@@ -1,6 +1,8 @@
 //! End-to-end job benchmark: the two cases, each run twice in this process's
 //! children — `hedpf run` on a folder of frames (wall, per-stage times, peak RSS) and the
-//! same job through `hedpf serve` (upload, then POST → succeeded, server peak RSS).
+//! same job through `hedpf serve` (upload, then POST → succeeded, server peak RSS) —
+//! and `hedpf run` once more with the filter on the edge map (`"reading": "map"`), the
+//! tracker as it was before the sub-pixel reading, for its cost and accuracy beside it.
 //!
 //! `cargo bench --bench jobs` (`HEDPF_BENCH_CASES=square` or `=cantilever` for one).
 
@@ -195,9 +197,9 @@ fn main() -> anyhow::Result<()> {
         },
     ];
     println!(
-        "| case | frames | ROIs | M | `hedpf run` wall | decode | edges | track | edges+track | run peak RSS | median TRAC | upload | service POST→succeeded | server peak RSS |"
+        "| case | frames | ROIs | M | `hedpf run` wall | decode | edges | track | edges+track | run peak RSS | median TRAC | track, map reading | median TRAC, map reading | upload | service POST→succeeded | server peak RSS |"
     );
-    println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
     for case in cases
         .iter()
         .filter(|c| only.is_empty() || only.contains(c.name))
@@ -221,18 +223,27 @@ fn main() -> anyhow::Result<()> {
             "seed": 0,
         });
         std::fs::write(video.join("job.json"), job.to_string())?;
+        let mut on_map = job.clone();
+        on_map["filter"] = json!({ "reading": "map" });
+        std::fs::write(video.join("job-map.json"), on_map.to_string())?;
         let fps = truth.fps.to_string();
+        let run = |spec: &str| {
+            measured(
+                Command::new(env!("CARGO_BIN_EXE_hedpf"))
+                    .arg("run")
+                    .arg(video.join(spec))
+                    .arg("--frames")
+                    .arg(&video)
+                    .args(["--fps", &fps]),
+            )
+        };
 
-        let (wall, rss, stdout, stderr) = measured(
-            Command::new(env!("CARGO_BIN_EXE_hedpf"))
-                .arg("run")
-                .arg(video.join("job.json"))
-                .arg("--frames")
-                .arg(&video)
-                .args(["--fps", &fps]),
-        )?;
+        let (wall, rss, stdout, stderr) = run("job.json")?;
         let (decode, edges, track) = stage_times(&stderr);
         let accuracy = median_trac(&serde_json::from_str(&stdout)?, &truth);
+        let (_, _, stdout, stderr) = run("job-map.json")?;
+        let (_, _, track_map) = stage_times(&stderr);
+        let accuracy_map = median_trac(&serde_json::from_str(&stdout)?, &truth);
 
         let (mut server, base) = common::spawn_server(&work.path().join("data"))?;
         let runtime = tokio::runtime::Builder::new_current_thread()
@@ -250,7 +261,7 @@ fn main() -> anyhow::Result<()> {
         let _ = server.wait();
         let (upload, service) = result?;
         println!(
-            "| {} | {} | {} | {} | {:.2} s | {decode:.2} s | {edges:.2} s | {track:.2} s | {:.2} s | {:.0} MB | {accuracy:.4} | {:.2} s | {:.2} s | {:.0} MB |",
+            "| {} | {} | {} | {} | {:.2} s | {decode:.2} s | {edges:.2} s | {track:.2} s | {:.2} s | {:.0} MB | {accuracy:.4} | {track_map:.2} s | {accuracy_map:.4} | {:.2} s | {:.2} s | {:.0} MB |",
             case.name,
             truth.frame_count,
             case.rois,
