@@ -32,6 +32,7 @@
 
 use super::GrayView;
 use super::particle_filter::{EdgeView, FilterParams};
+use crate::synth::blurred_overlap;
 
 /// Which of the ROI's axes runs across its edge.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -57,9 +58,6 @@ struct Line {
     high: f64,
     /// The edge's position across in the first frame, ROI pixels.
     first: f64,
-    /// Its position in the last frame read and the one before, crop pixels.
-    last: f64,
-    prev: f64,
     /// Weight in the fit: contrast².
     weight: f64,
 }
@@ -93,9 +91,16 @@ pub struct EdgeReading {
     /// The first frame's edge: position across at `centre` along, and slope.
     base: (f64, f64),
     centre: f64,
-    /// Pixels whose centre lies further than this from a line's predicted position are taken
-    /// at their plateau's value (0 or 1) rather than read, px.
-    margin: f64,
+    /// How far the edge's transition reaches from it, px: half a pixel (the pixel that
+    /// holds a sharp edge) and four times the lens blur fitted on the first frame.
+    reach: f64,
+    /// The fits' mean squared miss of their prediction, px², an exponential average, and
+    /// the last fit's robust scale of the lines about it, px: together they set how far
+    /// from its predicted position an edge may be.
+    miss: f64,
+    scatter: f64,
+    /// The last two frames' fits (offset, slope), the latest first.
+    recent: [(f64, f64); 2],
     roi_w: usize,
     roi_h: usize,
     field: Vec<f32>,
@@ -115,6 +120,12 @@ const RECENTRE_PX: f64 = 1.0;
 /// Values at or beyond these are taken as clipped.
 const DARK: f32 = 0.5;
 const BRIGHT: f32 = 254.5;
+/// How far beyond its reach, the fits' misses and the lines' scatter an edge may be from
+/// its predicted position and still be read whole, px. A pixel of the transition taken
+/// for plateau pulls the reading toward the prediction, which overshoots at turning
+/// points: on the sharp square's 0.7 px motion a slack of 0.1 px read the amplitude
+/// 0.2 % large, 0.25 px 0.07 %, 0.4 px 0.01–0.02 % (and RMSE 0.0031 / 0.0030 px).
+const SLACK_PX: f64 = 0.4;
 /// Floor of the robust scale of the lines' residuals, px.
 const SCALE_FLOOR: f64 = 0.005;
 
@@ -216,37 +227,50 @@ impl EdgeReading {
                 low,
                 high,
                 first: 0.0,
-                last: 0.0,
-                prev: 0.0,
                 weight: (high - low) * (high - low),
             };
-            line.last = position(&line, half, f64::INFINITY, |c| px(along_px, c));
-            line.prev = line.last;
-            line.first = line.last - across_off as f64;
+            line.first =
+                position(&line, half, 0.0, f64::INFINITY, |c| px(along_px, c)) - across_off as f64;
             lines.push(line);
         }
         if lines.len() < MIN_LINES {
             return Err(Unreadable::TooFewLines);
         }
-        // How far the transition reaches from the edge: a lens blur σ gives Σ f(1 − f)
-        // ≈ σ/√π over the line, a sharp step φ(1 − φ) ≤ 1/4 at sub-pixel phase φ, so
-        // σ ≈ √π·Σ f(1 − f) errs wide (by up to 0.44 px for a sharp edge at mid-pixel,
-        // which costs noise, not accuracy); then three σ and a pixel (half a pixel for the
-        // pixel that holds the edge, half for the motion from one frame to the next).
-        let spread = lines
-            .iter()
-            .map(|l| {
-                let span = l.high - l.low;
-                (l.start..l.start + 2 * half + 1)
-                    .map(|c| {
-                        let f = ((px(l.along_px, c) as f64 - l.low) / span).clamp(0.0, 1.0);
-                        f * (1.0 - f)
-                    })
-                    .sum::<f64>()
-            })
-            .sum::<f64>()
-            / lines.len() as f64;
-        let margin = (1.0 + 3.0 * std::f64::consts::PI.sqrt() * spread).min(half as f64);
+        // How far the transition reaches from the edge: the lens blur σ whose profile of
+        // a step best matches the lines' mean profile (each line's f over its window, at
+        // the mean sub-pixel position; the lines' noise averages out), from 0 to 1.5 px by
+        // 0.05. A slanted edge's lines mix phases, which reads as more blur: wider, safe.
+        let n = 2 * half + 1;
+        let mut mean = vec![0.0; n];
+        let mut at = 0.0;
+        for l in &lines {
+            let span = l.high - l.low;
+            for (k, m) in mean.iter_mut().enumerate() {
+                *m += (px(l.along_px, l.start + k) as f64 - l.low) / span / lines.len() as f64;
+            }
+            at += (l.first + across_off as f64 - l.start as f64) / lines.len() as f64;
+        }
+        let misfit = |sigma: f64| -> f64 {
+            (0..n)
+                .map(|k| {
+                    let model = blurred_overlap(k as f64, k as f64 + 1.0, at, f64::MAX, sigma);
+                    (mean[k] - model).powi(2)
+                })
+                .sum()
+        };
+        let sigma = (0..=30)
+            .map(|i| 0.05 * i as f64)
+            .min_by(|&a, &b| misfit(a).total_cmp(&misfit(b)))
+            .expect("a non-empty grid");
+        // Beyond 4σ a pixel's share of the transition is below σ·Ψ(−4) ≈ 7e-6·σ px.
+        let reach = 0.5 + 4.0 * sigma;
+        // Each line's first position read again with its plateaus taken as such: the
+        // reference every later frame is compared with, and predicted from.
+        for l in &mut lines {
+            let c0 = l.first + across_off as f64;
+            l.first =
+                position(l, half, c0, reach + SLACK_PX, |c| px(l.along_px, c)) - across_off as f64;
+        }
         let centre = n_along as f64 / 2.0;
         let points: Vec<(f64, f64, f64)> = lines
             .iter()
@@ -259,7 +283,11 @@ impl EdgeReading {
             lines,
             base: (fit.offset, fit.slope),
             centre,
-            margin,
+            reach,
+            // As if the fits had missed by 0.13 px: the first frames read generously.
+            miss: 0.018,
+            scatter: 0.0,
+            recent: [(0.0, 0.0); 2],
             roi_w,
             roi_h,
             field: vec![0.0; (roi_w + 2) * (roi_h + 2)],
@@ -283,7 +311,12 @@ impl EdgeReading {
         };
         let across = self.across;
         let half = self.half;
-        let margin = self.margin;
+        // This frame's fit predicted from the last two (constant velocity), and how far
+        // an edge may be from it: its reach, SLACK_PX, and three times the fits' rms miss
+        // and the lines' scatter about them.
+        let [(o1, s1), (o2, s2)] = self.recent;
+        let (offset_p, slope_p) = (2.0 * o1 - o2, 2.0 * s1 - s2);
+        let margin = self.reach + SLACK_PX + 3.0 * (self.miss + self.scatter * self.scatter).sqrt();
         let mut points = Vec::with_capacity(self.lines.len());
         for line in &mut self.lines {
             let along_px = line.along_px;
@@ -294,10 +327,10 @@ impl EdgeReading {
             if (line.start..line.start + 2 * half + 1).any(|c| !(DARK..BRIGHT).contains(&px(c))) {
                 continue;
             }
-            let c = position(line, half, margin, px);
-            (line.prev, line.last) = (line.last, c);
-            let c = c - across_off as f64;
-            points.push((line.along - self.centre, c - line.first, line.weight));
+            let u = line.along - self.centre;
+            let predicted = line.first + across_off as f64 + offset_p + slope_p * u;
+            let c = position(line, half, predicted, margin, px) - across_off as f64;
+            points.push((u, c - line.first, line.weight));
             // Keep the edge inside its window: move the window by whole pixels when the
             // edge has gone more than a pixel from its centre (levels stay those of the
             // first frame, so the reading stays continuous).
@@ -325,6 +358,7 @@ impl EdgeReading {
                 offset,
                 slope,
                 std_err: extent as f64 / 12f64.sqrt(),
+                scale: 0.0,
                 used: 0,
             }
         };
@@ -334,6 +368,12 @@ impl EdgeReading {
             std_err: fit.std_err,
             lines_used: fit.used,
         };
+        if fit.used > 0 {
+            let e = fit.offset - offset_p;
+            self.miss = 0.9 * self.miss + 0.1 * e * e;
+            self.scatter = fit.scale;
+        }
+        self.recent = [(fit.offset, fit.slope), self.recent[0]];
         self.last = Some(located);
         self.fill_field(fit.offset, fit.slope);
         let view = EdgeView {
@@ -372,12 +412,16 @@ impl EdgeReading {
 /// k1 + 1 − Σ f_k over the window [k0, k1], f_k = (I_k − A)/(B − A). Pixels whose centre
 /// is more than `margin` from the line's predicted position hold no part of the transition, and
 /// are taken at their plateau's value (0 before it, 1 after) instead of read: the sum is
-/// the same but for their noise, which would otherwise add up over the window. The last
-/// position is carried forward by the last frame's motion (constant velocity).
-fn position(line: &Line, half: usize, margin: f64, px: impl Fn(usize) -> f32) -> f64 {
+/// the same but for their noise, which would otherwise add up over the window.
+fn position(
+    line: &Line,
+    half: usize,
+    predicted: f64,
+    margin: f64,
+    px: impl Fn(usize) -> f32,
+) -> f64 {
     let span = line.high - line.low;
     let end = line.start + 2 * half + 1;
-    let predicted = 2.0 * line.last - line.prev;
     let s: f64 = (line.start..end)
         .map(|c| {
             let d = c as f64 + 0.5 - predicted;
@@ -443,6 +487,8 @@ struct Fit {
     offset: f64,
     slope: f64,
     std_err: f64,
+    /// The robust scale of the residuals, px.
+    scale: f64,
     used: usize,
 }
 
@@ -514,6 +560,7 @@ fn robust_line(points: &[(f64, f64, f64)]) -> Fit {
         offset,
         slope,
         std_err,
+        scale,
         used: robust.iter().filter(|&&r| r > 0.5).count(),
     }
 }
@@ -521,7 +568,6 @@ fn robust_line(points: &[(f64, f64, f64)]) -> Fit {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::synth::blurred_overlap;
 
     /// A crop with a horizontal edge at `edge` (crop pixels, from level 40 above to 200
     /// below), seen through a lens of σ `psf`; 40 × 40 with the ROI at (10, 10), 20 × 20.
