@@ -102,8 +102,9 @@ fn square_rmse(square: &Square, methods: &[serde_json::Value]) -> Vec<[f64; 2]> 
 }
 
 /// The clean case: perfectly sharp edges (psf 0), 0.7 px at 7 Hz, noise σ 3,
-/// M = 5000. The reading's own noise is about σ·√3/(160·√99) ≈ 0.0033 px per frame (three
-/// pixels read per line, 99 lines) and the Monte Carlo error about 0.002 px, so RMSE ≤
+/// M = 5000. The reading's own noise is about σ·√2/(160·√99) ≈ 0.0027 px per frame (the
+/// two pixels either side of an edge on a pixel boundary, 99 lines) and the Monte Carlo
+/// error about 0.0015 px, so RMSE ≤
 /// 0.010 px has a wide margin; TRAC ≥ 0.9995 follows (1 − TRAC ≈ RMSE²/(A²/2) = 4e-4 at
 /// 0.01 px). Template matching on the same frames is the peer.
 #[test]
@@ -137,10 +138,9 @@ fn sharp_edges_are_tracked_without_peak_locking_within_twice_template_matching_s
     let template = square_rmse(&square, &[serde_json::json!({ "method": "template" })])[0];
     eprintln!("template RMSE {:.4} / {:.4} px", template[0], template[1]);
     for k in 0..2 {
-        // Not yet the "at least as accurate as template": the reading sums the
-        // pixels within about 1.5 px of the edge where template matching weighs each by
-        // its gradient, about √2–√3 times the noise of a sharp edge's one informative
-        // pixel. This guards what there is: within twice template's error.
+        // Not yet the "at least as accurate as template" on the bottom edge (1.2×):
+        // resting on a pixel boundary, the edge has the reading sum the pixels on both
+        // sides of it. This guards what there is: within twice template's error.
         assert!(
             hed[k] <= 2.0 * template[k],
             "edge {k}: hed-pf {} vs template {}",
@@ -225,8 +225,7 @@ fn more_particles_give_a_smaller_reported_std_that_matches_the_observed_error() 
     let truth = square.truth();
     let mut rows = Vec::new();
     // The filter on the map, whose error is the cloud's Monte Carlo error. (With the
-    // sub-pixel reading the error is mostly the reading's: 0.0042 / 0.0031 / 0.0024 px at
-    // M = 500 / 1000 / 5000, reported as 0.0073 / 0.0064 / 0.0055.)
+    // sub-pixel reading most of the error is the reading's own, which M does not change.)
     for m in [500, 1000, 5000] {
         let job = job_with(
             &truth,

@@ -36,8 +36,8 @@ const CHUNKS_PER_TASK: usize = 2;
 /// field ([`Reading::Subpixel`]): a Gaussian of `edge_sigma_px` about the located edge,
 /// the same at every sub-pixel phase, so the cloud can be narrow and the process noise
 /// small (0.3 px: a cloud of ±0.9 px after prediction still covers an edge moving half a
-/// pixel per frame, and at M = 5000 the Monte Carlo error is about 0.002 px; on the
-/// square 0.5 px and s = 0.1 gave RMSE 0.0057 against 0.0053 px).
+/// pixel per frame, and at M = 5000 the Monte Carlo error is about 0.001 px: the sharp
+/// square reads RMSE 0.0031 px at M = 5000 and 0.0029 px at 40 000).
 ///
 /// Reading the map itself ([`Reading::Map`], [`FilterParams::map_reading`]): the
 /// settings below suit the built-in edge model (edge maps peaking
