@@ -55,6 +55,7 @@ fn main() {
                 ess: vec![1000.0; n],
                 quality: Vec::new(),
                 dropouts: Vec::new(),
+                assessment: Default::default(),
             }
         })
         .collect();

@@ -158,7 +158,61 @@ pub struct SynthParams {
     pub frequency: Option<f64>,
     pub modes: Option<String>,
     pub psf: Option<f64>,
+    /// Cantilever only.
+    pub hazards: Vec<Hazard>,
+    pub distractor_hz: f64,
+    pub roi_size: Option<(u32, u32)>,
     pub seed: u64,
+}
+
+impl Default for SynthParams {
+    fn default() -> Self {
+        Self {
+            frames: None,
+            fps: None,
+            noise: None,
+            amplitude: None,
+            frequency: None,
+            modes: None,
+            psf: None,
+            hazards: Vec::new(),
+            distractor_hz: 31.0,
+            roi_size: None,
+            seed: 0,
+        }
+    }
+}
+
+/// A hard part of a real scene (see [`crate::synth::Hazards`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Hazard {
+    Occluders,
+    HotSpot,
+    Distractor,
+    LowLight,
+}
+
+/// `c` with `hazards` added.
+pub fn with_hazards(mut c: Cantilever, hazards: &[Hazard], distractor_hz: f64) -> Cantilever {
+    use crate::synth::Hazards;
+    for h in hazards {
+        let add = match h {
+            Hazard::Occluders => Hazards::occluders(&c),
+            Hazard::HotSpot => Hazards::hot_spot(&c),
+            Hazard::Distractor => Hazards::distractor(&c, distractor_hz),
+            Hazard::LowLight => {
+                c.brightness = 0.25;
+                continue;
+            }
+        };
+        c.hazards = Hazards {
+            bar: add.bar.or(c.hazards.bar),
+            wires: add.wires.or(c.hazards.wires),
+            hot_spot: add.hot_spot.or(c.hazards.hot_spot),
+            distractor: add.distractor.or(c.hazards.distractor),
+        };
+    }
+    c
 }
 
 fn parse_modes(text: &str) -> anyhow::Result<Vec<Mode>> {
@@ -193,6 +247,10 @@ fn parse_modes(text: &str) -> anyhow::Result<Vec<Mode>> {
 pub fn synth(kind: &str, p: &SynthParams, out: &Path) -> anyhow::Result<Truth> {
     let scene: Box<dyn Scene> = match kind {
         "square" => {
+            anyhow::ensure!(
+                p.hazards.is_empty() && p.roi_size.is_none(),
+                "--hazard and --roi-size are the cantilever's; the square has its own two ROIs"
+            );
             let mut s = Square {
                 seed: p.seed,
                 ..Square::default()
@@ -237,7 +295,10 @@ pub fn synth(kind: &str, p: &SynthParams, out: &Path) -> anyhow::Result<Truth> {
             if let Some(v) = p.psf {
                 c.psf_px = v;
             }
-            Box::new(c)
+            if let Some((w, h)) = p.roi_size {
+                (c.roi_width, c.roi_height) = (w, h);
+            }
+            Box::new(with_hazards(c, &p.hazards, p.distractor_hz))
         }
     };
     let truth = crate::synth::write_video(scene.as_ref(), out)?;

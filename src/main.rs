@@ -83,6 +83,20 @@ enum Command {
         /// Cantilever: modes as FREQ_HZ:TIP_AMPLITUDE_PX[:PHASE_RAD], comma-separated.
         #[arg(long)]
         modes: Option<String>,
+        /// Cantilever: a hard part of a real scene (repeat for several): `occluders` (a
+        /// dark bar and three thin wires in front of the beam), `hot-spot` (light × 2.2,
+        /// clipping, over a quarter of the beam), `distractor` (a bright bar 5 px above
+        /// the top edge moving 0.8 px at --distractor-hz), `low-light` (a quarter of the
+        /// light; give the noise with --noise).
+        #[arg(long, value_enum)]
+        hazard: Vec<hedpf::cli::Hazard>,
+        /// Cantilever: the distractor's frequency, Hz.
+        #[arg(long, default_value_t = 31.0)]
+        distractor_hz: f64,
+        /// Cantilever: the size of the truth's (and job.json's) ROIs, WIDTHxHEIGHT px
+        /// (default 48x32).
+        #[arg(long, value_parser = parse_size)]
+        roi_size: Option<(u32, u32)>,
         #[arg(long, default_value_t = 0)]
         seed: u64,
     },
@@ -91,6 +105,20 @@ enum Command {
         #[command(subcommand)]
         command: EdgeModelCommand,
     },
+}
+
+fn parse_size(text: &str) -> Result<(u32, u32), String> {
+    let (w, h) = text
+        .split_once(['x', 'X', '×'])
+        .ok_or_else(|| format!("{text:?}: give WIDTHxHEIGHT, e.g. 15x16"))?;
+    let n = |v: &str| {
+        v.trim()
+            .parse::<u32>()
+            .ok()
+            .filter(|n| (3..=4096).contains(n))
+            .ok_or_else(|| format!("{text:?}: sizes are whole pixels, 3 to 4096"))
+    };
+    Ok((n(w)?, n(h)?))
 }
 
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -186,6 +214,9 @@ async fn main() -> anyhow::Result<()> {
             frequency,
             modes,
             psf,
+            hazard,
+            distractor_hz,
+            roi_size,
             seed,
         } => {
             let params = hedpf::cli::SynthParams {
@@ -196,6 +227,9 @@ async fn main() -> anyhow::Result<()> {
                 frequency,
                 modes,
                 psf,
+                hazards: hazard,
+                distractor_hz,
+                roi_size,
                 seed,
             };
             let kind = match kind {

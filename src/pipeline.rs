@@ -23,9 +23,12 @@ use crate::vision::pmm::pyramid::fast_size;
 use crate::vision::pmm::{LevelReport, Magnifier};
 use crate::vision::track::particle_filter::EdgeView;
 use crate::vision::track::pme::Pme;
-use crate::vision::track::subpixel::{mean_profiles, strong_peaks};
+use crate::vision::track::particle_filter::Reading;
+use crate::modal::Direction;
+use crate::vision::track::subpixel::{Across, across_of, choose_edge, mean_profiles, strong_peaks};
 use crate::vision::track::template::Template;
 use crate::vision::track::threshold::Threshold;
+use crate::vision::quality::{Assessment, Meter};
 use crate::vision::track::{GrayView, HedPf, Measurement, Tracker};
 
 /// Frames handled per batch: edges for all ROIs of these frames in one model run.
@@ -241,6 +244,9 @@ pub struct Series {
     /// dropouts of the paper's Fig. 6(b)).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub dropouts: Vec<u32>,
+    /// How far this series can be trusted: its quality record and verdict.
+    #[serde(default)]
+    pub assessment: Assessment,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema, PartialEq)]
@@ -336,14 +342,21 @@ fn crop_into(frame: &GrayImage, w: &Window, height: usize, width: usize, out: &m
     }
 }
 
-/// Rejects an ROI whose first edge map shows two parallel edges: a filter would wander
-/// between them. Peaks of the row- and column-mean profiles are counted.
+/// Rejects an ROI whose first edge map shows two parallel edges that its tracker cannot
+/// tell apart. HED-PF's sub-pixel reading follows the edge nearest the ROI's centre (the
+/// one a user centres the ROI on) and reads its levels short of the others, so it is
+/// refused only where that choice is open or the edges are too close (see
+/// [`choose_edge`]); the series' assessment then names the edges it passed over. Every
+/// other reading of the map (the map likelihood, thresholding, magnified crops) would
+/// wander between two edges: peaks of the row- and column-mean profiles are counted.
 fn check_single_edge(
     index: usize,
     roi: &Roi,
     map: &[f32],
     map_w: usize,
     offset: usize,
+    follows_one: bool,
+    given: Option<Direction>,
 ) -> Result<(), PipelineError> {
     let view = EdgeView {
         data: map,
@@ -353,6 +366,19 @@ fn check_single_edge(
         roi_y: offset,
     };
     let (rows, cols) = mean_profiles(&view, roi.width as usize, roi.height as usize);
+    if follows_one {
+        let (profile, across) = match given.map(across).unwrap_or_else(|| across_of(&rows, &cols)) {
+            Across::Y => (&rows, "rows"),
+            Across::X => (&cols, "columns"),
+        };
+        return match choose_edge(profile) {
+            Some(Err(why)) => Err(PipelineError::Roi {
+                index,
+                message: format!("ROI {:?}: {why} (across its {across})", roi.name),
+            }),
+            _ => Ok(()),
+        };
+    }
     for (profile, across) in [(&rows, "rows"), (&cols, "columns")] {
         let peaks = strong_peaks(profile, 0.2);
         if peaks.len() >= 2 {
@@ -368,6 +394,14 @@ fn check_single_edge(
         }
     }
     Ok(())
+}
+
+/// The axis across an edge that measures motion in direction `d`.
+fn across(d: Direction) -> Across {
+    match d {
+        Direction::X => Across::X,
+        Direction::Y => Across::Y,
+    }
 }
 
 /// Wall time spent in each stage of a run.
@@ -466,8 +500,14 @@ impl Layout {
                 edges.width, edges.height, self.canvas_w, self.canvas_h, self.map_w, self.map_h
             ))));
         }
+        // HED-PF reading the image at sub-pixel level follows one edge; magnified crops
+        // are read on the map.
+        let follows_one = job.method == Method::HedPf
+            && job.filter.reading == Reading::Subpixel
+            && job.bands.is_empty();
         for (r, roi) in job.rois.iter().enumerate() {
-            check_single_edge(r, roi, edges.crop(r), self.map_w, self.offset)?;
+            let given = job.modal.directions[r];
+            check_single_edge(r, roi, edges.crop(r), self.map_w, self.offset, follows_one, given)?;
         }
         Ok(())
     }
@@ -616,6 +656,7 @@ pub fn run_timed(
                     Stream::new(job.seed, t as u64),
                     normals.clone(),
                     t >= rois,
+                    job.modal.directions[t % rois].map(across),
                 ))),
                 Method::Pme(o) => Tracker::Pme(Pme::new(&o, w, h)),
                 Method::Threshold(o) => Tracker::Threshold(Threshold::new(o, w, h)),
@@ -646,6 +687,7 @@ pub fn run_timed(
         })
         .collect();
     let mut estimates: Vec<Vec<Measurement>> = vec![Vec::with_capacity(n); tracks];
+    let mut meters: Vec<Meter> = vec![Meter::default(); tracks];
     let uses_edges = job.method.uses_edges();
     let pad = layout.pad;
 
@@ -700,8 +742,11 @@ pub fn run_timed(
         trackers
             .par_iter_mut()
             .zip(estimates.par_iter_mut())
+            .zip(meters.par_iter_mut())
             .enumerate()
-            .for_each(|(t, (tracker, out))| {
+            .for_each(|(t, ((tracker, out), meter))| {
+                let r = &job.rois[t % rois];
+                let roi = (r.width as usize, r.height as usize);
                 for f in 0..frames.len() {
                     if observer.cancelled() {
                         return;
@@ -720,7 +765,9 @@ pub fn run_timed(
                         roi_x: pad,
                         roi_y: pad,
                     };
-                    out.push(tracker.step(&gray, view.as_ref()));
+                    let m = tracker.step(&gray, view.as_ref());
+                    meter.frame((t < rois).then_some(&gray), roi, &m, tracker.lines());
+                    out.push(m);
                     if t == 0 {
                         observer.progress("track", start + f + 1, n);
                     }
@@ -733,11 +780,27 @@ pub fn run_timed(
     }
     observer.progress("track", n, n);
 
+    // A magnified track's clipping is its ROI's, seen on the unmagnified frames.
+    let saturated: Vec<f64> = meters[..rois].iter().map(Meter::saturated_fraction).collect();
     let series = estimates
         .into_iter()
         .enumerate()
         .map(|(t, est)| {
             let (x0, y0) = est.first().map_or((0.0, 0.0), |e| (e.x, e.y));
+            let setup = trackers[t].setup();
+            let mean = |v: &mut dyn Iterator<Item = f64>| v.sum::<f64>() / est.len().max(1) as f64;
+            let across_y = setup.across_y.unwrap_or_else(|| {
+                mean(&mut est.iter().map(|e| e.std_y)) <= mean(&mut est.iter().map(|e| e.std_x))
+            });
+            let along = |e: &Measurement| if across_y { e.y - y0 } else { e.x - x0 };
+            let series: Vec<f64> = est.iter().map(along).collect();
+            let ess: Vec<f64> = est.iter().filter_map(|e| e.ess).collect();
+            let spread: Vec<f64> = est
+                .iter()
+                .filter_map(|e| e.spread.map(|s| if across_y { s.1 } else { s.0 }))
+                .collect();
+            let assessment =
+                meters[t].finish(&setup, Some(saturated[t % rois]), &series, &ess, &spread);
             Series {
                 roi: job.rois[t % rois].name.clone(),
                 band: (t >= rois).then(|| (t / rois - 1) as u32),
@@ -750,6 +813,7 @@ pub fn run_timed(
                 ess: est.iter().filter_map(|e| e.ess).collect(),
                 quality: est.iter().filter_map(|e| e.quality).collect(),
                 dropouts: est.iter().filter_map(|e| e.dropouts).collect(),
+                assessment,
             }
         })
         .collect();

@@ -382,11 +382,141 @@ pub struct Cantilever {
     pub psf_px: f64,
     pub noise_sigma: f64,
     pub seed: u64,
-    /// ROIs suggested in the truth file, spread along the beam's top edge.
+    /// ROIs suggested in the truth file, spread along the beam's top edge, each
+    /// `roi_width` × `roi_height` px centred on it.
     pub rois: usize,
+    pub roi_width: u32,
+    pub roi_height: u32,
+    /// All light scaled by this before the noise (0.25: a quarter of the light).
+    pub brightness: f64,
+    /// What a real rig puts in the way: occluders, a hot spot, a moving distractor.
+    pub hazards: Hazards,
     /// The static background, computed on first render (not part of the parameters).
     #[serde(skip)]
     pub cache: BackgroundCache,
+}
+
+/// The hard parts of a real rig's scene, each off by default: what stands in front of the
+/// beam, light that clips, and an edge nearby that moves on its own.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct Hazards {
+    pub bar: Option<Bar>,
+    pub wires: Option<Wires>,
+    pub hot_spot: Option<HotSpot>,
+    pub distractor: Option<Distractor>,
+}
+
+/// A static vertical bar in front of everything (a stand, a cable duct), the frame's full
+/// height.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
+pub struct Bar {
+    pub x_px: f64,
+    pub width_px: f64,
+    pub level: f64,
+}
+
+/// Thin static wires in front of everything, slanted by `slant` px across per px down,
+/// spread evenly over the beam's length.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
+pub struct Wires {
+    pub count: usize,
+    pub width_px: f64,
+    pub level: f64,
+    pub slant: f64,
+}
+
+/// A specular hot spot: the beam's light times 1 + `gain` over [x0, x1) px (raised-cosine
+/// flanks of `HOT_FLANK_PX` each side), enough to clip its face at 255.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
+pub struct HotSpot {
+    pub x0_px: f64,
+    pub x1_px: f64,
+    pub gain: f64,
+}
+
+/// A bright horizontal bar over [x0, x1) px whose bottom edge is `gap_px` above the beam's
+/// top edge at rest, moving vertically by `amplitude_px`·sin(2π·`frequency_hz`·t): a
+/// second edge in a user's ROI that is not the structure's.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
+pub struct Distractor {
+    pub x0_px: f64,
+    pub x1_px: f64,
+    pub gap_px: f64,
+    pub thickness_px: f64,
+    pub level: f64,
+    pub frequency_hz: f64,
+    pub amplitude_px: f64,
+}
+
+/// Width of a hot spot's raised-cosine flanks, px.
+const HOT_FLANK_PX: f64 = 16.0;
+
+impl Hazards {
+    /// A dark bar 14 px wide at 30 % of the beam's length and three wires 1.5 px wide.
+    pub fn occluders(beam: &Cantilever) -> Self {
+        Self {
+            bar: Some(Bar {
+                x_px: beam.clamp_x + 0.3 * beam.length_px,
+                width_px: 14.0,
+                level: 30.0,
+            }),
+            wires: Some(Wires {
+                count: 3,
+                width_px: 1.5,
+                level: 45.0,
+                slant: 0.35,
+            }),
+            ..Self::default()
+        }
+    }
+
+    /// Light × 2.2 over the quarter of the beam from 55 % to 80 % of its length.
+    pub fn hot_spot(beam: &Cantilever) -> Self {
+        Self {
+            hot_spot: Some(HotSpot {
+                x0_px: beam.clamp_x + 0.55 * beam.length_px,
+                x1_px: beam.clamp_x + 0.80 * beam.length_px,
+                gain: 1.2,
+            }),
+            ..Self::default()
+        }
+    }
+
+    /// A bar 3 px thick, level 250, 5 px above the beam's top edge over its middle half,
+    /// moving 0.8 px at `frequency_hz`.
+    pub fn distractor(beam: &Cantilever, frequency_hz: f64) -> Self {
+        Self {
+            distractor: Some(Distractor {
+                x0_px: beam.clamp_x + 0.25 * beam.length_px,
+                x1_px: beam.clamp_x + 0.75 * beam.length_px,
+                gap_px: 5.0,
+                thickness_px: 3.0,
+                level: 250.0,
+                frequency_hz,
+                amplitude_px: 0.8,
+            }),
+            ..Self::default()
+        }
+    }
+
+    /// The light a hot spot adds at column centre `x`, as a factor.
+    fn light_at(&self, x: f64) -> f64 {
+        let Some(h) = self.hot_spot else {
+            return 1.0;
+        };
+        let ramp = |d: f64| {
+            if d >= HOT_FLANK_PX {
+                1.0
+            } else if d <= 0.0 {
+                0.0
+            } else {
+                0.5 - 0.5 * (std::f64::consts::PI * d / HOT_FLANK_PX).cos()
+            }
+        };
+        let inside = ramp(x - h.x0_px + HOT_FLANK_PX).min(ramp(h.x1_px + HOT_FLANK_PX - x));
+        1.0 + h.gain * inside
+    }
 }
 
 /// Remembers a cantilever's static background together with the parameters it was drawn
@@ -395,7 +525,14 @@ pub struct Cantilever {
 pub struct BackgroundCache(std::sync::Mutex<Option<CachedBackground>>);
 
 /// The parameters a background was drawn from, and the background.
-type CachedBackground = (Vec<u64>, std::sync::Arc<Vec<f64>>);
+type CachedBackground = (Vec<u64>, std::sync::Arc<Background>);
+
+/// What does not move: the clutter behind the beam, and the occluders in front of it
+/// (per pixel the share of it they cover, and their level).
+struct Background {
+    behind: Vec<f64>,
+    front: Vec<(f64, f64)>,
+}
 
 impl Clone for BackgroundCache {
     fn clone(&self) -> Self {
@@ -449,6 +586,10 @@ impl Default for Cantilever {
             noise_sigma: 1.0,
             seed: 0,
             rois: 16,
+            roi_width: 48,
+            roi_height: 32,
+            brightness: 1.0,
+            hazards: Hazards::default(),
             cache: BackgroundCache::default(),
         }
     }
@@ -471,9 +612,37 @@ impl Cantilever {
             .sum()
     }
 
+    /// Each mode's true shape at the truth's ROIs: the mode's mean deflection over each
+    /// ROI's columns (what an edge tracked across the ROI sees), one value per ROI.
+    pub fn roi_shapes(&self, truth: &Truth) -> Vec<Vec<f64>> {
+        (0..self.modes.len())
+            .map(|k| {
+                truth
+                    .rois
+                    .iter()
+                    .map(|r| {
+                        (0..r.width)
+                            .map(|c| {
+                                let x = r.x as f64 + c as f64 + 0.5;
+                                cantilever_mode_shape(k, (x - self.clamp_x) / self.length_px)
+                            })
+                            .sum::<f64>()
+                            / r.width as f64
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+
     /// The static background, from the cache when the scene has not changed.
-    fn background(&self) -> std::sync::Arc<Vec<f64>> {
+    fn background(&self) -> std::sync::Arc<Background> {
+        use std::hash::{Hash, Hasher};
+        let mut hazards = std::collections::hash_map::DefaultHasher::new();
+        serde_json::to_string(&self.hazards)
+            .expect("serialisable")
+            .hash(&mut hazards);
         let key = vec![
+            hazards.finish(),
             self.width as u64,
             self.height as u64,
             self.seed,
@@ -488,9 +657,58 @@ impl Cantilever {
         {
             return bg.clone();
         }
-        let bg = std::sync::Arc::new(self.draw_background());
+        let bg = std::sync::Arc::new(Background {
+            behind: self.draw_background(),
+            front: self.draw_occluders(),
+        });
         *slot = Some((key, bg.clone()));
         bg
+    }
+
+    /// The static occluders in front of everything: per pixel (share covered, level), the
+    /// bar's by its exact column overlap, the wires' by 4 × 4 supersampling.
+    fn draw_occluders(&self) -> Vec<(f64, f64)> {
+        let (w, h) = (self.width as usize, self.height as usize);
+        let mut front = vec![(0.0, 0.0); w * h];
+        if let Some(b) = self.hazards.bar {
+            for (i, f) in front.iter_mut().enumerate() {
+                let x = (i % w) as f64;
+                let c = overlap(x, x + 1.0, b.x_px, b.x_px + b.width_px);
+                if c > 0.0 {
+                    *f = (c, b.level);
+                }
+            }
+        }
+        if let Some(wr) = self.hazards.wires {
+            const SS: usize = 4;
+            let norm = (1.0 + wr.slant * wr.slant).sqrt();
+            for k in 0..wr.count {
+                let x0 = self.clamp_x + self.length_px * (k as f64 + 0.5) / wr.count as f64
+                    - wr.slant * self.center_y;
+                for (i, f) in front.iter_mut().enumerate() {
+                    let (px, py) = ((i % w) as f64, (i / w) as f64);
+                    // Far from this wire: nothing to sample.
+                    if ((px + 0.5 - x0 - wr.slant * (py + 0.5)) / norm).abs() > wr.width_px + 1.0 {
+                        continue;
+                    }
+                    let mut hits = 0;
+                    for sy in 0..SS {
+                        for sx in 0..SS {
+                            let x = px + (sx as f64 + 0.5) / SS as f64;
+                            let y = py + (sy as f64 + 0.5) / SS as f64;
+                            if ((x - x0 - wr.slant * y) / norm).abs() <= wr.width_px / 2.0 {
+                                hits += 1;
+                            }
+                        }
+                    }
+                    let c = hits as f64 / (SS * SS) as f64;
+                    if c > f.0 {
+                        *f = (c, wr.level);
+                    }
+                }
+            }
+        }
+        front
     }
 
     /// The static background (clutter and flat field), before lighting and noise.
@@ -572,14 +790,37 @@ impl Scene for Cantilever {
                 add_blurred_column(rows, top, bottom, self.psf_px, weight);
             }
         }
+        // The distractor's cover, the same way, column-major.
+        let mut distractor = Vec::new();
+        if let Some(d) = self.hazards.distractor {
+            distractor = vec![0.0; w * h];
+            let bottom = self.center_y - self.thickness_px / 2.0 - d.gap_px
+                + d.amplitude_px * (std::f64::consts::TAU * d.frequency_hz * t).sin();
+            for (x, rows) in distractor.chunks_mut(h).enumerate() {
+                let along = overlap(x as f64, x as f64 + 1.0, d.x0_px, d.x1_px);
+                if along > 0.0 {
+                    add_blurred_column(rows, bottom - d.thickness_px, bottom, self.psf_px, along);
+                }
+            }
+        }
+        let hot: Vec<f64> = (0..w)
+            .map(|x| self.hazards.light_at(x as f64 + 0.5))
+            .collect();
+        let level = self.hazards.distractor.map_or(0.0, |d| d.level);
         let mut pixels = Vec::with_capacity(w * h);
         for y in 0..h {
             for x in 0..w {
                 let cover = cover[x * h + y];
-                let v = (bg[y * w + x] * (1.0 - cover) + self.beam_level * cover)
-                    * self.lighting(x as u32);
+                let mut v = bg.behind[y * w + x] * (1.0 - cover) + self.beam_level * hot[x] * cover;
+                if let Some(&d) = distractor.get(x * h + y) {
+                    v = v * (1.0 - d) + level * d;
+                }
+                let (share, occluder) = bg.front[y * w + x];
+                v = (v * (1.0 - share) + occluder * share) * self.lighting(x as u32);
                 let n = (y * w + x) as u64;
-                pixels.push(quantise(v + self.noise_sigma * noise.normal(n)));
+                pixels.push(quantise(
+                    self.brightness * v + self.noise_sigma * noise.normal(n),
+                ));
             }
         }
         GrayFrame {
@@ -591,15 +832,16 @@ impl Scene for Cantilever {
 
     fn truth(&self) -> Truth {
         let n = self.rois.max(1);
-        let roi_w = 48u32;
-        let roi_h = 32u32;
-        let usable = self.length_px - 2.0 * roi_w as f64;
+        let (roi_w, roi_h) = (self.roi_width.max(1), self.roi_height.max(1));
+        // Centres spread as for 48-px ROIs whatever their size, so that smaller ones
+        // sit where the default ones do.
+        let margin = roi_w.max(48) as f64;
+        let usable = self.length_px - 2.0 * margin;
         let top = self.center_y - self.thickness_px / 2.0;
         let rois = (0..n)
             .map(|r| {
-                let x = (self.clamp_x + roi_w as f64 + usable * (r as f64 + 0.5) / n as f64
-                    - roi_w as f64 / 2.0)
-                    .round() as u32;
+                let centre = self.clamp_x + margin + usable * (r as f64 + 0.5) / n as f64;
+                let x = (centre - roi_w as f64 / 2.0).round() as u32;
                 // The edge's true motion: the mean deflection over the ROI's columns.
                 let centres: Vec<f64> = (0..roi_w).map(|c| x as f64 + c as f64 + 0.5).collect();
                 let at = |i: usize| {
@@ -766,7 +1008,7 @@ mod tests {
         let centroid = |f: &GrayFrame, x: usize| {
             let (mut sy, mut s) = (0.0, 0.0);
             for y in 80..112 {
-                let b = bg[y * 1024 + x];
+                let b = bg.behind[y * 1024 + x];
                 let cover = (f.pixels[y * 1024 + x] as f64 - b) / (beam.beam_level - b);
                 sy += cover * (y as f64 + 0.5);
                 s += cover;

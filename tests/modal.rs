@@ -3,31 +3,15 @@
 //! shapes and series against the truth the scene was rendered from.
 
 use hedpf::job::{Job, JobLimits, JobSpec, Recording};
-use hedpf::modal::shapes::{OdsMethod, mac_real};
+use hedpf::modal::shapes::{OdsMethod, mac_present};
 use hedpf::modal::{self, Direction};
 use hedpf::pipeline::{self, SceneSource};
-use hedpf::synth::{Cantilever, Scene, Truth, cantilever_mode_shape};
+use hedpf::synth::{Cantilever, Scene, Truth};
 use hedpf::vision::edges::{OnnxEdgeModel, builtin_manifest_path};
 
 /// The true shape at each ROI: the mode's mean deflection over the ROI's columns.
 fn true_shapes(beam: &Cantilever, truth: &Truth) -> Vec<Vec<f64>> {
-    (0..beam.modes.len())
-        .map(|k| {
-            truth
-                .rois
-                .iter()
-                .map(|r| {
-                    (0..r.width)
-                        .map(|c| {
-                            let x = r.x as f64 + c as f64 + 0.5;
-                            cantilever_mode_shape(k, (x - beam.clamp_x) / beam.length_px)
-                        })
-                        .sum::<f64>()
-                        / r.width as f64
-                })
-                .collect()
-        })
-        .collect()
+    beam.roi_shapes(truth)
 }
 
 /// A job over the beam's 16 ROIs with the true series and shapes as references, and the
@@ -168,6 +152,7 @@ fn the_cantilever_s_modes_are_found_to_a_hundredth_of_a_percent_with_their_shape
         let peak = report.modes[k]
             .ods
             .iter()
+            .flatten()
             .fold(0.0f64, |m, v| m.max(v.abs()));
         assert!((peak - 1.0).abs() < 1e-12);
     }
@@ -219,7 +204,7 @@ fn the_cantilever_s_modes_are_found_to_a_hundredth_of_a_percent_with_their_shape
         .modes
         .iter()
         .zip(&true_shapes)
-        .map(|(m, s)| mac_real(&m.ods, s))
+        .map(|(m, s)| mac_present(&m.ods, s))
         .collect();
     eprintln!("imaginary-part ODS MAC vs true: {imag_macs:.4?}");
 }

@@ -18,6 +18,7 @@ use utoipa::ToSchema;
 
 use crate::job::ReferenceShape;
 use crate::pipeline::{Displacements, Series};
+use crate::vision::quality::{Severity, Verdict};
 use shapes::OdsMethod;
 use spectrum::{Prepared, SpectrumOptions};
 
@@ -109,8 +110,43 @@ pub struct FrequencyPeak {
     /// bin: about 1 where every series peaks alone (a peak between bins can read a little
     /// above 1), less where some series hardly take part.
     pub relative: f64,
-    /// `relative` over the average spectrum's median: height above the noise floor.
+    /// Height above the noise: √(the average over series of (amplitude / the series' own
+    /// noise floor)²) over its median over the range. At least 3.
     pub snr: f64,
+    /// The ROIs whose series stand at least 4 times above their own noise floor here.
+    #[serde(default)]
+    pub support: Vec<String>,
+}
+
+/// A peak of the combined spectrum that is not reported as a resonance, and why.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct RejectedPeak {
+    pub frequency_hz: f64,
+    pub band: Option<u32>,
+    pub snr: f64,
+    pub support: Vec<String>,
+    /// `unsupported` (fewer ROIs than `needed` above their noise) or `harmonic`
+    /// (`order` × the resonance at `harmonic_of_hz`, at most a fifth of its amplitude).
+    pub reason: String,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub needed: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub harmonic_of_hz: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub order: Option<usize>,
+}
+
+/// A series the modal stage did not use, and why: its assessment's findings (verdict
+/// `unusable`), or `silent` (it stands above its own noise at none of the resonances, so
+/// it is left out of the shapes only).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct LeftOut {
+    pub roi: String,
+    pub band: Option<u32>,
+    pub verdict: crate::vision::quality::Verdict,
+    /// The assessment's finding codes, worst first (`edge_lost`, `no_edge`, …), or
+    /// `silent`.
+    pub reasons: Vec<String>,
 }
 
 /// `GET /v1/jobs/{id}/frequencies`.
@@ -124,14 +160,22 @@ pub struct Frequencies {
     pub detrend: spectrum::Detrend,
     /// Resonances of the whole structure, ascending, at most `max_modes`.
     pub peaks: Vec<FrequencyPeak>,
+    /// Peaks turned down: too few ROIs behind them, or harmonics of a stronger one.
+    #[serde(default)]
+    pub rejected: Vec<RejectedPeak>,
+    /// Series left out of the resonances and shapes (verdict `unusable`), or of the shapes
+    /// only (`silent`).
+    #[serde(default)]
+    pub left_out: Vec<LeftOut>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct ModeReport {
     pub frequency_hz: f64,
     pub band: Option<u32>,
-    /// Operational deflection shape, one value per ROI in ROI order, max |value| = 1.
-    pub ods: Vec<f64>,
+    /// Operational deflection shape, one value per ROI in ROI order, max |value| = 1;
+    /// null for an ROI whose series was left out (see `left_out`).
+    pub ods: Vec<Option<f64>>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
@@ -175,6 +219,9 @@ pub struct Report {
     pub directions: Vec<Direction>,
     pub ods_method: OdsMethod,
     pub modes: Vec<ModeReport>,
+    /// Series left out of the shapes and resonances, and why (as in `frequencies`).
+    #[serde(default)]
+    pub left_out: Vec<LeftOut>,
     pub mac: Option<MacReport>,
     pub trac: Option<Vec<TracEntry>>,
     pub cantilever: Option<CantileverReport>,
@@ -188,8 +235,9 @@ pub struct ModalResults {
     pub report: Report,
 }
 
-/// The direction each ROI's series are analysed in: the job's choice, or the one with
-/// the smaller mean uncertainty (across an edge, not along it).
+/// The direction each ROI's series are analysed in: the job's choice, the one its
+/// tracker found the edge to measure, or the one with the smaller mean uncertainty
+/// (across an edge, not along it).
 fn directions(spec: &ModalSpec, series: &[Series]) -> Vec<Direction> {
     spec.rois
         .iter()
@@ -201,6 +249,9 @@ fn directions(spec: &ModalSpec, series: &[Series]) -> Vec<Direction> {
                     .iter()
                     .find(|s| &s.roi == name)
                     .map_or(Direction::Y, |s| {
+                        if let Some(d) = s.assessment.measures {
+                            return d;
+                        }
                         if mean(Direction::X.std_of(s)) < mean(Direction::Y.std_of(s)) {
                             Direction::X
                         } else {
@@ -258,10 +309,28 @@ pub fn analyse(spec: &ModalSpec, displacements: &Displacements) -> ModalResults 
         .filter_map(|b| b.and_then(|b| spec.bands.get(b as usize).copied()))
         .collect();
     let in_a_band = |f: f64| magnified.iter().any(|&(lo, hi)| (lo..=hi).contains(&f));
+    let usable = |i: usize| series[i].assessment.verdict != Verdict::Unusable;
+    let mut left_out: Vec<LeftOut> = (0..series.len())
+        .filter(|&i| !usable(i) && roi_index(&series[i].roi).is_some())
+        .map(|i| LeftOut {
+            roi: series[i].roi.clone(),
+            band: series[i].band,
+            verdict: series[i].assessment.verdict,
+            reasons: series[i]
+                .assessment
+                .findings
+                .iter()
+                .filter(|f| f.severity != Severity::Warning)
+                .map(|f| f.code.clone())
+                .collect(),
+        })
+        .collect();
     let mut found: Vec<(FrequencyPeak, Vec<usize>)> = Vec::new();
+    let mut rejected: Vec<RejectedPeak> = Vec::new();
     for band in groups {
         let members: Vec<usize> = (0..series.len())
             .filter(|&i| series[i].band == band && roi_index(&series[i].roi).is_some())
+            .filter(|&i| usable(i))
             .collect();
         let chosen = |i: usize| axis(dirs[roi_index(&series[i].roi).expect("member")]);
         let group_prepared: Vec<&Prepared> =
@@ -279,7 +348,14 @@ pub fn analyse(spec: &ModalSpec, displacements: &Displacements) -> ModalResults 
             fft_len,
             window: options.window,
         };
-        for p in peaks::find(&group, range, spec.max_modes) {
+        let names = |support: &[usize]| -> Vec<String> {
+            support
+                .iter()
+                .map(|&j| series[members[j]].roi.clone())
+                .collect()
+        };
+        let result = peaks::find(&group, range, spec.max_modes);
+        for p in result.peaks {
             if band.is_none() && in_a_band(p.frequency_hz) {
                 continue;
             }
@@ -290,37 +366,80 @@ pub fn analyse(spec: &ModalSpec, displacements: &Displacements) -> ModalResults 
                     band,
                     relative: p.relative,
                     snr: p.snr,
+                    support: names(&p.support),
                 },
                 members.clone(),
             ));
         }
+        for (p, why) in result.rejected {
+            let (reason, needed, harmonic_of_hz, order) = match why {
+                peaks::Rejection::Unsupported { needed } => ("unsupported", Some(needed), None, None),
+                peaks::Rejection::Harmonic { of_hz, order } => {
+                    ("harmonic", None, Some(of_hz), Some(order))
+                }
+            };
+            rejected.push(RejectedPeak {
+                frequency_hz: p.frequency_hz,
+                band,
+                snr: p.snr,
+                support: names(&p.support),
+                reason: reason.into(),
+                needed,
+                harmonic_of_hz,
+                order,
+            });
+        }
     }
     // The strongest `max_modes` over all groups, ascending.
-    found.sort_by(|a, b| b.0.relative.total_cmp(&a.0.relative));
+    found.sort_by(|a, b| b.0.snr.total_cmp(&a.0.snr));
     found.truncate(spec.max_modes);
     found.sort_by(|a, b| a.0.frequency_hz.total_cmp(&b.0.frequency_hz));
 
+    // A series that stands above its noise at none of its group's resonances carries
+    // no shape, only noise (an edge that does not move with the structure: an
+    // occluder's, a static background's): it is left out of the shapes.
+    let silent = |i: usize| {
+        !found
+            .iter()
+            .filter(|(p, _)| p.band == series[i].band)
+            .any(|(p, _)| p.support.contains(&series[i].roi))
+    };
+    let mut silenced = vec![false; series.len()];
+    for (_, members) in &found {
+        for &i in members {
+            if !silenced[i] && silent(i) {
+                silenced[i] = true;
+                left_out.push(LeftOut {
+                    roi: series[i].roi.clone(),
+                    band: series[i].band,
+                    verdict: series[i].assessment.verdict,
+                    reasons: vec!["silent".into()],
+                });
+            }
+        }
+    }
     let modes: Vec<ModeReport> = found
         .iter()
         .map(|(peak, members)| {
-            // One value per ROI, from the ROI's series in this group.
-            let z: Vec<Complex64> = spec
+            // One value per ROI, from the ROI's series in this group; none for an ROI
+            // whose series was left out.
+            let z: Vec<Option<Complex64>> = spec
                 .rois
                 .iter()
                 .enumerate()
                 .map(|(r, name)| {
                     members
                         .iter()
-                        .find(|&&i| &series[i].roi == name)
-                        .map_or(Complex64::new(0.0, 0.0), |&i| {
-                            prepared[i][axis(dirs[r])].at(peak.frequency_hz)
-                        })
+                        .find(|&&i| &series[i].roi == name && !silenced[i])
+                        .map(|&i| prepared[i][axis(dirs[r])].at(peak.frequency_hz))
                 })
                 .collect();
+            let present: Vec<Complex64> = z.iter().flatten().copied().collect();
+            let mut shape = shapes::ods(&present, spec.ods).into_iter();
             ModeReport {
                 frequency_hz: peak.frequency_hz,
                 band: peak.band,
-                ods: shapes::ods(&z, spec.ods),
+                ods: z.iter().map(|v| v.and_then(|_| shape.next())).collect(),
             }
         })
         .collect();
@@ -373,7 +492,7 @@ pub fn analyse(spec: &ModalSpec, displacements: &Displacements) -> ModalResults 
             .map(|m| {
                 references
                     .iter()
-                    .map(|r| shapes::mac_real(&m.ods, &r.shape))
+                    .map(|r| shapes::mac_present(&m.ods, &r.shape))
                     .collect()
             })
             .collect(),
@@ -408,11 +527,14 @@ pub fn analyse(spec: &ModalSpec, displacements: &Displacements) -> ModalResults 
             window: options.window,
             detrend: options.detrend,
             peaks: found.into_iter().map(|(p, _)| p).collect(),
+            rejected,
+            left_out: left_out.clone(),
         },
         report: Report {
             directions: dirs,
             ods_method: spec.ods,
             modes,
+            left_out,
             mac,
             trac,
             cantilever,

@@ -1,14 +1,30 @@
-//! Resonances of a structure from the spectra of all its series together: the average of
-//! the series' spectra, each normalised to its own largest value, so that a point that
-//! moves little counts as much as one that moves a lot. Peaks are picked on that average
-//! (above the noise floor, and above the side lobes of larger peaks), placed between bins
-//! by a parabola through the log magnitudes, and then refined on the continuous
-//! transform: the frequency at which the same normalised average is largest.
+//! Resonances of a structure from the spectra of all its series together. Each series'
+//! amplitude spectrum is divided by its own noise floor there (a running median over
+//! ±32 bins, so coloured noise and a drifting series raise their own floor), and the
+//! squares are averaged: a series counts by how far above its noise it stands, so a
+//! poor series adds little and a noise-only one nothing but noise. Peaks of that average
+//! above its median are candidates (above the side lobes of larger peaks too), placed
+//! between bins by a parabola through the log values and refined on the continuous
+//! transform. A candidate becomes a resonance when enough series stand above their own
+//! noise at it (its support), and when it is not a harmonic of a stronger resonance
+//! (2 to 5 times its frequency, at most a fifth of its amplitude in the same series:
+//! what clipping or a tracker's non-linearity makes of a strong tone).
 
 use super::spectrum::{Prepared, Window};
 
-/// A peak must stand this many times above the median of the averaged spectrum.
-pub const MIN_SNR: f64 = 5.0;
+/// A resonance's combined height above the noise, √(average of the series' squared
+/// amplitude over floor) over its median over the range, must reach this.
+pub const MIN_SNR: f64 = 3.0;
+/// A series supports a peak when its amplitude there is this many times its own floor
+/// (noise alone exceeds it in a bin with probability e^(−16·ln 2) ≈ 1.5·10⁻⁵).
+pub const SUPPORT_SNR: f64 = 4.0;
+/// Half the width of the running median that gives each series' noise floor, in bins of
+/// the unpadded transform.
+pub const FLOOR_HALF_BINS: usize = 32;
+/// Harmonic orders recognised, and the largest amplitude ratio a harmonic may have to its
+/// fundamental in the series that support it.
+pub const MAX_HARMONIC: usize = 5;
+pub const HARMONIC_RATIO: f64 = 0.2;
 
 /// A resonance found in a group of series.
 #[derive(Debug, Clone, PartialEq)]
@@ -16,11 +32,29 @@ pub struct Peak {
     pub frequency_hz: f64,
     /// The largest amplitude any one series has at this frequency (its units, px).
     pub amplitude: f64,
-    /// The averaged normalised spectrum here (about 1 when every series peaks here alone;
-    /// normalised by bins, so a peak between bins can read a little above 1).
+    /// The average of the series' spectra here, each normalised to its largest value in
+    /// the range (about 1 when every series peaks here alone).
     pub relative: f64,
-    /// `relative` over the averaged spectrum's median: how far above the noise floor.
+    /// The combined height above the noise (see [`MIN_SNR`]).
     pub snr: f64,
+    /// The series (indices into the group) that stand [`SUPPORT_SNR`] above their floor.
+    pub support: Vec<usize>,
+}
+
+/// Why a candidate peak is not a resonance.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Rejection {
+    /// Too few series stand above their noise at it.
+    Unsupported { needed: usize },
+    /// `order` times the resonance at `of_hz`.
+    Harmonic { of_hz: f64, order: usize },
+}
+
+/// What [`find`] found: the resonances, ascending, and the candidates it turned down.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Found {
+    pub peaks: Vec<Peak>,
+    pub rejected: Vec<(Peak, Rejection)>,
 }
 
 /// What [`find`] works on: the series' prepared samples and their amplitude spectra on
@@ -47,8 +81,40 @@ impl Group<'_> {
     }
 }
 
-/// At most `max` resonances in [low_hz, high_hz], ascending.
-pub fn find(group: &Group, (low_hz, high_hz): (f64, f64), max: usize) -> Vec<Peak> {
+/// The support a peak needs among `n` series: all of one or two, two of three to eight,
+/// a quarter beyond.
+pub fn needed_support(n: usize) -> usize {
+    match n {
+        0..=2 => n.max(1),
+        3..=8 => 2,
+        _ => n.div_ceil(4),
+    }
+}
+
+/// Each spectrum's noise floor per bin in [lo, hi]: the median of the spectrum over
+/// ±`half` bins (clipped to the range), taken on every `stride`-th bin (the zero padding:
+/// padded bins are not independent) and held in between.
+fn floors(spectrum: &[f64], lo: usize, hi: usize, half: usize, stride: usize) -> Vec<f64> {
+    let mut out = vec![0.0; spectrum.len()];
+    let mut window = Vec::with_capacity(2 * half / stride + 2);
+    let mut k = lo;
+    while k <= hi {
+        let (a, b) = (k.saturating_sub(half).max(lo), (k + half).min(hi));
+        window.clear();
+        window.extend((a..=b).step_by(stride).map(|i| spectrum[i]));
+        window.sort_by(f64::total_cmp);
+        let m = window[window.len() / 2].max(f64::MIN_POSITIVE);
+        for v in &mut out[k..=(k + stride - 1).min(hi)] {
+            *v = m;
+        }
+        k += stride;
+    }
+    out
+}
+
+/// At most `max` resonances in [low_hz, high_hz], ascending, and the candidates turned
+/// down.
+pub fn find(group: &Group, (low_hz, high_hz): (f64, f64), max: usize) -> Found {
     let bins = group.fft_len / 2 + 1;
     let bin_hz = group.bin_hz();
     // Below the window's main lobe (two cycles in the record for Hann) lies what is left
@@ -58,10 +124,58 @@ pub fn find(group: &Group, (low_hz, high_hz): (f64, f64), max: usize) -> Vec<Pea
     let lo = ((lowest / bin_hz).ceil() as usize).max(1);
     let hi = ((high_hz / bin_hz).floor() as usize).min(bins.saturating_sub(2));
     if group.spectra.is_empty() || lo + 2 > hi || group.len() < 4 {
-        return Vec::new();
+        return Found::default();
     }
-    // Each series normalised to its largest value in the range.
-    let weights: Vec<f64> = group
+    let n = group.spectra.len();
+    // Transform bins per record bin (the zero padding).
+    let pad = (group.fft_len / group.len().max(1)).max(1);
+    let floor_of: Vec<Vec<f64>> = group
+        .spectra
+        .iter()
+        .map(|s| floors(s, lo, hi, FLOOR_HALF_BINS * pad, pad))
+        .collect();
+    let combined: Vec<f64> = (0..bins)
+        .map(|k| {
+            if k < lo || k > hi {
+                return 0.0;
+            }
+            group
+                .spectra
+                .iter()
+                .zip(&floor_of)
+                .map(|(s, f)| (s[k] / f[k]).powi(2))
+                .sum::<f64>()
+                / n as f64
+        })
+        .collect();
+    let mut in_range = combined[lo..=hi].to_vec();
+    in_range.sort_by(f64::total_cmp);
+    let floor = in_range[in_range.len() / 2].max(f64::MIN_POSITIVE);
+
+    let mut candidates: Vec<usize> = (lo..=hi)
+        .filter(|&k| combined[k] > combined[k - 1] && combined[k] >= combined[k + 1])
+        .filter(|&k| combined[k] >= MIN_SNR * MIN_SNR * floor)
+        .collect();
+    candidates.sort_by(|&a, &b| combined[b].total_cmp(&combined[a]));
+    // Record bins per transform bin: side lobes are spaced by the record's length.
+    let per_bin = 1.0 / pad as f64;
+    let mut accepted: Vec<usize> = Vec::new();
+    for c in candidates {
+        // A real tone leaks from its frequency and from its mirror image at −f; the
+        // combined spectrum is of squared amplitudes.
+        let leaked = accepted.iter().any(|&p| {
+            let d = (c as f64 - p as f64) * per_bin;
+            let mirror = (c + p) as f64 * per_bin;
+            let w = group.window;
+            combined[c] <= combined[p] * (2.0 * (w.leakage(d) + w.leakage(mirror))).powi(2)
+        });
+        if !leaked {
+            accepted.push(c);
+        }
+    }
+
+    // Normalised as `relative` reports it: each series to its largest value in range.
+    let tops: Vec<f64> = group
         .spectra
         .iter()
         .map(|s| {
@@ -69,75 +183,68 @@ pub fn find(group: &Group, (low_hz, high_hz): (f64, f64), max: usize) -> Vec<Pea
             if top > 0.0 { 1.0 / top } else { 0.0 }
         })
         .collect();
-    let used = weights.iter().filter(|w| **w > 0.0).count().max(1) as f64;
-    let average: Vec<f64> = (0..bins)
-        .map(|k| {
+    let needed = needed_support(n);
+    let mut kept: Vec<Peak> = Vec::new();
+    let mut rejected: Vec<(Peak, Rejection)> = Vec::new();
+    for k in accepted {
+        let floor_at: Vec<f64> = floor_of.iter().map(|f| f[k]).collect();
+        let objective = |f: f64| {
             group
-                .spectra
+                .prepared
                 .iter()
-                .zip(&weights)
-                .map(|(s, w)| s[k] * w)
+                .zip(&floor_at)
+                .map(|(p, fl)| (p.amplitude_at(f) / fl).powi(2))
                 .sum::<f64>()
-                / used
-        })
-        .collect();
-    let mut in_range = average[lo..=hi].to_vec();
-    in_range.sort_by(f64::total_cmp);
-    let floor = in_range[in_range.len() / 2].max(f64::MIN_POSITIVE);
-
-    let mut candidates: Vec<usize> = (lo..=hi)
-        .filter(|&k| average[k] > average[k - 1] && average[k] >= average[k + 1])
-        .filter(|&k| average[k] >= MIN_SNR * floor)
-        .collect();
-    candidates.sort_by(|&a, &b| average[b].total_cmp(&average[a]));
-    // Record bins per transform bin: side lobes are spaced by the record's length.
-    let per_bin = group.len() as f64 / group.fft_len as f64;
-    let mut accepted: Vec<usize> = Vec::new();
-    for c in candidates {
-        if accepted.len() == max {
-            break;
+                / n as f64
+        };
+        let start = (k as f64 + log_parabolic(&combined, k)) * bin_hz;
+        let f = golden_max(&objective, start - bin_hz, start + bin_hz);
+        let amplitudes: Vec<f64> = group.prepared.iter().map(|p| p.amplitude_at(f)).collect();
+        let peak = Peak {
+            frequency_hz: f,
+            amplitude: amplitudes.iter().copied().fold(0.0, f64::max),
+            relative: amplitudes.iter().zip(&tops).map(|(a, t)| a * t).sum::<f64>() / n as f64,
+            snr: (objective(f) / floor).sqrt(),
+            support: (0..n)
+                .filter(|&r| amplitudes[r] >= SUPPORT_SNR * floor_at[r])
+                .collect(),
+        };
+        if peak.support.len() < needed {
+            rejected.push((peak, Rejection::Unsupported { needed }));
+            continue;
         }
-        // A real tone leaks from its frequency and from its mirror image at −f.
-        let leaked = accepted.iter().any(|&p| {
-            let d = (c as f64 - p as f64) * per_bin;
-            let mirror = (c + p) as f64 * per_bin;
-            let w = group.window;
-            average[c] <= 2.0 * average[p] * (w.leakage(d) + w.leakage(mirror))
+        // Stronger resonances come first: is this one a harmonic of one of them?
+        let harmonic = kept.iter().find_map(|q| {
+            let order = (peak.frequency_hz / q.frequency_hz).round() as usize;
+            let off = (peak.frequency_hz - order as f64 * q.frequency_hz).abs();
+            if !(2..=MAX_HARMONIC).contains(&order) || off > 0.5 * record_bin_hz {
+                return None;
+            }
+            let mut ratios: Vec<f64> = peak
+                .support
+                .iter()
+                .map(|&r| {
+                    amplitudes[r] / group.prepared[r].amplitude_at(q.frequency_hz).max(1e-300)
+                })
+                .collect();
+            ratios.sort_by(f64::total_cmp);
+            (ratios[ratios.len() / 2] < HARMONIC_RATIO).then_some(Rejection::Harmonic {
+                of_hz: q.frequency_hz,
+                order,
+            })
         });
-        if !leaked {
-            accepted.push(c);
+        match harmonic {
+            Some(why) => rejected.push((peak, why)),
+            None if kept.len() < max => kept.push(peak),
+            None => {}
         }
     }
-
-    let objective = |f: f64| {
-        group
-            .prepared
-            .iter()
-            .zip(&weights)
-            .map(|(p, w)| w * p.amplitude_at(f))
-            .sum::<f64>()
-            / used
-    };
-    let mut peaks: Vec<Peak> = accepted
-        .into_iter()
-        .map(|k| {
-            let start = (k as f64 + log_parabolic(&average, k)) * bin_hz;
-            let f = golden_max(&objective, start - bin_hz, start + bin_hz);
-            let relative = objective(f);
-            Peak {
-                frequency_hz: f,
-                amplitude: group
-                    .prepared
-                    .iter()
-                    .map(|p| p.amplitude_at(f))
-                    .fold(0.0, f64::max),
-                relative,
-                snr: relative / floor,
-            }
-        })
-        .collect();
-    peaks.sort_by(|a, b| a.frequency_hz.total_cmp(&b.frequency_hz));
-    peaks
+    kept.sort_by(|a, b| a.frequency_hz.total_cmp(&b.frequency_hz));
+    rejected.sort_by(|a, b| a.0.frequency_hz.total_cmp(&b.0.frequency_hz));
+    Found {
+        peaks: kept,
+        rejected,
+    }
 }
 
 /// The offset (bins, within ±½) of the vertex of the parabola through the log magnitudes
@@ -204,7 +311,7 @@ mod tests {
             fft_len,
             window: options.window,
         };
-        find(&group, (0.0, fps / 2.0), max)
+        find(&group, (0.0, fps / 2.0), max).peaks
     }
 
     fn tone(n: usize, fps: f64, parts: &[(f64, f64, f64)], noise: f64, seed: u64) -> Vec<f64> {

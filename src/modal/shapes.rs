@@ -70,9 +70,28 @@ pub fn mac_real(a: &[f64], b: &[f64]) -> f64 {
     mac(&c(a), &c(b))
 }
 
+/// MAC of a shape with gaps (an ROI left out) and a full reference: over the entries
+/// the shape has.
+pub fn mac_present(a: &[Option<f64>], b: &[f64]) -> f64 {
+    let (x, y): (Vec<f64>, Vec<f64>) = a
+        .iter()
+        .zip(b)
+        .filter_map(|(x, y)| x.map(|x| (x, *y)))
+        .unzip();
+    mac_real(&x, &y)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_shape_with_gaps_is_compared_on_the_entries_it_has() {
+        let full = [1.0, 2.0, -1.0, 0.5];
+        let gappy = [Some(2.0), None, Some(-2.0), Some(1.0)];
+        assert!((mac_present(&gappy, &full) - 1.0).abs() < 1e-15);
+        assert_eq!(mac_present(&[None, None], &[1.0, 2.0]), 0.0);
+    }
 
     fn c(re: f64, im: f64) -> Complex64 {
         Complex64::new(re, im)

@@ -3,4 +3,5 @@
 
 pub mod edges;
 pub mod pmm;
+pub mod quality;
 pub mod track;

@@ -12,7 +12,7 @@ use std::sync::Arc;
 
 use crate::rng::{NormalTable, Stream};
 use particle_filter::{EdgeView, FilterParams, ParticleFilter, Reading};
-use subpixel::{Across, EdgeReading};
+use subpixel::{Across, EdgeReading, Setup, Unreadable};
 
 /// One ROI's gray crop (0–255), with the ROI's top-left corner in it.
 pub struct GrayView<'a> {
@@ -38,11 +38,19 @@ pub struct Measurement {
     pub quality: Option<f64>,
     /// Thresholding: lines across the edge with no edge pixel.
     pub dropouts: Option<u32>,
+    /// HED-PF's sub-pixel reading: the lines that counted in this frame's fit, the
+    /// lines' robust scale about it (px), and whether the edge was lost (too few lines:
+    /// the last position held).
+    pub lines_used: Option<u32>,
+    pub residual: Option<f64>,
+    pub lost: bool,
 }
 
 /// HED-PF: the particle filter and what its likelihood reads.
 pub struct HedPf {
     filter: ParticleFilter,
+    /// The axis across the edge, when the job says which direction the ROI measures.
+    given: Option<Across>,
     params: FilterParams,
     width: usize,
     height: usize,
@@ -54,11 +62,14 @@ pub struct HedPf {
 enum ReadingState {
     Pending,
     Subpixel(Box<EdgeReading>),
-    Map,
+    /// On the map: asked for, or (with why) because the first frame had no edge to read.
+    Map(Option<Unreadable>),
 }
 
 impl HedPf {
-    /// A filter over a `width` × `height` ROI. Magnified crops are read on the map
+    /// A filter over a `width` × `height` ROI, reading its edge across `across` when the
+    /// job says (otherwise across the axis its map varies more along). Magnified crops
+    /// are read on the map
     /// whatever `params.reading` says: magnification's ghosts are no step between two
     /// levels, and α·δ may be many pixels a frame.
     pub fn new(
@@ -68,6 +79,7 @@ impl HedPf {
         stream: Stream,
         normals: Arc<NormalTable>,
         magnified: bool,
+        across: Option<Across>,
     ) -> Self {
         let params = if magnified {
             FilterParams {
@@ -79,22 +91,53 @@ impl HedPf {
         };
         Self {
             filter: ParticleFilter::new(params, width, height, stream, normals),
+            given: across,
             params,
             width,
             height,
             reading: match params.reading {
                 Reading::Subpixel => ReadingState::Pending,
-                Reading::Map => ReadingState::Map,
+                Reading::Map => ReadingState::Map(None),
             },
         }
     }
 
+    /// What the sub-pixel reading found on the first frame, once it has been seen.
+    pub fn setup(&self) -> Option<&Setup> {
+        match &self.reading {
+            ReadingState::Subpixel(r) => Some(&r.setup),
+            _ => None,
+        }
+    }
+
+    /// Why the sub-pixel reading was not used though asked for.
+    pub fn unreadable(&self) -> Option<&Unreadable> {
+        match &self.reading {
+            ReadingState::Map(why) => why.as_ref(),
+            _ => None,
+        }
+    }
+
+    /// The sub-pixel reading's axis across the edge.
+    pub fn across(&self) -> Option<Across> {
+        match &self.reading {
+            ReadingState::Subpixel(r) => Some(r.across()),
+            _ => None,
+        }
+    }
+
+    /// The filter's particle count.
+    pub fn particles(&self) -> usize {
+        self.params.particles
+    }
+
     fn step(&mut self, gray: &GrayView<'_>, map: &EdgeView<'_>) -> Measurement {
         if let ReadingState::Pending = self.reading {
-            self.reading = match EdgeReading::new(gray, map, self.width, self.height, &self.params)
-            {
+            let reading =
+                EdgeReading::new(gray, map, self.width, self.height, &self.params, self.given);
+            self.reading = match reading {
                 Ok(r) => ReadingState::Subpixel(Box::new(r)),
-                Err(_) => ReadingState::Map,
+                Err(why) => ReadingState::Map(Some(why)),
             };
         }
         let (e, located) = match &mut self.reading {
@@ -122,6 +165,9 @@ impl HedPf {
             std_y,
             spread: Some((e.spread_x, e.spread_y)),
             ess: Some(e.ess),
+            lines_used: located.map(|(_, l)| l.lines_used as u32),
+            residual: located.map(|(_, l)| l.scale),
+            lost: located.is_some_and(|(_, l)| l.lines_used == 0),
             ..Measurement::default()
         }
     }
@@ -135,6 +181,27 @@ pub enum Tracker {
 }
 
 impl Tracker {
+    /// What the tracker set up on the first frame, for the series' assessment.
+    pub fn setup(&self) -> crate::vision::quality::TrackerSetup {
+        match self {
+            Tracker::HedPf(f) => crate::vision::quality::TrackerSetup {
+                reading: f.setup().cloned(),
+                unreadable: f.unreadable().cloned(),
+                particles: Some(f.particles()),
+                across_y: f.across().map(|a| a == Across::Y),
+            },
+            _ => crate::vision::quality::TrackerSetup::default(),
+        }
+    }
+
+    /// Lines across the edge that the tracker reads, where it has them.
+    pub fn lines(&self) -> Option<usize> {
+        match self {
+            Tracker::HedPf(f) => f.setup().map(|s| s.lines),
+            _ => None,
+        }
+    }
+
     /// One frame. `edges` must be given for the edge-based methods (see
     /// [`crate::job::Method::uses_edges`]).
     pub fn step(&mut self, gray: &GrayView<'_>, edges: Option<&EdgeView<'_>>) -> Measurement {

@@ -51,7 +51,7 @@ struct Line {
     /// Its index along the edge in crop pixels.
     along_px: usize,
     /// First pixel of the window, crop pixels across the edge (the window is
-    /// `2·half + 1` long and moves only when the edge nears its end).
+    /// `lo + hi + 1` long and moves only when the edge nears its end).
     start: usize,
     /// Levels before (low indices) and after the edge, from the first frame.
     low: f64,
@@ -71,34 +71,49 @@ pub struct Located {
     pub slope: f64,
     /// Standard error of `offset` from the scatter of the lines about the fit.
     pub std_err: f64,
-    /// Lines that counted (robust weight above a half).
+    /// Lines that counted (robust weight above a half); 0 when too few could be read
+    /// and the last position is held.
     pub lines_used: usize,
+    /// The robust scale of the lines about the fit, px (0 when held).
+    pub scale: f64,
 }
 
 /// Why an ROI cannot be read at sub-pixel level (it is then read on the map).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Unreadable {
     NoEdge,
-    TooFewLines,
+    /// Two edges the reading cannot tell apart (see [`choose_edge`]).
+    Ambiguous(Ambiguity),
+    /// Fewer than [`MIN_LINES`] lines could be read: of those that see the edge, these
+    /// many had a clipped pixel in their window, and these a step below
+    /// [`MIN_CONTRAST`].
+    TooFewLines { clipped: usize, faint: usize },
 }
 
 /// The reading of one ROI, set up on its first frame.
 #[derive(Debug, Clone)]
 pub struct EdgeReading {
     across: Across,
-    half: usize,
+    /// The window's reach before (low indices) and after the line's ridge pixel, px: the
+    /// parameters' half-length, less on a side where another edge lies near.
+    lo: usize,
+    hi: usize,
     lines: Vec<Line>,
+    /// What the first frame showed: the chosen edge and any others, the lines' median
+    /// contrast (gray levels) and how many lines see the edge.
+    pub setup: Setup,
     /// The first frame's edge: position across at `centre` along, and slope.
     base: (f64, f64),
     centre: f64,
     /// How far the edge's transition reaches from it, px: half a pixel (the pixel that
     /// holds a sharp edge) and four times the lens blur fitted on the first frame.
     reach: f64,
-    /// The fits' mean squared miss of their prediction, px², an exponential average, and
-    /// the last fit's robust scale of the lines about it, px: together they set how far
-    /// from its predicted position an edge may be.
+    /// The fits' mean squared miss of their prediction, px², an exponential average: it
+    /// sets how far from its predicted position an edge may be. (Not the lines' scatter
+    /// about the fit: each line is predicted from its own first position, so what
+    /// scatters is the lines' noise, not the edge; in low light, where a line's reading
+    /// scatters by 0.3 px, widening by it read twice the noise.)
     miss: f64,
-    scatter: f64,
     /// The last two frames' fits (offset, slope), the latest first.
     recent: [(f64, f64); 2],
     roi_w: usize,
@@ -110,17 +125,17 @@ pub struct EdgeReading {
 }
 
 /// Fewest lines a reading needs.
-const MIN_LINES: usize = 3;
+pub const MIN_LINES: usize = 3;
 /// Pixels on each side of a window whose mean gives a level.
 const LEVEL_PX: usize = 3;
 /// Smallest |B − A| for a line to count, gray levels.
-const MIN_CONTRAST: f64 = 8.0;
+pub const MIN_CONTRAST: f64 = 8.0;
 /// The window moves by whole pixels once the edge is this far from its centre, px.
 const RECENTRE_PX: f64 = 1.0;
 /// Values at or beyond these are taken as clipped.
 const DARK: f32 = 0.5;
 const BRIGHT: f32 = 254.5;
-/// How far beyond its reach, the fits' misses and the lines' scatter an edge may be from
+/// How far beyond its reach and the fits' misses an edge may be from
 /// its predicted position and still be read whole, px. A pixel of the transition taken
 /// for plateau pulls the reading toward the prediction, which overshoots at turning
 /// points: on the sharp square's 0.7 px motion a slack of 0.1 px read the amplitude
@@ -140,23 +155,35 @@ impl EdgeReading {
         roi_w: usize,
         roi_h: usize,
         params: &FilterParams,
+        given: Option<Across>,
     ) -> Result<Self, Unreadable> {
         let half = params.window_px as usize;
         let e = |x: usize, y: usize| map.data[(map.roi_y + y) * map.width + map.roi_x + x];
         let (rows, cols) = mean_profiles(map, roi_w, roi_h);
-        let range = |p: &[f32]| {
-            p.iter().copied().fold(f32::MIN, f32::max) - p.iter().copied().fold(f32::MAX, f32::min)
-        };
-        let across = if range(&rows) >= range(&cols) {
-            Across::Y
-        } else {
-            Across::X
-        };
+        let across = given.unwrap_or_else(|| across_of(&rows, &cols));
         let (profile, n_across, n_along) = match across {
             Across::Y => (&rows, roi_h, roi_w),
             Across::X => (&cols, roi_w, roi_h),
         };
-        let ridge = chosen_ridge(profile).ok_or(Unreadable::NoEdge)?;
+        let choice = choose_edge(profile)
+            .ok_or(Unreadable::NoEdge)?
+            .map_err(Unreadable::Ambiguous)?;
+        let ridge = choice.ridge;
+        // Each side's window and level pixels, short of any other edge on that side by
+        // two pixels (its own transition and motion).
+        let side = |room: Option<usize>| -> (usize, usize) {
+            match room {
+                Some(room) if room < half + LEVEL_PX => {
+                    let level = LEVEL_PX.min(room.saturating_sub(2).max(1));
+                    ((room.saturating_sub(level)).clamp(1, half), level)
+                }
+                _ => (half, LEVEL_PX),
+            }
+        };
+        let before = choice.others.iter().filter(|&&o| o < ridge).max();
+        let after = choice.others.iter().filter(|&&o| o > ridge).min();
+        let (lo, level_lo) = side(before.map(|&o| (ridge - o).saturating_sub(2)));
+        let (hi, level_hi) = side(after.map(|&o| (o - ridge).saturating_sub(2)));
         // Map value at (along a, across c), ROI pixels.
         let at = |a: usize, c: usize| match across {
             Across::Y => e(a, c),
@@ -194,53 +221,63 @@ impl EdgeReading {
             Across::Y => gray.data[c * gray.width + a],
             Across::X => gray.data[a * gray.width + c],
         };
+        let len = lo + hi + 1;
         let mut lines = Vec::new();
+        let (mut clipped_lines, mut faint_lines) = (0, 0);
         for a in 0..n_along {
             // A line whose ridge is much weaker than the median one does not see the edge.
             if peaks[a] - floor < 0.5 * (median - floor) {
                 continue;
             }
             let centre = ridges[a] + across_off;
-            let Some(start) = centre.checked_sub(half + LEVEL_PX) else {
+            let Some(start) = centre.checked_sub(lo + level_lo) else {
                 continue;
             };
-            if centre + half + LEVEL_PX >= crop_across {
+            if centre + hi + level_hi >= crop_across {
                 continue;
             }
             let along_px = a + along_off;
-            let mean = |from: usize| {
-                (from..from + LEVEL_PX)
+            let mean = |from: usize, count: usize| {
+                (from..from + count)
                     .map(|c| px(along_px, c) as f64)
                     .sum::<f64>()
-                    / LEVEL_PX as f64
+                    / count as f64
             };
-            let (low, high) = (mean(start), mean(centre + half + 1));
-            let clipped = (start..start + 2 * (half + LEVEL_PX) + 1)
+            let (low, high) = (mean(start, level_lo), mean(centre + hi + 1, level_hi));
+            let clipped = (start..=centre + hi + level_hi)
                 .any(|c| !(DARK..BRIGHT).contains(&px(along_px, c)));
-            if (high - low).abs() < MIN_CONTRAST || clipped {
+            if clipped {
+                clipped_lines += 1;
+                continue;
+            }
+            if (high - low).abs() < MIN_CONTRAST {
+                faint_lines += 1;
                 continue;
             }
             let mut line = Line {
                 along: a as f64 + 0.5,
                 along_px,
-                start: centre - half,
+                start: centre - lo,
                 low,
                 high,
                 first: 0.0,
                 weight: (high - low) * (high - low),
             };
             line.first =
-                position(&line, half, 0.0, f64::INFINITY, |c| px(along_px, c)) - across_off as f64;
+                position(&line, len, 0.0, f64::INFINITY, |c| px(along_px, c)) - across_off as f64;
             lines.push(line);
         }
         if lines.len() < MIN_LINES {
-            return Err(Unreadable::TooFewLines);
+            return Err(Unreadable::TooFewLines {
+                clipped: clipped_lines,
+                faint: faint_lines,
+            });
         }
         // How far the transition reaches from the edge: the lens blur σ whose profile of
         // a step best matches the lines' mean profile (each line's f over its window, at
         // the mean sub-pixel position; the lines' noise averages out), from 0 to 1.5 px by
         // 0.05. A slanted edge's lines mix phases, which reads as more blur: wider, safe.
-        let n = 2 * half + 1;
+        let n = len;
         let mut mean = vec![0.0; n];
         let mut at = 0.0;
         for l in &lines {
@@ -269,7 +306,7 @@ impl EdgeReading {
         for l in &mut lines {
             let c0 = l.first + across_off as f64;
             l.first =
-                position(l, half, c0, reach + SLACK_PX, |c| px(l.along_px, c)) - across_off as f64;
+                position(l, len, c0, reach + SLACK_PX, |c| px(l.along_px, c)) - across_off as f64;
         }
         let centre = n_along as f64 / 2.0;
         let points: Vec<(f64, f64, f64)> = lines
@@ -277,16 +314,30 @@ impl EdgeReading {
             .map(|l| (l.along - centre, l.first, l.weight))
             .collect();
         let fit = robust_line(&points);
+        let mut contrasts: Vec<f64> = lines.iter().map(|l| (l.high - l.low).abs()).collect();
+        contrasts.sort_by(f64::total_cmp);
+        let other_axis = match across {
+            Across::Y => &cols,
+            Across::X => &rows,
+        };
+        let setup = Setup {
+            ridge,
+            others: choice.others,
+            crossing: strong_peaks(other_axis, 0.2),
+            contrast: contrasts[contrasts.len() / 2],
+            lines: lines.len(),
+        };
         Ok(Self {
             across,
-            half,
+            lo,
+            hi,
             lines,
+            setup,
             base: (fit.offset, fit.slope),
             centre,
             reach,
             // As if the fits had missed by 0.13 px: the first frames read generously.
             miss: 0.018,
-            scatter: 0.0,
             recent: [(0.0, 0.0); 2],
             roi_w,
             roi_h,
@@ -310,13 +361,12 @@ impl EdgeReading {
             Across::X => (gray.roi_x, gray.width),
         };
         let across = self.across;
-        let half = self.half;
+        let len = self.lo + self.hi + 1;
         // This frame's fit predicted from the last two (constant velocity), and how far
-        // an edge may be from it: its reach, SLACK_PX, and three times the fits' rms miss
-        // and the lines' scatter about them.
+        // an edge may be from it: its reach, SLACK_PX, and three times the fits' rms miss.
         let [(o1, s1), (o2, s2)] = self.recent;
         let (offset_p, slope_p) = (2.0 * o1 - o2, 2.0 * s1 - s2);
-        let margin = self.reach + SLACK_PX + 3.0 * (self.miss + self.scatter * self.scatter).sqrt();
+        let margin = self.reach + SLACK_PX + 3.0 * self.miss.sqrt();
         let mut points = Vec::with_capacity(self.lines.len());
         for line in &mut self.lines {
             let along_px = line.along_px;
@@ -324,22 +374,22 @@ impl EdgeReading {
                 Across::Y => gray.data[c * gray.width + along_px],
                 Across::X => gray.data[along_px * gray.width + c],
             };
-            if (line.start..line.start + 2 * half + 1).any(|c| !(DARK..BRIGHT).contains(&px(c))) {
+            if (line.start..line.start + len).any(|c| !(DARK..BRIGHT).contains(&px(c))) {
                 continue;
             }
             let u = line.along - self.centre;
             let predicted = line.first + across_off as f64 + offset_p + slope_p * u;
-            let c = position(line, half, predicted, margin, px) - across_off as f64;
+            let c = position(line, len, predicted, margin, px) - across_off as f64;
             points.push((u, c - line.first, line.weight));
             // Keep the edge inside its window: move the window by whole pixels when the
             // edge has gone more than a pixel from its centre (levels stay those of the
             // first frame, so the reading stays continuous).
-            let mid = (line.start + half) as f64 + 0.5 - across_off as f64;
+            let mid = (line.start + self.lo) as f64 + 0.5 - across_off as f64;
             let off = c - mid;
             if off.abs() > RECENTRE_PX {
                 let step = off.round() as isize;
                 let start = line.start as isize + step;
-                if start >= 0 && (start as usize + 2 * half) < crop_across {
+                if start >= 0 && (start as usize + len) <= crop_across {
                     line.start = start as usize;
                 }
             }
@@ -367,11 +417,11 @@ impl EdgeReading {
             slope: fit.slope,
             std_err: fit.std_err,
             lines_used: fit.used,
+            scale: fit.scale,
         };
         if fit.used > 0 {
             let e = fit.offset - offset_p;
             self.miss = 0.9 * self.miss + 0.1 * e * e;
-            self.scatter = fit.scale;
         }
         self.recent = [(fit.offset, fit.slope), self.recent[0]];
         self.last = Some(located);
@@ -415,13 +465,13 @@ impl EdgeReading {
 /// the same but for their noise, which would otherwise add up over the window.
 fn position(
     line: &Line,
-    half: usize,
+    len: usize,
     predicted: f64,
     margin: f64,
     px: impl Fn(usize) -> f32,
 ) -> f64 {
     let span = line.high - line.low;
-    let end = line.start + 2 * half + 1;
+    let end = line.start + len;
     let s: f64 = (line.start..end)
         .map(|c| {
             let d = c as f64 + 0.5 - predicted;
@@ -435,6 +485,19 @@ fn position(
         })
         .sum();
     end as f64 - s
+}
+
+/// The axis across an ROI's edge when the job does not say: the one whose mean profile
+/// (rows' for y, columns' for x) varies more.
+pub fn across_of(rows: &[f32], cols: &[f32]) -> Across {
+    let range = |p: &[f32]| {
+        p.iter().copied().fold(f32::MIN, f32::max) - p.iter().copied().fold(f32::MAX, f32::min)
+    };
+    if range(rows) >= range(cols) {
+        Across::Y
+    } else {
+        Across::X
+    }
 }
 
 /// The means of an ROI's edge map along each of its rows and each of its columns.
@@ -470,16 +533,88 @@ pub fn strong_peaks(profile: &[f32], min_range: f32) -> Vec<usize> {
     peaks
 }
 
+/// A second edge nearer than this (px) leaves no plateau between the two to read one
+/// without the other ([`strong_peaks`] takes peaks within 4 px for one edge already).
+pub const MIN_SEPARATION_PX: usize = 4;
+/// Two edges whose distances from the ROI's centre differ by less than this (px) leave
+/// it open which one the ROI was drawn on.
+pub const TIE_PX: f64 = 2.0;
+
+/// What the first frame showed: the edge the reading follows and any others.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Setup {
+    /// The followed edge's ridge, ROI pixels across, and other strong edges' ridges.
+    pub ridge: usize,
+    pub others: Vec<usize>,
+    /// Strong edges across the other axis (ROI pixels along the followed edge): an
+    /// occluder's or a corner's, which hide or bend part of the followed edge.
+    pub crossing: Vec<usize>,
+    /// The lines' median contrast |B − A|, gray levels, and how many lines see the edge.
+    pub contrast: f64,
+    pub lines: usize,
+}
+
+/// The edge an ROI was drawn on, of the strong peaks of its mean profile across.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EdgeChoice {
+    pub ridge: usize,
+    pub others: Vec<usize>,
+}
+
+/// Why two edges cannot be told apart: as near the centre as each other, or too near
+/// each other to read one without the other.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Ambiguity {
+    AsNearTheCentre(usize, usize),
+    TooClose(usize, usize),
+}
+
+impl std::fmt::Display for Ambiguity {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Ambiguity::AsNearTheCentre(a, b) => write!(
+                f,
+                "edges at {a} and {b} px across the ROI are equally near its centre, so it is not clear which one it was drawn on; centre the ROI on one of them"
+            ),
+            Ambiguity::TooClose(a, b) => write!(
+                f,
+                "edges at {a} and {b} px across the ROI are less than {MIN_SEPARATION_PX} px apart, too close to read one without the other"
+            ),
+        }
+    }
+}
+
 /// The ridge of a mean profile across the edge that the ROI was drawn on: of its strong
-/// peaks, the one nearest the profile's centre (ties to the stronger). A faint edge (a
+/// peaks, the one nearest the profile's centre, where a user centres an ROI. `None`
+/// without an edge; an error when two edges cannot be told apart. A faint edge (a
 /// quarter of the light) still stands 0.1 above the built-in map's floor, so 0.05 is
-/// asked, where the parallel-edge check asks 0.2.
-pub fn chosen_ridge(profile: &[f32]) -> Option<usize> {
+/// asked.
+pub fn choose_edge(profile: &[f32]) -> Option<Result<EdgeChoice, Ambiguity>> {
     let centre = (profile.len() as f64 - 1.0) / 2.0;
-    strong_peaks(profile, 0.05).into_iter().min_by(|&i, &j| {
-        let (di, dj) = ((i as f64 - centre).abs(), (j as f64 - centre).abs());
-        di.total_cmp(&dj).then(profile[j].total_cmp(&profile[i]))
-    })
+    let mut peaks = strong_peaks(profile, 0.05);
+    let distance = |i: usize| (i as f64 - centre).abs();
+    peaks.sort_by(|&i, &j| {
+        distance(i)
+            .total_cmp(&distance(j))
+            .then(profile[j].total_cmp(&profile[i]))
+    });
+    let (&ridge, others) = peaks.split_first()?;
+    if let Some(&next) = others.first()
+        && distance(next) - distance(ridge) < TIE_PX
+    {
+        return Some(Err(Ambiguity::AsNearTheCentre(
+            ridge.min(next),
+            ridge.max(next),
+        )));
+    }
+    if let Some(&near) = others.iter().min_by_key(|&&o| o.abs_diff(ridge))
+        && near.abs_diff(ridge) < MIN_SEPARATION_PX
+    {
+        return Some(Err(Ambiguity::TooClose(ridge.min(near), ridge.max(near))));
+    }
+    let mut others = others.to_vec();
+    others.sort_unstable();
+    Some(Ok(EdgeChoice { ridge, others }))
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -626,7 +761,7 @@ mod tests {
             window_px: half as u32,
             ..FilterParams::default()
         };
-        EdgeReading::new(&gray, &view, 20, 20, &params).expect("an edge")
+        EdgeReading::new(&gray, &view, 20, 20, &params, None).expect("an edge")
     }
 
     #[test]
@@ -691,11 +826,35 @@ mod tests {
     }
 
     #[test]
-    fn the_ridge_nearest_the_centre_is_chosen() {
-        let mut p = vec![0.1f32; 20];
-        p[4] = 0.9;
-        p[11] = 0.7;
-        assert_eq!(chosen_ridge(&p), Some(11));
-        assert_eq!(chosen_ridge(&[0.1f32; 20]), None);
+    fn the_ridge_nearest_the_centre_is_chosen_unless_two_cannot_be_told_apart() {
+        let profile = |peaks: &[(usize, f32)]| {
+            let mut p = vec![0.1f32; 20];
+            for &(i, v) in peaks {
+                p[i] = v;
+            }
+            p
+        };
+        // The centre is 9.5: 11 is nearer than 4, whichever is stronger.
+        assert_eq!(
+            choose_edge(&profile(&[(4, 0.9), (11, 0.7)])),
+            Some(Ok(EdgeChoice {
+                ridge: 11,
+                others: vec![4]
+            }))
+        );
+        assert_eq!(choose_edge(&[0.1f32; 20]), None);
+        // 8 and 12 are 1.5 and 2.5 from the centre: less than TIE_PX apart in that.
+        assert_eq!(
+            choose_edge(&profile(&[(8, 0.9), (12, 0.9)])),
+            Some(Err(Ambiguity::AsNearTheCentre(8, 12)))
+        );
+        // 10 and 14: told apart by the centre, and 4 px apart leave a plateau between.
+        assert_eq!(
+            choose_edge(&profile(&[(10, 0.9), (14, 0.9)])),
+            Some(Ok(EdgeChoice {
+                ridge: 10,
+                others: vec![14]
+            }))
+        );
     }
 }

@@ -1,0 +1,48 @@
+//! The hard scenes of #15, each method on the same frames: the cantilever as a user
+//! draws its ROIs (16 of 15 × 16 px on the top edge, psf 0, noise σ 2.5, 1200 frames,
+//! the weakest mode 0.015 px at the tip), then behind a lens, with occluders, a clipped
+//! hot spot, a distractor edge moving at 31 Hz, and at a quarter of the light. Prints the
+//! README's table: modes found within 0.05 %, spurious peaks, the worst ODS MAC, the
+//! median TRAC, ROIs left out.
+//!
+//! `cargo bench --bench scenes` (`HEDPF_BENCH_SCENES=occluders,hot` for some scenes, by
+//! substring; `HEDPF_BENCH_METHODS=hed-pf` for some methods).
+
+#[path = "../tests/common/scenes.rs"]
+mod scenes;
+
+use hedpf::vision::edges::{OnnxEdgeModel, builtin_manifest_path};
+
+fn main() {
+    let model = OnnxEdgeModel::load(&builtin_manifest_path(), 2).expect("the built-in model loads");
+    let wanted = |var: &str, name: &str| {
+        std::env::var(var).map_or(true, |v| v.split(',').any(|w| name.contains(w.trim())))
+    };
+    println!("| scene | method | modes within 0.05 % | spurious | ODS MAC, worst mode | median TRAC | ROIs left out |");
+    println!("|---|---|---|---|---|---|---|");
+    for (name, beam) in scenes::scenes(1200) {
+        if !wanted("HEDPF_BENCH_SCENES", name) {
+            continue;
+        }
+        for method in ["hed-pf", "pme", "template"] {
+            if !wanted("HEDPF_BENCH_METHODS", method) {
+                continue;
+            }
+            let clock = std::time::Instant::now();
+            let s = scenes::score(&beam, method, 5000, &model);
+            println!("{}", s.row(name, method));
+            if s.non_finite {
+                println!("|  | ↑ a NaN or infinity in the documents |  |  |  |  |  |");
+            }
+            eprintln!("{name}, {method}: {:.1} s", clock.elapsed().as_secs_f64());
+            eprintln!("  TRAC per ROI {:.4?}; MAC {:.4?}", s.tracs, s.macs);
+            eprintln!("  peaks: {}", s.peaks.join("; "));
+            if !s.rejected.is_empty() {
+                eprintln!("  rejected: {}", s.rejected.join("; "));
+            }
+            if !s.left_out.is_empty() {
+                eprintln!("  left out: {}", s.left_out.join("; "));
+            }
+        }
+    }
+}

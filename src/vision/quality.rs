@@ -1,0 +1,494 @@
+//! How far each series can be trusted: a record of what its ROI showed and how its
+//! tracker fared (the first frame's edge contrast, clipped pixels, frames with the edge
+//! lost or partly hidden, the particle cloud's effective size and spread, the lines'
+//! scatter about the edge), and a verdict drawn from it with the reasons. The modal
+//! stage leaves `unusable` series out of frequencies and shapes and says so.
+//!
+//! A [`Meter`] follows one track frame by frame; [`Meter::finish`] gives the
+//! [`Assessment`]. Every figure is finite: a statistic with nothing to measure is absent,
+//! never NaN.
+
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+
+use super::track::subpixel::{MIN_CONTRAST, MIN_LINES, Setup, Unreadable};
+use crate::modal::Direction;
+use super::track::{GrayView, Measurement};
+
+/// Of the frames, the share with the edge lost above which a series is unusable, and
+/// above which it is degraded.
+pub const LOST_UNUSABLE: f64 = 0.2;
+pub const LOST_DEGRADED: f64 = 0.01;
+/// The share of frames in which fewer than half the lines counted (part of the edge
+/// hidden or clipped) above which a series is degraded.
+pub const OCCLUDED_DEGRADED: f64 = 0.05;
+/// The mean share of the ROI's pixels at 0 or 255 above which a series is degraded.
+pub const SATURATED_DEGRADED: f64 = 0.01;
+/// First-frame edge contrast (gray levels) below which a series is degraded.
+pub const CONTRAST_DEGRADED: f64 = 20.0;
+/// Median effective sample size, as a share of M, below which a series is degraded.
+pub const ESS_DEGRADED: f64 = 0.02;
+
+/// good, degraded (used, with reasons), unusable (left out of frequencies and shapes).
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Default, Serialize, Deserialize, ToSchema,
+)]
+#[serde(rename_all = "lowercase")]
+pub enum Verdict {
+    #[default]
+    Good,
+    Degraded,
+    Unusable,
+}
+
+/// How much a finding weighs: a warning leaves the verdict good.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum Severity {
+    Warning,
+    Degraded,
+    Unusable,
+}
+
+/// One thing the assessment found, with a stable `code`: `no_edge`, `edges_apart`
+/// (another edge in the ROI, passed over), `map_reading` (the sub-pixel reading found no
+/// lines to read and the map was read), `crossing_edge` (an edge across the other axis
+/// too), `edge_lost`, `occluded`, `saturated`,
+/// `low_contrast`, `low_ess`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct Finding {
+    pub code: String,
+    pub severity: Severity,
+    pub message: String,
+}
+
+/// A series' quality record and verdict.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, ToSchema)]
+pub struct Assessment {
+    pub verdict: Verdict,
+    /// The direction the ROI's edge measures (across it), where the tracker knows it
+    /// (HED-PF's sub-pixel reading); the modal stage analyses this one unless the job
+    /// says otherwise.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub measures: Option<Direction>,
+    /// Why the verdict is what it is, worst first; empty when good without warnings.
+    pub findings: Vec<Finding>,
+    /// The first frame's contrast across the edge, gray levels: the lines' median step
+    /// for HED-PF's sub-pixel reading, otherwise the ROI's 95th less 5th percentile.
+    pub edge_contrast: f64,
+    /// Mean over frames of the share of the ROI's pixels at 0 or 255 (unmagnified).
+    pub saturated_fraction: f64,
+    /// Frames in which the edge was lost (the position held), and in which only part of
+    /// it could be read (fewer than half the lines; template matching: ZNCC below 0.5;
+    /// thresholding: more than half the lines without an edge pixel).
+    pub frames_lost: usize,
+    pub frames_occluded: usize,
+    pub frames: usize,
+    /// Noise of the series in the direction it measures, px: 1.4826 × the median
+    /// absolute second difference over √6 (white noise's σ; a strong motion near the
+    /// Nyquist frequency adds to it).
+    pub noise_px: f64,
+    /// HED-PF: the cloud's effective sample size (minimum and median over frames) as a
+    /// share of M, and its median spread in that direction, px.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub ess_min: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub ess_median: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub spread_px: Option<f64>,
+    /// HED-PF's sub-pixel reading: lines that see the edge, the median that counted,
+    /// and the median robust scale of the lines about the fitted edge (the likelihood's
+    /// residual), px.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub lines: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub lines_used: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub residual_px: Option<f64>,
+}
+
+/// What a tracker told about its set-up on the first frame.
+#[derive(Debug, Clone, Default)]
+pub struct TrackerSetup {
+    /// HED-PF's sub-pixel reading, when it reads the image.
+    pub reading: Option<Setup>,
+    /// HED-PF asked for the sub-pixel reading and fell back to the map, with why.
+    pub unreadable: Option<Unreadable>,
+    /// HED-PF's M.
+    pub particles: Option<usize>,
+    /// Which way the ROI's edge runs is known to the reading: true when across is y.
+    pub across_y: Option<bool>,
+}
+
+/// Follows one track frame by frame.
+#[derive(Debug, Clone, Default)]
+pub struct Meter {
+    contrast: Option<f64>,
+    saturated: f64,
+    saturated_frames: usize,
+    occluded: usize,
+    lost: usize,
+    lines_used: Vec<f64>,
+    residuals: Vec<f64>,
+}
+
+impl Meter {
+    /// One frame: the ROI's gray crop (`None` for a magnified crop, whose clipping is
+    /// the unmagnified track's) and the tracker's measurement.
+    pub fn frame(
+        &mut self,
+        gray: Option<&GrayView<'_>>,
+        roi: (usize, usize),
+        m: &Measurement,
+        lines: Option<usize>,
+    ) {
+        if let Some(g) = gray {
+            let (w, h) = roi;
+            let mut clipped = 0usize;
+            let mut values = Vec::with_capacity(if self.contrast.is_none() { w * h } else { 0 });
+            for y in 0..h {
+                let row = &g.data[(g.roi_y + y) * g.width + g.roi_x..][..w];
+                clipped += row.iter().filter(|v| !(0.5..254.5).contains(*v)).count();
+                if self.contrast.is_none() {
+                    values.extend_from_slice(row);
+                }
+            }
+            if self.contrast.is_none() && !values.is_empty() {
+                values.sort_by(f32::total_cmp);
+                let at = |q: f64| values[((values.len() - 1) as f64 * q).round() as usize] as f64;
+                self.contrast = Some(at(0.95) - at(0.05));
+            }
+            self.saturated += clipped as f64 / (w * h).max(1) as f64;
+            self.saturated_frames += 1;
+        }
+        let half = |n: usize| (n as f64 / 2.0).ceil() as u32;
+        if m.lost {
+            self.lost += 1;
+        } else if let (Some(used), Some(lines)) = (m.lines_used, lines)
+            && used < half(lines)
+        {
+            self.occluded += 1;
+        }
+        if m.quality.is_some_and(|q| q < 0.5) {
+            self.occluded += 1;
+        }
+        if let (Some(d), Some(lines)) = (m.dropouts, lines)
+            && d > half(lines)
+        {
+            self.occluded += 1;
+        }
+        if let Some(u) = m.lines_used {
+            self.lines_used.push(u as f64);
+        }
+        if let Some(r) = m.residual
+            && !m.lost
+        {
+            self.residuals.push(r);
+        }
+    }
+
+    /// The mean share of the ROI's pixels clipped, over the frames seen unmagnified.
+    pub fn saturated_fraction(&self) -> f64 {
+        if self.saturated_frames > 0 {
+            self.saturated / self.saturated_frames as f64
+        } else {
+            0.0
+        }
+    }
+
+    /// The record and verdict of a finished track. `saturated` overrides this track's
+    /// own count (a magnified track takes its ROI's); `series` is the motion in the
+    /// direction the ROI measures, `std` its standard errors, `ess` and `spread` HED-PF's
+    /// per-frame figures in that direction.
+    pub fn finish(
+        &self,
+        setup: &TrackerSetup,
+        saturated: Option<f64>,
+        series: &[f64],
+        ess: &[f64],
+        spread: &[f64],
+    ) -> Assessment {
+        let frames = series.len();
+        let share = |n: usize| n as f64 / frames.max(1) as f64;
+        let saturated = saturated.unwrap_or_else(|| self.saturated_fraction());
+        let contrast = setup
+            .reading
+            .as_ref()
+            .map(|r| r.contrast)
+            .or(self.contrast)
+            .unwrap_or(0.0);
+        let m = setup.particles.unwrap_or(1).max(1) as f64;
+        let ess_share: Vec<f64> = ess.iter().map(|e| e / m).collect();
+        let mut a = Assessment {
+            measures: setup
+                .across_y
+                .map(|y| if y { Direction::Y } else { Direction::X }),
+            edge_contrast: contrast,
+            saturated_fraction: saturated,
+            frames_lost: self.lost,
+            frames_occluded: self.occluded,
+            frames,
+            noise_px: second_difference_noise(series),
+            ess_min: (!ess.is_empty()).then(|| ess_share.iter().copied().fold(f64::MAX, f64::min)),
+            ess_median: median(&ess_share),
+            spread_px: median(spread),
+            lines: setup.reading.as_ref().map(|r| r.lines),
+            lines_used: median(&self.lines_used),
+            residual_px: median(&self.residuals),
+            ..Assessment::default()
+        };
+        let clipped_edge = matches!(
+            setup.unreadable,
+            Some(Unreadable::TooFewLines { clipped, faint }) if clipped > faint
+        );
+        let mut add = |code: &str, severity: Severity, message: String| {
+            a.findings.push(Finding {
+                code: code.into(),
+                severity,
+                message,
+            });
+        };
+        match &setup.unreadable {
+            Some(Unreadable::NoEdge) => add(
+                "no_edge",
+                Severity::Unusable,
+                "the first frame's edge map shows no edge in the ROI".into(),
+            ),
+            Some(Unreadable::TooFewLines { clipped, faint }) if clipped > faint => add(
+                "saturated",
+                Severity::Unusable,
+                format!(
+                    "the edge's window is clipped at 0 or 255 on {clipped} of the lines that see it, leaving too few to read; a clipped edge cannot be located (read on the edge map instead, it locks to where the clipping starts)"
+                ),
+            ),
+            Some(why) => add(
+                "map_reading",
+                Severity::Degraded,
+                format!(
+                    "the sub-pixel reading could not be set up ({}); the edge map was read instead, which locks toward the pixel grid",
+                    match why {
+                        Unreadable::TooFewLines { faint, .. } => format!(
+                            "fewer than {MIN_LINES} lines across the edge with an unclipped window and a step of {MIN_CONTRAST} gray levels; {faint} too faint"
+                        ),
+                        Unreadable::Ambiguous(a) => a.to_string(),
+                        Unreadable::NoEdge => unreachable!("matched above"),
+                    }
+                ),
+            ),
+            None => {}
+        }
+        if let Some(r) = &setup.reading
+            && !r.others.is_empty()
+        {
+            let axis = if setup.across_y == Some(false) { "x" } else { "y" };
+            add(
+                "edges_apart",
+                Severity::Warning,
+                format!(
+                    "the ROI holds {} other edge(s) at {axis} = {:?} px; the one at {axis} = {} px, nearest the ROI's centre, is tracked and its levels read short of the others",
+                    r.others.len(),
+                    r.others,
+                    r.ridge
+                ),
+            );
+        }
+        if let Some(r) = &setup.reading
+            && !r.crossing.is_empty()
+        {
+            let (axis, other) = if setup.across_y == Some(false) {
+                ("x", "y")
+            } else {
+                ("y", "x")
+            };
+            add(
+                "crossing_edge",
+                Severity::Warning,
+                format!(
+                    "the ROI also holds an edge running across the tracked one, at {other} = {:?} px (an occluder or a corner); the edge across {axis} is tracked. If the structure moves along {other} here, give the ROI \"direction\": \"{other}\"",
+                    r.crossing
+                ),
+            );
+        }
+        let lost = share(self.lost);
+        if lost > LOST_DEGRADED {
+            add(
+                "edge_lost",
+                if lost > LOST_UNUSABLE {
+                    Severity::Unusable
+                } else {
+                    Severity::Degraded
+                },
+                format!(
+                    "the edge was lost in {} of {frames} frames ({:.1} %): too few lines could be read (hidden or clipped), and the last position was held",
+                    self.lost,
+                    100.0 * lost
+                ),
+            );
+        }
+        if share(self.occluded) > OCCLUDED_DEGRADED {
+            add(
+                "occluded",
+                Severity::Degraded,
+                format!(
+                    "only part of the edge could be read in {} of {frames} frames ({:.1} %)",
+                    self.occluded,
+                    100.0 * share(self.occluded)
+                ),
+            );
+        }
+        if saturated > SATURATED_DEGRADED && !clipped_edge {
+            add(
+                "saturated",
+                Severity::Degraded,
+                format!(
+                    "{:.1} % of the ROI's pixels are clipped at 0 or 255 on average",
+                    100.0 * saturated
+                ),
+            );
+        }
+        if contrast < CONTRAST_DEGRADED && setup.unreadable != Some(Unreadable::NoEdge) {
+            add(
+                "low_contrast",
+                Severity::Degraded,
+                format!(
+                    "the edge's contrast is {contrast:.1} gray levels (below {CONTRAST_DEGRADED}): noise weighs more"
+                ),
+            );
+        }
+        if let Some(e) = a.ess_median
+            && e < ESS_DEGRADED
+        {
+            add(
+                "low_ess",
+                Severity::Degraded,
+                format!(
+                    "the particle cloud's median effective size is {:.1} % of M (below {:.0} %): the likelihood is sharper than the cloud",
+                    100.0 * e,
+                    100.0 * ESS_DEGRADED
+                ),
+            );
+        }
+        a.findings.sort_by(|x, y| y.severity.cmp(&x.severity));
+        a.verdict = match a.findings.first().map(|f| f.severity) {
+            Some(Severity::Unusable) => Verdict::Unusable,
+            Some(Severity::Degraded) => Verdict::Degraded,
+            _ => Verdict::Good,
+        };
+        a
+    }
+}
+
+/// The median of finite values; `None` when there are none.
+fn median(v: &[f64]) -> Option<f64> {
+    let mut s: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
+    if s.is_empty() {
+        return None;
+    }
+    s.sort_by(f64::total_cmp);
+    let n = s.len();
+    Some((s[(n - 1) / 2] + s[n / 2]) / 2.0)
+}
+
+/// White noise's σ from a series: 1.4826 × median |x[i+1] − 2x[i] + x[i−1]| / √6.
+pub fn second_difference_noise(x: &[f64]) -> f64 {
+    let d: Vec<f64> = x
+        .windows(3)
+        .map(|w| (w[2] - 2.0 * w[1] + w[0]).abs())
+        .collect();
+    median(&d).map_or(0.0, |m| 1.4826 * m / 6f64.sqrt())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::Stream;
+
+    #[test]
+    fn the_second_difference_noise_is_white_noise_s_sigma() {
+        let s = Stream::new(3, 1);
+        let x: Vec<f64> = (0..20_000)
+            .map(|i| 0.02 * s.normal(i) + 0.5 * (i as f64 * 0.01).sin())
+            .collect();
+        // The standard error of a median-based σ over 20 000 samples is about 1 %.
+        let noise = second_difference_noise(&x);
+        assert!((noise - 0.02).abs() < 0.0006, "{noise}");
+        assert_eq!(second_difference_noise(&[1.0, 2.0]), 0.0);
+    }
+
+    fn measured(lost: bool, lines_used: u32) -> Measurement {
+        Measurement {
+            lost,
+            lines_used: Some(lines_used),
+            residual: Some(0.05),
+            ..Measurement::default()
+        }
+    }
+
+    fn setup(others: Vec<usize>) -> TrackerSetup {
+        TrackerSetup {
+            reading: Some(Setup {
+                ridge: 8,
+                others,
+                crossing: Vec::new(),
+                contrast: 140.0,
+                lines: 15,
+            }),
+            particles: Some(1000),
+            across_y: Some(true),
+            ..TrackerSetup::default()
+        }
+    }
+
+    #[test]
+    fn the_verdict_follows_the_worst_finding() {
+        let run = |lost: usize, part: usize, others: Vec<usize>| {
+            let mut meter = Meter::default();
+            for i in 0..100 {
+                let m = if i < lost {
+                    measured(true, 0)
+                } else if i < lost + part {
+                    measured(false, 5)
+                } else {
+                    measured(false, 15)
+                };
+                meter.frame(None, (15, 16), &m, Some(15));
+            }
+            meter.finish(&setup(others), Some(0.0), &[0.0; 100], &[900.0; 100], &[0.1; 100])
+        };
+        let clean = run(0, 0, vec![]);
+        assert_eq!((clean.verdict, clean.findings.len()), (Verdict::Good, 0));
+        assert_eq!((clean.lines, clean.lines_used), (Some(15), Some(15.0)));
+        assert_eq!(clean.ess_median, Some(0.9));
+        // Another edge: a warning only.
+        let apart = run(0, 0, vec![3]);
+        assert_eq!(apart.verdict, Verdict::Good);
+        assert_eq!(apart.findings[0].code, "edges_apart");
+        // Hidden in 10 frames: degraded; lost in 30: unusable, that reason first.
+        let hidden = run(0, 10, vec![]);
+        assert_eq!(hidden.verdict, Verdict::Degraded);
+        assert_eq!(hidden.findings[0].code, "occluded");
+        let lost = run(30, 10, vec![3]);
+        assert_eq!(lost.verdict, Verdict::Unusable);
+        let codes: Vec<&str> = lost.findings.iter().map(|f| f.code.as_str()).collect();
+        assert_eq!(codes, ["edge_lost", "occluded", "edges_apart"]);
+        assert_eq!((lost.frames_lost, lost.frames_occluded), (30, 10));
+    }
+
+    #[test]
+    fn an_roi_without_an_edge_is_unusable_with_every_figure_finite() {
+        let a = Meter::default().finish(
+            &TrackerSetup {
+                unreadable: Some(Unreadable::NoEdge),
+                ..TrackerSetup::default()
+            },
+            None,
+            &[],
+            &[],
+            &[],
+        );
+        assert_eq!(a.verdict, Verdict::Unusable);
+        assert_eq!(a.findings[0].code, "no_edge");
+        let text = serde_json::to_string(&a).unwrap();
+        assert!(!text.contains("null"), "{text}");
+    }
+}

@@ -1,0 +1,260 @@
+//! The cantilever as a user meets it, and the hard scenes of #15: perfectly sharp edges
+//! (psf 0), noise σ 2.5, 1200 frames, four modes whose weakest moves the tip 0.015 px,
+//! and 16 ROIs of 15 × 16 px centred on the top edge, as a user draws them; then the
+//! same with occluders, a clipped hot spot, a moving distractor edge, and a quarter of
+//! the light. A job runs in-process on a scene and is scored against the scene's truth.
+//! Shared by `tests/scenes.rs` and `benches/scenes.rs`.
+
+#![allow(dead_code)]
+
+use hedpf::cli::{Hazard, with_hazards};
+use hedpf::job::{Job, JobLimits, JobSpec, Recording};
+use hedpf::modal;
+use hedpf::pipeline::{self, SceneSource};
+use hedpf::synth::{Cantilever, Mode, Scene};
+use hedpf::vision::edges::EdgeModel;
+
+/// The user's beam: other amplitudes and phases than the default scene's.
+pub fn user_beam(frames: usize) -> Cantilever {
+    let mode = |frequency_hz, tip_amplitude_px, phase_rad| Mode {
+        frequency_hz,
+        tip_amplitude_px,
+        phase_rad,
+    };
+    Cantilever {
+        frames,
+        psf_px: 0.0,
+        noise_sigma: 2.5,
+        seed: 11,
+        roi_width: 15,
+        roi_height: 16,
+        modes: vec![
+            mode(14.95, 0.45, 0.3),
+            mode(93.10, 0.12, 1.1),
+            mode(261.70, 0.04, 2.4),
+            mode(498.50, 0.015, 0.9),
+        ],
+        ..Cantilever::default()
+    }
+}
+
+/// The scenes, by name: clean (sharp), behind a lens (σ 0.5 px), and the four hard ones.
+pub fn scenes(frames: usize) -> Vec<(&'static str, Cantilever)> {
+    let beam = user_beam(frames);
+    let hard = |h: Hazard| with_hazards(beam.clone(), &[h], 31.0);
+    vec![
+        ("clean, psf 0", beam.clone()),
+        (
+            "clean, lens σ 0.5",
+            Cantilever {
+                psf_px: 0.5,
+                ..beam.clone()
+            },
+        ),
+        ("occluders", hard(Hazard::Occluders)),
+        ("hot spot", hard(Hazard::HotSpot)),
+        ("distractor at 31 Hz", hard(Hazard::Distractor)),
+        (
+            "low light, noise σ 3",
+            Cantilever {
+                noise_sigma: 3.0,
+                ..hard(Hazard::LowLight)
+            },
+        ),
+    ]
+}
+
+/// How a job did against the truth.
+#[derive(Debug, Clone)]
+pub struct Score {
+    /// Per true mode: the found frequency's relative error, if one was within 0.05 %.
+    pub errors: Vec<Option<f64>>,
+    /// Found peaks more than 0.5 % from every true mode.
+    pub spurious: Vec<f64>,
+    /// Per true mode: MAC of the found mode's ODS with the true shape (0 when missed).
+    pub macs: Vec<f64>,
+    /// Per ROI, the dy TRAC against the truth, and its median.
+    pub tracs: Vec<f64>,
+    pub median_trac: f64,
+    /// ROIs the modal stage left out, with the reason.
+    pub left_out: Vec<String>,
+    /// Any NaN or infinity in the documents.
+    pub non_finite: bool,
+    /// Peaks turned down, with why and their support.
+    pub rejected: Vec<String>,
+    /// Per found peak: frequency, snr and support count.
+    pub peaks: Vec<String>,
+}
+
+impl Score {
+    pub fn found(&self) -> usize {
+        self.errors.iter().flatten().count()
+    }
+
+    pub fn min_mac(&self) -> f64 {
+        self.macs.iter().copied().fold(f64::INFINITY, f64::min)
+    }
+
+    /// A table row: | scene | method | modes | spurious | MAC min | median TRAC | left out |
+    pub fn row(&self, scene: &str, method: &str) -> String {
+        let spurious = if self.spurious.is_empty() {
+            "none".to_owned()
+        } else {
+            self.spurious
+                .iter()
+                .map(|f| format!("{f:.1}"))
+                .collect::<Vec<_>>()
+                .join(", ")
+                + " Hz"
+        };
+        let worst = self
+            .errors
+            .iter()
+            .flatten()
+            .fold(0.0f64, |m, e| m.max(e.abs()));
+        format!(
+            "| {scene} | {method} | {} of 4 (worst {:.4} %) | {spurious} | {:.4} | {:.4} | {} |",
+            self.found(),
+            100.0 * worst,
+            self.min_mac(),
+            self.median_trac,
+            if self.left_out.is_empty() {
+                "none".to_owned()
+            } else {
+                self.left_out.len().to_string()
+            }
+        )
+    }
+}
+
+/// The job a user would post on `beam`'s truth ROIs, with the true series and shapes as
+/// references.
+pub fn job(beam: &Cantilever, method: &str, particles: usize) -> Job {
+    let truth = beam.truth();
+    let shapes = beam.roi_shapes(&truth);
+    let spec: JobSpec = serde_json::from_value(serde_json::json!({
+        "rois": truth.rois.iter().map(|r| serde_json::json!({
+            "name": r.name, "x": r.x, "y": r.y, "width": r.width, "height": r.height
+        })).collect::<Vec<_>>(),
+        "method": method,
+        "particles": particles,
+        "reference": {
+            "series": truth.rois.iter().map(|r| serde_json::json!({ "roi": r.name, "dy": r.dy })).collect::<Vec<_>>(),
+            "mode_shapes": beam.modes.iter().zip(&shapes).map(|(m, s)| serde_json::json!({
+                "frequency_hz": m.frequency_hz, "shape": s
+            })).collect::<Vec<_>>(),
+        }
+    }))
+    .expect("a spec");
+    let recording = Recording {
+        width: truth.width,
+        height: truth.height,
+        fps: truth.fps,
+        frame_count: truth.frame_count,
+    };
+    Job::parse(&spec, recording, |m| m == "builtin", &JobLimits::default()).expect("a valid job")
+}
+
+/// Runs `method` on `beam` and scores it.
+pub fn score(beam: &Cantilever, method: &str, particles: usize, model: &dyn EdgeModel) -> Score {
+    let job = job(beam, method, particles);
+    let d = pipeline::run(&job, &SceneSource(beam), model, &pipeline::Quiet)
+        .expect("the job runs")
+        .displacements;
+    let results = modal::analyse(&job.modal, &d);
+    if let Ok(dir) = std::env::var("HEDPF_SCENES_DUMP") {
+        let name = format!("{method}-psf{}-seed{}.json", beam.psf_px, beam.seed);
+        let text = serde_json::json!({ "displacements": d, "truth": beam.truth().rois });
+        std::fs::write(std::path::Path::new(&dir).join(name), text.to_string())
+            .expect("the dump is written");
+    }
+    let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
+    let non_finite = d.series.iter().any(|s| {
+        ![&s.dx, &s.dy, &s.std_x, &s.std_y, &s.spread_x, &s.spread_y, &s.ess]
+            .iter()
+            .all(|v| finite(v))
+    }) || results.frequencies.peaks.iter().any(|p| {
+        !finite(&[p.frequency_hz, p.amplitude, p.relative, p.snr])
+    }) || results
+        .report
+        .modes
+        .iter()
+        .any(|m| m.ods.iter().flatten().any(|v| !v.is_finite()))
+        || results
+            .report
+            .mac
+            .iter()
+            .any(|m| m.values.iter().any(|r| !finite(r)))
+        || results
+            .report
+            .trac
+            .iter()
+            .flatten()
+            .any(|t| !finite(&[t.trac, t.mse]));
+    let peaks: Vec<f64> = results
+        .frequencies
+        .peaks
+        .iter()
+        .map(|p| p.frequency_hz)
+        .collect();
+    let mac = results.report.mac.as_ref().expect("reference shapes give MAC");
+    let mut errors = Vec::new();
+    let mut macs = Vec::new();
+    for (k, m) in beam.modes.iter().enumerate() {
+        let hit = peaks
+            .iter()
+            .enumerate()
+            .map(|(i, f)| (i, (f - m.frequency_hz) / m.frequency_hz))
+            .filter(|(_, e)| e.abs() < 5e-4)
+            .min_by(|a, b| a.1.abs().total_cmp(&b.1.abs()));
+        errors.push(hit.map(|(_, e)| e));
+        macs.push(hit.map_or(0.0, |(i, _)| mac.values[i][k]));
+    }
+    let spurious = peaks
+        .iter()
+        .copied()
+        .filter(|f| {
+            beam.modes
+                .iter()
+                .all(|m| (f - m.frequency_hz).abs() / m.frequency_hz > 5e-3)
+        })
+        .collect();
+    let tracs: Vec<f64> = results
+        .report
+        .trac
+        .as_ref()
+        .expect("reference series give TRAC")
+        .iter()
+        .map(|t| if t.trac.is_finite() { t.trac } else { 0.0 })
+        .collect();
+    let mut sorted = tracs.clone();
+    sorted.sort_by(f64::total_cmp);
+    let n = sorted.len();
+    let median_trac = (sorted[(n - 1) / 2] + sorted[n / 2]) / 2.0;
+    Score {
+        errors,
+        spurious,
+        macs,
+        tracs,
+        median_trac,
+        left_out: results
+            .report
+            .left_out
+            .iter()
+            .map(|l| format!("{} ({})", l.roi, l.reasons.join(", ")))
+            .collect(),
+        non_finite,
+        rejected: results
+            .frequencies
+            .rejected
+            .iter()
+            .map(|r| format!("{:.2} Hz {} (snr {:.1}, {} ROIs)", r.frequency_hz, r.reason, r.snr, r.support.len()))
+            .collect(),
+        peaks: results
+            .frequencies
+            .peaks
+            .iter()
+            .map(|p| format!("{:.2} Hz (snr {:.1}, {} ROIs)", p.frequency_hz, p.snr, p.support.len()))
+            .collect(),
+    }
+}
