@@ -286,6 +286,8 @@ fn the_same_seed_gives_bit_identical_series_on_one_and_two_threads() {
 
 #[test]
 fn an_roi_over_both_edges_of_a_thin_beam_is_rejected_with_a_reason() {
+    // The ROI's centre (row 23.5) lies midway between the beam's top and bottom edges
+    // (rows 12 and 36): which one it was drawn on cannot be told.
     let beam = Cantilever {
         frames: 4,
         ..Cantilever::default()
@@ -306,9 +308,17 @@ fn an_roi_over_both_edges_of_a_thin_beam_is_rejected_with_a_reason() {
         .unwrap_err()
         .to_string();
     assert!(
-        err.contains("\"both\"") && err.contains("2 parallel edges"),
+        err.contains("\"both\"") && err.contains("equally near its centre"),
         "{err}"
     );
+    // On the map (and so for thresholding and magnified crops) any two edges are refused.
+    let mut on_map = spec.clone();
+    on_map.filter = serde_json::from_value(serde_json::json!({ "reading": "map" })).unwrap();
+    let job = Job::parse(&on_map, rec, |m| m == "builtin", &JobLimits::default()).unwrap();
+    let err = pipeline::run(&job, &SceneSource(&beam), &builtin(), &pipeline::Quiet)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("2 parallel edges"), "{err}");
 }
 
 /// Asks to cancel once tracking has reached `at` frames; records how far it got.

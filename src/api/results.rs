@@ -26,7 +26,7 @@ fn json(text: String) -> Response {
     get, path = "/v1/jobs/{id}/displacements", tag = "results",
     params(("id" = String, Path, description = "Job id")),
     responses(
-        (status = 200, description = "One series per ROI and band", body = Displacements),
+        (status = 200, description = "One series per ROI and band, each with its `assessment`: a quality record (first-frame edge contrast, clipped pixels, frames with the edge lost or partly hidden, ESS and spread, the lines' residual, noise) and a verdict, good / degraded / unusable, with the findings behind it (stable codes)", body = Displacements),
         (status = 404, description = "Not found", body = Problem, content_type = "application/problem+json"),
         (status = 409, description = "`job_not_finished`: the job has not succeeded", body = Problem, content_type = "application/problem+json"),
     ),
@@ -93,7 +93,7 @@ pub async fn spectra(
     get, path = "/v1/jobs/{id}/frequencies", tag = "results",
     params(("id" = String, Path, description = "Job id")),
     responses(
-        (status = 200, description = "The structure's resonances from all ROIs together (the average of the ROIs' normalised spectra in the direction each ROI measures), interpolated between bins and refined on the continuous transform; ascending, at most `max_modes`, each at least 5× the average spectrum's median.", body = Frequencies),
+        (status = 200, description = "The structure's resonances from all ROIs together, in the direction each ROI measures: each series' spectrum over its own noise floor (a running median), squared and averaged, so a poor series adds little; interpolated between bins and refined on the continuous transform; ascending, at most `max_modes`, each at least 3× the combined spectrum's median, supported by enough ROIs (4× above their own floor: all of one or two, two of three to eight, a quarter of more) and no harmonic (2–5×, at most a fifth of the amplitude) of a stronger one. `rejected` lists the peaks turned down and why; `left_out` the series whose assessment is `unusable` (and `silent` ones, left out of the shapes only).", body = Frequencies),
         (status = 404, description = "Not found", body = Problem, content_type = "application/problem+json"),
         (status = 409, description = "`job_not_finished`: the job has not succeeded", body = Problem, content_type = "application/problem+json"),
     ),
@@ -110,7 +110,7 @@ pub async fn frequencies(
     get, path = "/v1/jobs/{id}/report", tag = "results",
     params(("id" = String, Path, description = "Job id")),
     responses(
-        (status = 200, description = "Operational deflection shapes at each resonance (one value per ROI, max |value| = 1), MAC against the reference shapes (the job's `reference.mode_shapes`, then a `reference.cantilever`'s analytic modes), TRAC and MSE against the job's reference series, and the cantilever's analytic and finite-element frequencies.", body = Report),
+        (status = 200, description = "Operational deflection shapes at each resonance (one value per ROI, max |value| = 1; null for an ROI left out, see `left_out`), MAC (over the ROIs a shape has) against the reference shapes (the job's `reference.mode_shapes`, then a `reference.cantilever`'s analytic modes), TRAC and MSE against the job's reference series, and the cantilever's analytic and finite-element frequencies.", body = Report),
         (status = 404, description = "Not found", body = Problem, content_type = "application/problem+json"),
         (status = 409, description = "`job_not_finished`: the job has not succeeded", body = Problem, content_type = "application/problem+json"),
     ),

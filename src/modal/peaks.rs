@@ -328,6 +328,82 @@ mod tests {
             .collect()
     }
 
+    fn found(series: &[Vec<f64>], fps: f64, max: usize) -> Found {
+        let options = SpectrumOptions::default();
+        let prepared: Vec<Prepared> = series
+            .iter()
+            .map(|s| Prepared::new(s, fps, &options))
+            .collect();
+        let fft_len = options.fft_len(series[0].len());
+        let mut planner = FftPlanner::new();
+        let spectra: Vec<Vec<f64>> = prepared
+            .iter()
+            .map(|p| p.spectrum(fft_len, &mut planner))
+            .collect();
+        let group = Group {
+            prepared: &prepared.iter().collect::<Vec<_>>(),
+            spectra: &spectra.iter().map(Vec::as_slice).collect::<Vec<_>>(),
+            fft_len,
+            window: options.window,
+        };
+        find(&group, (0.0, fps / 2.0), max)
+    }
+
+    #[test]
+    fn a_noisy_series_a_lone_tone_and_a_harmonic_are_not_resonances() {
+        let fps = 1000.0;
+        // Eight series see 23.3 Hz (with a 5 % second harmonic from a clipped response)
+        // and 141.7 Hz; one of them also a tone no other has; a ninth is noise 50 times
+        // stronger with a drift, which normalised to its maximum would count as much.
+        let mut series: Vec<Vec<f64>> = (0..8)
+            .map(|r| {
+                let a = 0.2 + 0.05 * r as f64;
+                tone(
+                    1000,
+                    fps,
+                    &[(23.3, a, 0.3), (46.6, 0.05 * a, 0.9), (141.7, 0.03, 1.2)],
+                    0.002,
+                    r,
+                )
+            })
+            .collect();
+        series[5] = tone(1000, fps, &[(23.3, 0.3, 0.3), (141.7, 0.03, 1.2), (310.0, 0.05, 0.0)], 0.002, 5);
+        let drift = tone(1000, fps, &[], 0.1, 99);
+        series.push(
+            drift
+                .iter()
+                .scan(0.0, |s, v| {
+                    *s += 0.1 * v;
+                    Some(*s + v)
+                })
+                .collect(),
+        );
+        let f = found(&series, fps, 8);
+        let hz: Vec<f64> = f.peaks.iter().map(|p| p.frequency_hz).collect();
+        assert_eq!(hz.len(), 2, "{hz:?}; rejected {:?}", f.rejected);
+        assert!((hz[0] - 23.3).abs() < 0.01 && (hz[1] - 141.7).abs() < 0.01, "{hz:?}");
+        // Every tone series supports both; the noisy one neither.
+        assert!(f.peaks.iter().all(|p| p.support == (0..8).collect::<Vec<_>>()));
+        let why = |hz: f64| {
+            f.rejected
+                .iter()
+                .find(|(p, _)| (p.frequency_hz - hz).abs() < 0.1)
+                .map(|(_, r)| r.clone())
+        };
+        assert!(
+            matches!(why(46.6), Some(Rejection::Harmonic { order: 2, of_hz }) if (of_hz - 23.3).abs() < 0.01),
+            "{:?}",
+            f.rejected
+        );
+        assert_eq!(why(310.0), Some(Rejection::Unsupported { needed: 3 }));
+        assert_eq!(needed_support(9), 3);
+        // A tone at twice another's frequency, as strong as half of it, is a resonance.
+        let strong: Vec<Vec<f64>> = (0..4)
+            .map(|r| tone(1000, fps, &[(23.3, 1.0, 0.0), (46.6, 0.5, 1.0)], 0.002, r))
+            .collect();
+        assert_eq!(found(&strong, fps, 8).peaks.len(), 2);
+    }
+
     #[test]
     fn a_pure_tone_between_two_bins_is_placed_to_a_hundred_thousandth_of_a_bin() {
         // 1024 samples at 1024 fps: bins of 1 Hz, no zero padding.

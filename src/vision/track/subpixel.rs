@@ -488,15 +488,34 @@ fn position(
 }
 
 /// The axis across an ROI's edge when the job does not say: the one whose mean profile
-/// (rows' for y, columns' for x) varies more.
+/// (rows' for y, columns' for x) varies more, unless the other also holds a strong edge
+/// (at least a quarter of the range) and that one is nearer the ROI's centre by
+/// [`TIE_PX`]: a user centres an ROI on the edge to measure, and an occluder or a corner
+/// crossing it is off-centre (a bar over most of a beam's ROI has the stronger profile).
 pub fn across_of(rows: &[f32], cols: &[f32]) -> Across {
     let range = |p: &[f32]| {
         p.iter().copied().fold(f32::MIN, f32::max) - p.iter().copied().fold(f32::MAX, f32::min)
     };
-    if range(rows) >= range(cols) {
-        Across::Y
-    } else {
-        Across::X
+    let (r, c) = (range(rows), range(cols));
+    let by_range = if r >= c { Across::Y } else { Across::X };
+    if r.min(c) < 0.25 * r.max(c) {
+        return by_range;
+    }
+    let off_centre = |p: &[f32]| {
+        let centre = (p.len() as f64 - 1.0) / 2.0;
+        choose_edge(p)
+            .and_then(Result::ok)
+            .map(|e| (e.ridge as f64 - centre).abs())
+    };
+    match (off_centre(rows), off_centre(cols)) {
+        (Some(y), Some(x)) if (y - x).abs() >= TIE_PX => {
+            if y < x {
+                Across::Y
+            } else {
+                Across::X
+            }
+        }
+        _ => by_range,
     }
 }
 

@@ -1,0 +1,83 @@
+//! HED-PF on the cantilever as a user meets it (16 ROIs of 15 × 16 px on the top edge,
+//! perfectly sharp edges, noise σ 2.5) and on the generator's hard scenes, scored against
+//! the truth. The quick tests run 600 frames; the full table (1200 frames, every scene,
+//! HED-PF beside PME and template matching) is `cargo bench --bench scenes`, and its
+//! assertions `cargo test --release --test scenes -- --ignored --nocapture`.
+
+mod common;
+
+use common::scenes::{self, Score};
+use hedpf::cli::{Hazard, with_hazards};
+use hedpf::vision::edges::{OnnxEdgeModel, builtin_manifest_path};
+
+fn builtin() -> OnnxEdgeModel {
+    OnnxEdgeModel::load(&builtin_manifest_path(), 2).expect("the built-in model loads")
+}
+
+/// All four modes within `tolerance`, nothing else, no NaN, every ODS MAC ≥ `mac`.
+fn assert_modes(name: &str, s: &Score, tolerance: f64, mac: f64) {
+    eprintln!("{}", s.row(name, "hed-pf"));
+    eprintln!("  peaks {:?}; rejected {:?}; left out {:?}", s.peaks, s.rejected, s.left_out);
+    for (k, e) in s.errors.iter().enumerate() {
+        let e = e.unwrap_or_else(|| panic!("{name}: mode {k} not found within 0.05 %"));
+        assert!(e.abs() < tolerance, "{name}: mode {k} off by {e}");
+    }
+    assert!(s.spurious.is_empty(), "{name}: spurious {:?}", s.spurious);
+    assert!(!s.non_finite, "{name}: a NaN in the documents");
+    assert!(s.min_mac() >= mac, "{name}: MAC {:?}", s.macs);
+}
+
+#[test]
+fn a_clipped_hot_spot_is_left_out_and_the_modes_still_found() {
+    let beam = with_hazards(scenes::user_beam(600), &[Hazard::HotSpot], 31.0);
+    let s = scenes::score(&beam, "hed-pf", 5000, &builtin());
+    // The hot spot's plateau covers ROIs 9 to 13 (x from 557 to 781): their edge windows
+    // clip on every line.
+    let out: Vec<&str> = s.left_out.iter().map(String::as_str).collect();
+    assert_eq!(
+        out,
+        (9..=13)
+            .map(|r| format!("top_{r:02} (saturated)"))
+            .collect::<Vec<_>>(),
+        "{out:?}"
+    );
+    // 600 frames at 1500 fps: a resolution of 2.5 Hz, of which the weakest mode (snr 9)
+    // is placed to about 1/200 (measured 0.015 %; the issue asks 0.05 %).
+    assert_modes("hot spot, 600 frames", &s, 5e-4, 0.98);
+}
+
+#[test]
+fn an_roi_beside_a_moving_distractor_follows_the_edge_it_was_drawn_on() {
+    let beam = with_hazards(scenes::user_beam(600), &[Hazard::Distractor], 31.0);
+    let s = scenes::score(&beam, "hed-pf", 5000, &builtin());
+    // The bar moves 0.8 px at 31 Hz 5 px above the edge over ROIs 4 to 11: had any of
+    // them followed it, 31 Hz would be a peak and their TRAC far below their
+    // neighbours'. (Measured ≥ 0.975 for every ROI from the clamp's fourth on; the
+    // weakest mode within 0.010 %.)
+    assert!(s.tracs[3..].iter().all(|&t| t > 0.95), "{:?}", s.tracs);
+    assert_modes("distractor, 600 frames", &s, 5e-4, 0.98);
+}
+
+/// The issue's figures, on 1200 frames: the clean beam (#15 part 2) and each hard scene
+/// (part 4).
+#[test]
+#[ignore = "six 1200-frame runs: cargo test --release --test scenes -- --ignored"]
+fn every_scene_finds_the_four_modes() {
+    let model = builtin();
+    for (name, beam) in scenes::scenes(1200) {
+        let s = scenes::score(&beam, "hed-pf", 5000, &model);
+        match name {
+            "clean, psf 0" => {
+                assert_modes(name, &s, 2e-4, 0.995);
+                assert!(s.median_trac >= 0.995, "{}", s.median_trac);
+            }
+            // A quarter of the light: the weakest mode stands ~2.5× above each ROI's
+            // noise and is not found (see the README); the other three are.
+            "low light, noise σ 3" => {
+                assert_eq!(s.found(), 3, "{:?}", s.errors);
+                assert!(s.spurious.is_empty() && !s.non_finite);
+            }
+            _ => assert_modes(name, &s, 5e-4, 0.98),
+        }
+    }
+}
