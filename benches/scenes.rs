@@ -18,7 +18,9 @@ fn main() {
     let wanted = |var: &str, name: &str| {
         std::env::var(var).map_or(true, |v| v.split(',').any(|w| name.contains(w.trim())))
     };
-    println!("| scene | method | modes within 0.05 % | spurious | ODS MAC, worst mode | median TRAC | ROIs left out |");
+    println!(
+        "| scene | method | modes within 0.05 % | spurious | ODS MAC, worst mode | median TRAC | ROIs left out |"
+    );
     println!("|---|---|---|---|---|---|---|");
     for (name, beam) in scenes::scenes(1200) {
         if !wanted("HEDPF_BENCH_SCENES", name) {

@@ -17,18 +17,18 @@ use crate::config::Limits;
 use crate::ingest::decode::{self, Pixels};
 use crate::ingest::{Label, natural_order};
 use crate::job::{Band, Job, Method, Roi};
+use crate::modal::Direction;
 use crate::rng::{NormalTable, Stream};
 use crate::vision::edges::{CropBatch, EdgeError, EdgeModel};
 use crate::vision::pmm::pyramid::fast_size;
 use crate::vision::pmm::{LevelReport, Magnifier};
+use crate::vision::quality::{Assessment, Meter};
 use crate::vision::track::particle_filter::EdgeView;
-use crate::vision::track::pme::Pme;
 use crate::vision::track::particle_filter::Reading;
-use crate::modal::Direction;
+use crate::vision::track::pme::Pme;
 use crate::vision::track::subpixel::{Across, across_of, choose_edge, mean_profiles, strong_peaks};
 use crate::vision::track::template::Template;
 use crate::vision::track::threshold::Threshold;
-use crate::vision::quality::{Assessment, Meter};
 use crate::vision::track::{GrayView, HedPf, Measurement, Tracker};
 
 /// Frames handled per batch: edges for all ROIs of these frames in one model run.
@@ -507,7 +507,15 @@ impl Layout {
             && job.bands.is_empty();
         for (r, roi) in job.rois.iter().enumerate() {
             let given = job.modal.directions[r];
-            check_single_edge(r, roi, edges.crop(r), self.map_w, self.offset, follows_one, given)?;
+            check_single_edge(
+                r,
+                roi,
+                edges.crop(r),
+                self.map_w,
+                self.offset,
+                follows_one,
+                given,
+            )?;
         }
         Ok(())
     }
@@ -781,7 +789,10 @@ pub fn run_timed(
     observer.progress("track", n, n);
 
     // A magnified track's clipping is its ROI's, seen on the unmagnified frames.
-    let saturated: Vec<f64> = meters[..rois].iter().map(Meter::saturated_fraction).collect();
+    let saturated: Vec<f64> = meters[..rois]
+        .iter()
+        .map(Meter::saturated_fraction)
+        .collect();
     let series = estimates
         .into_iter()
         .enumerate()

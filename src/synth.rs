@@ -417,10 +417,10 @@ pub struct Bar {
 }
 
 /// Thin static wires in front of everything, slanted by `slant` px across per px down,
-/// spread evenly over the beam's length.
-#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
+/// each crossing the beam's top edge (at rest) at one of `at_px`.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct Wires {
-    pub count: usize,
+    pub at_px: Vec<f64>,
     pub width_px: f64,
     pub level: f64,
     pub slant: f64,
@@ -453,7 +453,9 @@ pub struct Distractor {
 const HOT_FLANK_PX: f64 = 16.0;
 
 impl Hazards {
-    /// A dark bar 14 px wide at 30 % of the beam's length and three wires 1.5 px wide.
+    /// A dark bar 14 px wide at 30 % of the beam's length, and three wires 1.5 px wide
+    /// crossing the top edge at 47, 64 and 86 % of it (through the middle of the 16 truth
+    /// ROIs' 8th, 11th and 15th).
     pub fn occluders(beam: &Cantilever) -> Self {
         Self {
             bar: Some(Bar {
@@ -462,7 +464,10 @@ impl Hazards {
                 level: 30.0,
             }),
             wires: Some(Wires {
-                count: 3,
+                at_px: [0.47, 0.64, 0.86]
+                    .iter()
+                    .map(|f| beam.clamp_x + f * beam.length_px)
+                    .collect(),
                 width_px: 1.5,
                 level: 45.0,
                 slant: 0.35,
@@ -679,12 +684,12 @@ impl Cantilever {
                 }
             }
         }
-        if let Some(wr) = self.hazards.wires {
+        if let Some(wr) = &self.hazards.wires {
             const SS: usize = 4;
             let norm = (1.0 + wr.slant * wr.slant).sqrt();
-            for k in 0..wr.count {
-                let x0 = self.clamp_x + self.length_px * (k as f64 + 0.5) / wr.count as f64
-                    - wr.slant * self.center_y;
+            let top = self.center_y - self.thickness_px / 2.0;
+            for &at in &wr.at_px {
+                let x0 = at - wr.slant * top;
                 for (i, f) in front.iter_mut().enumerate() {
                     let (px, py) = ((i % w) as f64, (i / w) as f64);
                     // Far from this wire: nothing to sample.

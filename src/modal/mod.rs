@@ -111,9 +111,11 @@ pub struct FrequencyPeak {
     /// above 1), less where some series hardly take part.
     pub relative: f64,
     /// Height above the noise: √(the average over series of (amplitude / the series' own
-    /// noise floor)²) over its median over the range. At least 3.
+    /// noise floor)²) over its median over the range. At least 2.5.
     pub snr: f64,
-    /// The ROIs whose series stand at least 4 times above their own noise floor here.
+    /// The ROIs whose series stand above their own noise floor here by the support
+    /// threshold (4× for one series, 3.2× for two of eight, 2.6× for four of sixteen: noise
+    /// passes one false peak in a hundred spectra).
     #[serde(default)]
     pub support: Vec<String>,
 }
@@ -373,7 +375,9 @@ pub fn analyse(spec: &ModalSpec, displacements: &Displacements) -> ModalResults 
         }
         for (p, why) in result.rejected {
             let (reason, needed, harmonic_of_hz, order) = match why {
-                peaks::Rejection::Unsupported { needed } => ("unsupported", Some(needed), None, None),
+                peaks::Rejection::Unsupported { needed } => {
+                    ("unsupported", Some(needed), None, None)
+                }
                 peaks::Rejection::Harmonic { of_hz, order } => {
                     ("harmonic", None, Some(of_hz), Some(order))
                 }

@@ -6,18 +6,21 @@
 //! above its median are candidates (above the side lobes of larger peaks too), placed
 //! between bins by a parabola through the log values and refined on the continuous
 //! transform. A candidate becomes a resonance when enough series stand above their own
-//! noise at it (its support), and when it is not a harmonic of a stronger resonance
+//! noise at it (its support, with a threshold that holds noise to one false peak in a
+//! hundred spectra), and when it is not a harmonic of a stronger resonance
 //! (2 to 5 times its frequency, at most a fifth of its amplitude in the same series:
 //! what clipping or a tracker's non-linearity makes of a strong tone).
 
 use super::spectrum::{Prepared, Window};
 
 /// A resonance's combined height above the noise, √(average of the series' squared
-/// amplitude over floor) over its median over the range, must reach this.
-pub const MIN_SNR: f64 = 3.0;
-/// A series supports a peak when its amplitude there is this many times its own floor
-/// (noise alone exceeds it in a bin with probability e^(−16·ln 2) ≈ 1.5·10⁻⁵).
-pub const SUPPORT_SNR: f64 = 4.0;
+/// amplitude over floor) over its median over the range, must reach this. It only
+/// thins the candidates: what keeps noise out is the support (see [`support_snr`]).
+pub const MIN_SNR: f64 = 2.5;
+/// Noise peaks a spectrum may pass as resonances, on average: the support's threshold is
+/// set so that noise alone gives [`needed_support`] series above it at one bin this
+/// rarely over all the range's bins.
+pub const FALSE_ALARMS: f64 = 0.01;
 /// Half the width of the running median that gives each series' noise floor, in bins of
 /// the unpadded transform.
 pub const FLOOR_HALF_BINS: usize = 32;
@@ -37,7 +40,7 @@ pub struct Peak {
     pub relative: f64,
     /// The combined height above the noise (see [`MIN_SNR`]).
     pub snr: f64,
-    /// The series (indices into the group) that stand [`SUPPORT_SNR`] above their floor.
+    /// The series (indices into the group) that stand [`support_snr`] above their floor.
     pub support: Vec<usize>,
 }
 
@@ -89,6 +92,20 @@ pub fn needed_support(n: usize) -> usize {
         3..=8 => 2,
         _ => n.div_ceil(4),
     }
+}
+
+/// How many times its own floor a series must stand at a peak to support it, when
+/// `needed` of `n` series must, over `bins` independent bins. A noise-only amplitude over
+/// its median exceeds z with probability p = e^(−ln 2·z²) (Rayleigh); `needed` of `n` do
+/// at one bin with probability about C(n, needed)·p^needed, and that times the bins is
+/// held to [`FALSE_ALARMS`]. One series: 4.0; two of 8: 3.2; four of 16: 2.6.
+pub fn support_snr(n: usize, needed: usize, bins: usize) -> f64 {
+    let needed = needed.clamp(1, n.max(1));
+    let ln_choose: f64 = (0..needed)
+        .map(|i| ((n - i) as f64).ln() - ((i + 1) as f64).ln())
+        .sum();
+    let ln_p = ((FALSE_ALARMS / bins.max(1) as f64).ln() - ln_choose) / needed as f64;
+    (-ln_p / std::f64::consts::LN_2).sqrt()
 }
 
 /// Each spectrum's noise floor per bin in [lo, hi]: the median of the spectrum over
@@ -184,6 +201,7 @@ pub fn find(group: &Group, (low_hz, high_hz): (f64, f64), max: usize) -> Found {
         })
         .collect();
     let needed = needed_support(n);
+    let support_at = support_snr(n, needed, (hi - lo + 1) / pad);
     let mut kept: Vec<Peak> = Vec::new();
     let mut rejected: Vec<(Peak, Rejection)> = Vec::new();
     for k in accepted {
@@ -203,10 +221,15 @@ pub fn find(group: &Group, (low_hz, high_hz): (f64, f64), max: usize) -> Found {
         let peak = Peak {
             frequency_hz: f,
             amplitude: amplitudes.iter().copied().fold(0.0, f64::max),
-            relative: amplitudes.iter().zip(&tops).map(|(a, t)| a * t).sum::<f64>() / n as f64,
+            relative: amplitudes
+                .iter()
+                .zip(&tops)
+                .map(|(a, t)| a * t)
+                .sum::<f64>()
+                / n as f64,
             snr: (objective(f) / floor).sqrt(),
             support: (0..n)
-                .filter(|&r| amplitudes[r] >= SUPPORT_SNR * floor_at[r])
+                .filter(|&r| amplitudes[r] >= support_at * floor_at[r])
                 .collect(),
         };
         if peak.support.len() < needed {
@@ -367,7 +390,13 @@ mod tests {
                 )
             })
             .collect();
-        series[5] = tone(1000, fps, &[(23.3, 0.3, 0.3), (141.7, 0.03, 1.2), (310.0, 0.05, 0.0)], 0.002, 5);
+        series[5] = tone(
+            1000,
+            fps,
+            &[(23.3, 0.3, 0.3), (141.7, 0.03, 1.2), (310.0, 0.05, 0.0)],
+            0.002,
+            5,
+        );
         let drift = tone(1000, fps, &[], 0.1, 99);
         series.push(
             drift
@@ -381,9 +410,16 @@ mod tests {
         let f = found(&series, fps, 8);
         let hz: Vec<f64> = f.peaks.iter().map(|p| p.frequency_hz).collect();
         assert_eq!(hz.len(), 2, "{hz:?}; rejected {:?}", f.rejected);
-        assert!((hz[0] - 23.3).abs() < 0.01 && (hz[1] - 141.7).abs() < 0.01, "{hz:?}");
+        assert!(
+            (hz[0] - 23.3).abs() < 0.01 && (hz[1] - 141.7).abs() < 0.01,
+            "{hz:?}"
+        );
         // Every tone series supports both; the noisy one neither.
-        assert!(f.peaks.iter().all(|p| p.support == (0..8).collect::<Vec<_>>()));
+        assert!(
+            f.peaks
+                .iter()
+                .all(|p| p.support == (0..8).collect::<Vec<_>>())
+        );
         let why = |hz: f64| {
             f.rejected
                 .iter()
@@ -397,6 +433,11 @@ mod tests {
         );
         assert_eq!(why(310.0), Some(Rejection::Unsupported { needed: 3 }));
         assert_eq!(needed_support(9), 3);
+        // The thresholds the docs quote, over 700 bins.
+        for (n, z) in [(1, 4.0), (8, 3.2), (16, 2.6)] {
+            let got = support_snr(n, needed_support(n), 700);
+            assert!((got - z).abs() < 0.05, "{n} series: {got}");
+        }
         // A tone at twice another's frequency, as strong as half of it, is a resonance.
         let strong: Vec<Vec<f64>> = (0..4)
             .map(|r| tone(1000, fps, &[(23.3, 1.0, 0.0), (46.6, 0.5, 1.0)], 0.002, r))

@@ -12,8 +12,8 @@ use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
 use super::track::subpixel::{MIN_CONTRAST, MIN_LINES, Setup, Unreadable};
-use crate::modal::Direction;
 use super::track::{GrayView, Measurement};
+use crate::modal::Direction;
 
 /// Of the frames, the share with the edge lost above which a series is unusable, and
 /// above which it is degraded.
@@ -280,7 +280,11 @@ impl Meter {
         if let Some(r) = &setup.reading
             && !r.others.is_empty()
         {
-            let axis = if setup.across_y == Some(false) { "x" } else { "y" };
+            let axis = if setup.across_y == Some(false) {
+                "x"
+            } else {
+                "y"
+            };
             add(
                 "edges_apart",
                 Severity::Warning,
@@ -306,6 +310,23 @@ impl Meter {
                 format!(
                     "the ROI also holds an edge running across the tracked one, at {other} = {:?} px (an occluder or a corner); the edge across {axis} is tracked. If the structure moves along {other} here, give the ROI \"direction\": \"{other}\"",
                     r.crossing
+                ),
+            );
+        }
+        if let Some(r) = &setup.reading
+            && r.crossed > 0
+        {
+            add(
+                "occluded",
+                if 2 * r.crossed > r.lines + r.crossed {
+                    Severity::Degraded
+                } else {
+                    Severity::Warning
+                },
+                format!(
+                    "{} of the {} lines across the edge are crossed by something static (a wire, an occluder's end) and are not read",
+                    r.crossed,
+                    r.lines + r.crossed
                 ),
             );
         }
@@ -429,6 +450,7 @@ mod tests {
             reading: Some(Setup {
                 ridge: 8,
                 others,
+                crossed: 0,
                 crossing: Vec::new(),
                 contrast: 140.0,
                 lines: 15,
@@ -453,7 +475,13 @@ mod tests {
                 };
                 meter.frame(None, (15, 16), &m, Some(15));
             }
-            meter.finish(&setup(others), Some(0.0), &[0.0; 100], &[900.0; 100], &[0.1; 100])
+            meter.finish(
+                &setup(others),
+                Some(0.0),
+                &[0.0; 100],
+                &[900.0; 100],
+                &[0.1; 100],
+            )
         };
         let clean = run(0, 0, vec![]);
         assert_eq!((clean.verdict, clean.findings.len()), (Verdict::Good, 0));

@@ -170,16 +170,27 @@ pub fn score(beam: &Cantilever, method: &str, particles: usize, model: &dyn Edge
     }
     let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
     let non_finite = d.series.iter().any(|s| {
-        ![&s.dx, &s.dy, &s.std_x, &s.std_y, &s.spread_x, &s.spread_y, &s.ess]
-            .iter()
-            .all(|v| finite(v))
-    }) || results.frequencies.peaks.iter().any(|p| {
-        !finite(&[p.frequency_hz, p.amplitude, p.relative, p.snr])
-    }) || results
-        .report
-        .modes
+        ![
+            &s.dx,
+            &s.dy,
+            &s.std_x,
+            &s.std_y,
+            &s.spread_x,
+            &s.spread_y,
+            &s.ess,
+        ]
         .iter()
-        .any(|m| m.ods.iter().flatten().any(|v| !v.is_finite()))
+        .all(|v| finite(v))
+    }) || results
+        .frequencies
+        .peaks
+        .iter()
+        .any(|p| !finite(&[p.frequency_hz, p.amplitude, p.relative, p.snr]))
+        || results
+            .report
+            .modes
+            .iter()
+            .any(|m| m.ods.iter().flatten().any(|v| !v.is_finite()))
         || results
             .report
             .mac
@@ -197,7 +208,11 @@ pub fn score(beam: &Cantilever, method: &str, particles: usize, model: &dyn Edge
         .iter()
         .map(|p| p.frequency_hz)
         .collect();
-    let mac = results.report.mac.as_ref().expect("reference shapes give MAC");
+    let mac = results
+        .report
+        .mac
+        .as_ref()
+        .expect("reference shapes give MAC");
     let mut errors = Vec::new();
     let mut macs = Vec::new();
     for (k, m) in beam.modes.iter().enumerate() {
@@ -248,13 +263,28 @@ pub fn score(beam: &Cantilever, method: &str, particles: usize, model: &dyn Edge
             .frequencies
             .rejected
             .iter()
-            .map(|r| format!("{:.2} Hz {} (snr {:.1}, {} ROIs)", r.frequency_hz, r.reason, r.snr, r.support.len()))
+            .map(|r| {
+                format!(
+                    "{:.2} Hz {} (snr {:.1}, {} ROIs)",
+                    r.frequency_hz,
+                    r.reason,
+                    r.snr,
+                    r.support.len()
+                )
+            })
             .collect(),
         peaks: results
             .frequencies
             .peaks
             .iter()
-            .map(|p| format!("{:.2} Hz (snr {:.1}, {} ROIs)", p.frequency_hz, p.snr, p.support.len()))
+            .map(|p| {
+                format!(
+                    "{:.2} Hz (snr {:.1}, {} ROIs)",
+                    p.frequency_hz,
+                    p.snr,
+                    p.support.len()
+                )
+            })
             .collect(),
     }
 }

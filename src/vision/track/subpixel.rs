@@ -87,7 +87,10 @@ pub enum Unreadable {
     /// Fewer than [`MIN_LINES`] lines could be read: of those that see the edge, these
     /// many had a clipped pixel in their window, and these a step below
     /// [`MIN_CONTRAST`].
-    TooFewLines { clipped: usize, faint: usize },
+    TooFewLines {
+        clipped: usize,
+        faint: usize,
+    },
 }
 
 /// The reading of one ROI, set up on its first frame.
@@ -106,7 +109,7 @@ pub struct EdgeReading {
     base: (f64, f64),
     centre: f64,
     /// How far the edge's transition reaches from it, px: half a pixel (the pixel that
-    /// holds a sharp edge) and four times the lens blur fitted on the first frame.
+    /// holds a sharp edge) and three times the lens blur fitted on the first frame.
     reach: f64,
     /// The fits' mean squared miss of their prediction, px², an exponential average: it
     /// sets how far from its predicted position an edge may be. (Not the lines' scatter
@@ -299,14 +302,53 @@ impl EdgeReading {
             .map(|i| 0.05 * i as f64)
             .min_by(|&a, &b| misfit(a).total_cmp(&misfit(b)))
             .expect("a non-empty grid");
-        // Beyond 4σ a pixel's share of the transition is below σ·Ψ(−4) ≈ 7e-6·σ px.
-        let reach = 0.5 + 4.0 * sigma;
+        // A pixel whose centre is 3σ + SLACK_PX beyond the reach of a sharp edge holds
+        // Φ(−3.8) ≈ 7e-5 of the transition: taken for plateau, it moves the reading by
+        // that much as it crosses the margin. Each σ more reads one more pixel's noise
+        // per side (4σ read the lens cantilever's lines 10 % noisier).
+        let reach = 0.5 + 3.0 * sigma;
         // Each line's first position read again with its plateaus taken as such: the
         // reference every later frame is compared with, and predicted from.
         for l in &mut lines {
             let c0 = l.first + across_off as f64;
             l.first =
                 position(l, len, c0, reach + SLACK_PX, |c| px(l.along_px, c)) - across_off as f64;
+        }
+        // A line crossed by a static occluder (a wire, a bar's end) holds pixels that are
+        // neither level: the edge passes under them, and the line reads a fraction of its
+        // motion. Plateau pixels (beyond the reach and a pixel of motion from the first
+        // position, levels included) must lie within 4 noise σ (at least MIN_CONTRAST)
+        // of their level, σ from the median deviation over every line's plateau pixels.
+        let plateau = |l: &Line| -> Vec<f64> {
+            let c = l.first + across_off as f64;
+            (l.start - level_lo..l.start + len + level_hi)
+                .filter_map(|k| {
+                    let d = k as f64 + 0.5 - c;
+                    let level = if d < -(reach + 1.0) {
+                        l.low
+                    } else if d > reach + 1.0 {
+                        l.high
+                    } else {
+                        return None;
+                    };
+                    Some((px(l.along_px, k) as f64 - level).abs())
+                })
+                .collect()
+        };
+        let mut deviations: Vec<f64> = lines.iter().flat_map(plateau).collect();
+        deviations.sort_by(f64::total_cmp);
+        let sigma_n = deviations
+            .get(deviations.len() / 2)
+            .map_or(0.0, |m| 1.4826 * m);
+        let tolerance = (4.0 * sigma_n).max(MIN_CONTRAST);
+        let before = lines.len();
+        lines.retain(|l| plateau(l).iter().all(|&d| d <= tolerance));
+        let crossed = before - lines.len();
+        if lines.len() < MIN_LINES {
+            return Err(Unreadable::TooFewLines {
+                clipped: clipped_lines,
+                faint: faint_lines + crossed,
+            });
         }
         let centre = n_along as f64 / 2.0;
         let points: Vec<(f64, f64, f64)> = lines
@@ -322,6 +364,7 @@ impl EdgeReading {
         };
         let setup = Setup {
             ridge,
+            crossed,
             others: choice.others,
             crossing: strong_peaks(other_axis, 0.2),
             contrast: contrasts[contrasts.len() / 2],
@@ -565,6 +608,9 @@ pub struct Setup {
     /// The followed edge's ridge, ROI pixels across, and other strong edges' ridges.
     pub ridge: usize,
     pub others: Vec<usize>,
+    /// Lines that see the edge but were left out for a pixel off both levels (a static
+    /// occluder crossing them).
+    pub crossed: usize,
     /// Strong edges across the other axis (ROI pixels along the followed edge): an
     /// occluder's or a corner's, which hide or bend part of the followed edge.
     pub crossing: Vec<usize>,
