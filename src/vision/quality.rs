@@ -389,7 +389,7 @@ impl Meter {
                 ),
             );
         }
-        a.findings.sort_by(|x, y| y.severity.cmp(&x.severity));
+        a.findings.sort_by_key(|f| std::cmp::Reverse(f.severity));
         a.verdict = match a.findings.first().map(|f| f.severity) {
             Some(Severity::Unusable) => Verdict::Unusable,
             Some(Severity::Degraded) => Verdict::Degraded,
