@@ -77,7 +77,7 @@ fn every_scene_finds_the_four_modes() {
             // A quarter of the light: the edge's step is 20–37 gray levels against noise
             // σ 3, each ROI reads 0.03–0.1 px of noise, and the weakest mode stands 1–6×
             // above it per ROI: found, but its shape's MAC is noise-limited (measured
-            // 0.951; the issue asks 0.98, see the README).
+            // 0.953; the issue asks 0.98, see the README).
             "low light, noise σ 3" => assert_modes(name, &s, 5e-4, 0.94),
             _ => assert_modes(name, &s, 5e-4, 0.98),
         }

@@ -192,9 +192,11 @@ impl EdgeReading {
             Across::Y => e(a, c),
             Across::X => e(c, a),
         };
-        // The ridge line by line, from the middle outwards, each line searched near its
-        // neighbour's ridge (so a slanted edge is followed).
-        let mut ridges = vec![0usize; n_along];
+        // The ridge line by line: each line's strongest map value within 3 px of the
+        // profile's ridge, a robust straight line through those weighed by their strength
+        // (so a slanted edge is
+        // followed, and a line where an occluder's edge is stronger does not lead its
+        // neighbours astray), then each line's strongest value within a pixel of it.
         let search = |a: usize, near: usize, reach: usize| {
             let lo = near.saturating_sub(reach);
             let hi = (near + reach).min(n_across - 1);
@@ -202,14 +204,26 @@ impl EdgeReading {
                 .max_by(|&i, &j| at(a, i).total_cmp(&at(a, j)))
                 .expect("a non-empty range")
         };
-        let mid = n_along / 2;
-        ridges[mid] = search(mid, ridge, 3);
-        for a in mid + 1..n_along {
-            ridges[a] = search(a, ridges[a - 1], 2);
-        }
-        for a in (0..mid).rev() {
-            ridges[a] = search(a, ridges[a + 1], 2);
-        }
+        let mid = n_along as f64 / 2.0;
+        let low = profile.iter().copied().fold(f32::MAX, f32::min);
+        let rough: Vec<(f64, f64, f64)> = (0..n_along)
+            .map(|a| {
+                let r = search(a, ridge, 3);
+                // Weighed by the ridge's strength: a line behind an occluder has none.
+                let strength = (at(a, r) - low).max(0.0) as f64;
+                (a as f64 + 0.5 - mid, r as f64, strength * strength)
+            })
+            .collect();
+        let trend = robust_line(&rough);
+        let ridges: Vec<usize> = (0..n_along)
+            .map(|a| {
+                let u = a as f64 + 0.5 - mid;
+                let near = (trend.offset + trend.slope * u)
+                    .round()
+                    .clamp(0.0, (n_across - 1) as f64) as usize;
+                search(a, near, 1)
+            })
+            .collect();
         let peaks: Vec<f32> = (0..n_along).map(|a| at(a, ridges[a])).collect();
         let mut sorted = peaks.clone();
         sorted.sort_by(f32::total_cmp);
@@ -225,6 +239,9 @@ impl EdgeReading {
             Across::X => gray.data[a * gray.width + c],
         };
         let len = lo + hi + 1;
+        // An edge seen on fewer than a quarter of the ROI's lines is mostly hidden (an
+        // occluder over the ROI): what is left of it is not read.
+        let fewest = MIN_LINES.max(n_along.div_ceil(4));
         let mut lines = Vec::new();
         let (mut clipped_lines, mut faint_lines) = (0, 0);
         for a in 0..n_along {
@@ -270,7 +287,7 @@ impl EdgeReading {
                 position(&line, len, 0.0, f64::INFINITY, |c| px(along_px, c)) - across_off as f64;
             lines.push(line);
         }
-        if lines.len() < MIN_LINES {
+        if lines.len() < fewest {
             return Err(Unreadable::TooFewLines {
                 clipped: clipped_lines,
                 faint: faint_lines,
@@ -305,7 +322,8 @@ impl EdgeReading {
         // A pixel whose centre is 3σ + SLACK_PX beyond the reach of a sharp edge holds
         // Φ(−3.8) ≈ 7e-5 of the transition: taken for plateau, it moves the reading by
         // that much as it crosses the margin. Each σ more reads one more pixel's noise
-        // per side (4σ read the lens cantilever's lines 10 % noisier).
+        // per side: with 4σ the user-drawn lens cantilever's worst ODS MAC was 0.9923
+        // and median TRAC 0.9907, with 3σ 0.9963 and 0.9914 (`cargo bench --bench scenes`).
         let reach = 0.5 + 3.0 * sigma;
         // Each line's first position read again with its plateaus taken as such: the
         // reference every later frame is compared with, and predicted from.
@@ -316,7 +334,7 @@ impl EdgeReading {
         }
         // A line crossed by a static occluder (a wire, a bar's end) holds pixels that are
         // neither level: the edge passes under them, and the line reads a fraction of its
-        // motion. Plateau pixels (beyond the reach and a pixel of motion from the first
+        // motion. Plateau pixels (wholly beyond the reach from the first
         // position, levels included) must lie within 4 noise σ (at least MIN_CONTRAST)
         // of their level, σ from the median deviation over every line's plateau pixels.
         let plateau = |l: &Line| -> Vec<f64> {
@@ -324,9 +342,9 @@ impl EdgeReading {
             (l.start - level_lo..l.start + len + level_hi)
                 .filter_map(|k| {
                     let d = k as f64 + 0.5 - c;
-                    let level = if d < -(reach + 1.0) {
+                    let level = if d < -(reach + 0.5) {
                         l.low
-                    } else if d > reach + 1.0 {
+                    } else if d > reach + 0.5 {
                         l.high
                     } else {
                         return None;
@@ -344,7 +362,7 @@ impl EdgeReading {
         let before = lines.len();
         lines.retain(|l| plateau(l).iter().all(|&d| d <= tolerance));
         let crossed = before - lines.len();
-        if lines.len() < MIN_LINES {
+        if lines.len() < fewest {
             return Err(Unreadable::TooFewLines {
                 clipped: clipped_lines,
                 faint: faint_lines + crossed,
@@ -853,8 +871,12 @@ mod tests {
                 worst = worst.max((loc.offset - shift).abs());
                 assert_eq!(loc.lines_used, 20);
             }
-            // f32 pixels: 160 levels of contrast to 1e-7 relative, summed over 7 pixels.
-            assert!(worst < 2e-5, "psf {psf}: worst error {worst} px");
+            // f32 pixels: 160 levels of contrast to 1e-7 relative, summed over 7 pixels;
+            // and a blurred edge's pixels beyond 3σ + SLACK_PX of the reach taken for
+            // plateau, each holding at most Φ(−3.8)·σ ≈ 6e-5 px of the step (measured 3.7e-5
+            // px at σ = 0.8, 2e-6 at σ ≤ 0.5).
+            let bound = if psf > 0.5 { 5e-5 } else { 2e-5 };
+            assert!(worst < bound, "psf {psf}: worst error {worst} px");
         }
     }
 
