@@ -367,7 +367,10 @@ fn check_single_edge(
     };
     let (rows, cols) = mean_profiles(&view, roi.width as usize, roi.height as usize);
     if follows_one {
-        let (profile, across) = match given.map(across).unwrap_or_else(|| across_of(&rows, &cols)) {
+        let (profile, across) = match given
+            .map(Across::from)
+            .unwrap_or_else(|| across_of(&rows, &cols))
+        {
             Across::Y => (&rows, "rows"),
             Across::X => (&cols, "columns"),
         };
@@ -394,14 +397,6 @@ fn check_single_edge(
         }
     }
     Ok(())
-}
-
-/// The axis across an edge that measures motion in direction `d`.
-fn across(d: Direction) -> Across {
-    match d {
-        Direction::X => Across::X,
-        Direction::Y => Across::Y,
-    }
 }
 
 /// Wall time spent in each stage of a run.
@@ -664,7 +659,7 @@ pub fn run_timed(
                     Stream::new(job.seed, t as u64),
                     normals.clone(),
                     t >= rois,
-                    job.modal.directions[t % rois].map(across),
+                    job.modal.directions[t % rois].map(Across::from),
                 ))),
                 Method::Pme(o) => Tracker::Pme(Pme::new(&o, w, h)),
                 Method::Threshold(o) => Tracker::Threshold(Threshold::new(o, w, h)),
@@ -774,7 +769,7 @@ pub fn run_timed(
                         roi_y: pad,
                     };
                     let m = tracker.step(&gray, view.as_ref());
-                    meter.frame((t < rois).then_some(&gray), roi, &m, tracker.lines());
+                    meter.frame((t < rois).then_some(&gray), roi, &m);
                     out.push(m);
                     if t == 0 {
                         observer.progress("track", start + f + 1, n);
@@ -800,9 +795,10 @@ pub fn run_timed(
             let (x0, y0) = est.first().map_or((0.0, 0.0), |e| (e.x, e.y));
             let setup = trackers[t].setup();
             let mean = |v: &mut dyn Iterator<Item = f64>| v.sum::<f64>() / est.len().max(1) as f64;
-            let across_y = setup.across_y.unwrap_or_else(|| {
-                mean(&mut est.iter().map(|e| e.std_y)) <= mean(&mut est.iter().map(|e| e.std_x))
-            });
+            let across_y = setup.measures.map_or_else(
+                || mean(&mut est.iter().map(|e| e.std_y)) <= mean(&mut est.iter().map(|e| e.std_x)),
+                |d| d == Direction::Y,
+            );
             let along = |e: &Measurement| if across_y { e.y - y0 } else { e.x - x0 };
             let series: Vec<f64> = est.iter().map(along).collect();
             let ess: Vec<f64> = est.iter().filter_map(|e| e.ess).collect();
@@ -821,7 +817,7 @@ pub fn run_timed(
                 std_y: est.iter().map(|e| e.std_y).collect(),
                 spread_x: est.iter().filter_map(|e| e.spread.map(|s| s.0)).collect(),
                 spread_y: est.iter().filter_map(|e| e.spread.map(|s| s.1)).collect(),
-                ess: est.iter().filter_map(|e| e.ess).collect(),
+                ess,
                 quality: est.iter().filter_map(|e| e.quality).collect(),
                 dropouts: est.iter().filter_map(|e| e.dropouts).collect(),
                 assessment,

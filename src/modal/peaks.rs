@@ -318,41 +318,10 @@ mod tests {
     use super::*;
 
     fn analyse(series: &[Vec<f64>], fps: f64, options: SpectrumOptions, max: usize) -> Vec<Peak> {
-        let prepared: Vec<Prepared> = series
-            .iter()
-            .map(|s| Prepared::new(s, fps, &options))
-            .collect();
-        let fft_len = options.fft_len(series[0].len());
-        let mut planner = FftPlanner::new();
-        let spectra: Vec<Vec<f64>> = prepared
-            .iter()
-            .map(|p| p.spectrum(fft_len, &mut planner))
-            .collect();
-        let group = Group {
-            prepared: &prepared.iter().collect::<Vec<_>>(),
-            spectra: &spectra.iter().map(Vec::as_slice).collect::<Vec<_>>(),
-            fft_len,
-            window: options.window,
-        };
-        find(&group, (0.0, fps / 2.0), max).peaks
+        found_with(series, fps, options, max).peaks
     }
 
-    fn tone(n: usize, fps: f64, parts: &[(f64, f64, f64)], noise: f64, seed: u64) -> Vec<f64> {
-        let s = crate::rng::Stream::new(seed, 9);
-        (0..n)
-            .map(|i| {
-                let t = i as f64 / fps;
-                parts
-                    .iter()
-                    .map(|(f, a, p)| a * (TAU * f * t + p).sin())
-                    .sum::<f64>()
-                    + noise * s.normal(i as u64)
-            })
-            .collect()
-    }
-
-    fn found(series: &[Vec<f64>], fps: f64, max: usize) -> Found {
-        let options = SpectrumOptions::default();
+    fn found_with(series: &[Vec<f64>], fps: f64, options: SpectrumOptions, max: usize) -> Found {
         let prepared: Vec<Prepared> = series
             .iter()
             .map(|s| Prepared::new(s, fps, &options))
@@ -370,6 +339,24 @@ mod tests {
             window: options.window,
         };
         find(&group, (0.0, fps / 2.0), max)
+    }
+
+    fn tone(n: usize, fps: f64, parts: &[(f64, f64, f64)], noise: f64, seed: u64) -> Vec<f64> {
+        let s = crate::rng::Stream::new(seed, 9);
+        (0..n)
+            .map(|i| {
+                let t = i as f64 / fps;
+                parts
+                    .iter()
+                    .map(|(f, a, p)| a * (TAU * f * t + p).sin())
+                    .sum::<f64>()
+                    + noise * s.normal(i as u64)
+            })
+            .collect()
+    }
+
+    fn found(series: &[Vec<f64>], fps: f64, max: usize) -> Found {
+        found_with(series, fps, SpectrumOptions::default(), max)
     }
 
     #[test]

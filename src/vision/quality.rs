@@ -79,8 +79,7 @@ pub struct Assessment {
     /// Mean over frames of the share of the ROI's pixels at 0 or 255 (unmagnified).
     pub saturated_fraction: f64,
     /// Frames in which the edge was lost (the position held), and in which only part of
-    /// it could be read (fewer than half the lines; template matching: ZNCC below 0.5;
-    /// thresholding: more than half the lines without an edge pixel).
+    /// it could be read (fewer than half the lines; template matching: ZNCC below 0.5).
     pub frames_lost: usize,
     pub frames_occluded: usize,
     pub frames: usize,
@@ -116,8 +115,8 @@ pub struct TrackerSetup {
     pub unreadable: Option<Unreadable>,
     /// HED-PF's M.
     pub particles: Option<usize>,
-    /// Which way the ROI's edge runs is known to the reading: true when across is y.
-    pub across_y: Option<bool>,
+    /// The direction the reading measures (across its edge), where it knows it.
+    pub measures: Option<Direction>,
 }
 
 /// Follows one track frame by frame.
@@ -126,7 +125,8 @@ pub struct Meter {
     contrast: Option<f64>,
     saturated: f64,
     saturated_frames: usize,
-    occluded: usize,
+    /// Template matching's frames with a ZNCC below 0.5.
+    poor_matches: usize,
     lost: usize,
     lines_used: Vec<f64>,
     residuals: Vec<f64>,
@@ -135,13 +135,7 @@ pub struct Meter {
 impl Meter {
     /// One frame: the ROI's gray crop (`None` for a magnified crop, whose clipping is
     /// the unmagnified track's) and the tracker's measurement.
-    pub fn frame(
-        &mut self,
-        gray: Option<&GrayView<'_>>,
-        roi: (usize, usize),
-        m: &Measurement,
-        lines: Option<usize>,
-    ) {
+    pub fn frame(&mut self, gray: Option<&GrayView<'_>>, roi: (usize, usize), m: &Measurement) {
         if let Some(g) = gray {
             let (w, h) = roi;
             let mut clipped = 0usize;
@@ -161,29 +155,16 @@ impl Meter {
             self.saturated += clipped as f64 / (w * h).max(1) as f64;
             self.saturated_frames += 1;
         }
-        let half = |n: usize| (n as f64 / 2.0).ceil() as u32;
-        if m.lost {
+        if m.lines_used == Some(0) {
             self.lost += 1;
-        } else if let (Some(used), Some(lines)) = (m.lines_used, lines)
-            && used < half(lines)
-        {
-            self.occluded += 1;
-        }
-        if m.quality.is_some_and(|q| q < 0.5) {
-            self.occluded += 1;
-        }
-        if let (Some(d), Some(lines)) = (m.dropouts, lines)
-            && d > half(lines)
-        {
-            self.occluded += 1;
+        } else if let Some(r) = m.residual {
+            self.residuals.push(r);
         }
         if let Some(u) = m.lines_used {
             self.lines_used.push(u as f64);
         }
-        if let Some(r) = m.residual
-            && !m.lost
-        {
-            self.residuals.push(r);
+        if m.quality.is_some_and(|q| q < 0.5) {
+            self.poor_matches += 1;
         }
     }
 
@@ -219,14 +200,20 @@ impl Meter {
             .unwrap_or(0.0);
         let m = setup.particles.unwrap_or(1).max(1) as f64;
         let ess_share: Vec<f64> = ess.iter().map(|e| e / m).collect();
+        // Frames in which fewer than half the lines that see the edge counted.
+        let occluded = setup.reading.as_ref().map_or(0, |r| {
+            let half = (r.lines as f64 / 2.0).ceil();
+            self.lines_used
+                .iter()
+                .filter(|&&u| u > 0.0 && u < half)
+                .count()
+        }) + self.poor_matches;
         let mut a = Assessment {
-            measures: setup
-                .across_y
-                .map(|y| if y { Direction::Y } else { Direction::X }),
+            measures: setup.measures,
             edge_contrast: contrast,
             saturated_fraction: saturated,
             frames_lost: self.lost,
-            frames_occluded: self.occluded,
+            frames_occluded: occluded,
             frames,
             noise_px: second_difference_noise(series),
             ess_min: (!ess.is_empty()).then(|| ess_share.iter().copied().fold(f64::MAX, f64::min)),
@@ -280,7 +267,7 @@ impl Meter {
         if let Some(r) = &setup.reading
             && !r.others.is_empty()
         {
-            let axis = if setup.across_y == Some(false) {
+            let axis = if setup.measures == Some(Direction::X) {
                 "x"
             } else {
                 "y"
@@ -299,7 +286,7 @@ impl Meter {
         if let Some(r) = &setup.reading
             && !r.crossing.is_empty()
         {
-            let (axis, other) = if setup.across_y == Some(false) {
+            let (axis, other) = if setup.measures == Some(Direction::X) {
                 ("x", "y")
             } else {
                 ("y", "x")
@@ -346,14 +333,14 @@ impl Meter {
                 ),
             );
         }
-        if share(self.occluded) > OCCLUDED_DEGRADED {
+        if share(occluded) > OCCLUDED_DEGRADED {
             add(
                 "occluded",
                 Severity::Degraded,
                 format!(
                     "only part of the edge could be read in {} of {frames} frames ({:.1} %)",
-                    self.occluded,
-                    100.0 * share(self.occluded)
+                    occluded,
+                    100.0 * share(occluded)
                 ),
             );
         }
@@ -436,9 +423,8 @@ mod tests {
         assert_eq!(second_difference_noise(&[1.0, 2.0]), 0.0);
     }
 
-    fn measured(lost: bool, lines_used: u32) -> Measurement {
+    fn measured(lines_used: u32) -> Measurement {
         Measurement {
-            lost,
             lines_used: Some(lines_used),
             residual: Some(0.05),
             ..Measurement::default()
@@ -456,7 +442,7 @@ mod tests {
                 lines: 15,
             }),
             particles: Some(1000),
-            across_y: Some(true),
+            measures: Some(Direction::Y),
             ..TrackerSetup::default()
         }
     }
@@ -467,13 +453,13 @@ mod tests {
             let mut meter = Meter::default();
             for i in 0..100 {
                 let m = if i < lost {
-                    measured(true, 0)
+                    measured(0)
                 } else if i < lost + part {
-                    measured(false, 5)
+                    measured(5)
                 } else {
-                    measured(false, 15)
+                    measured(15)
                 };
-                meter.frame(None, (15, 16), &m, Some(15));
+                meter.frame(None, (15, 16), &m);
             }
             meter.finish(
                 &setup(others),

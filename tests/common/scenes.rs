@@ -162,12 +162,6 @@ pub fn score(beam: &Cantilever, method: &str, particles: usize, model: &dyn Edge
         .expect("the job runs")
         .displacements;
     let results = modal::analyse(&job.modal, &d);
-    if let Ok(dir) = std::env::var("HEDPF_SCENES_DUMP") {
-        let name = format!("{method}-psf{}-seed{}.json", beam.psf_px, beam.seed);
-        let text = serde_json::json!({ "displacements": d, "truth": beam.truth().rois });
-        std::fs::write(std::path::Path::new(&dir).join(name), text.to_string())
-            .expect("the dump is written");
-    }
     let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
     let non_finite = d.series.iter().any(|s| {
         ![

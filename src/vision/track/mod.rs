@@ -38,12 +38,11 @@ pub struct Measurement {
     pub quality: Option<f64>,
     /// Thresholding: lines across the edge with no edge pixel.
     pub dropouts: Option<u32>,
-    /// HED-PF's sub-pixel reading: the lines that counted in this frame's fit, the
-    /// lines' robust scale about it (px), and whether the edge was lost (too few lines:
-    /// the last position held).
+    /// HED-PF's sub-pixel reading: the lines that counted in this frame's fit (0 when
+    /// the edge was lost: too few lines, the last position held), and the lines' robust
+    /// scale about it (px).
     pub lines_used: Option<u32>,
     pub residual: Option<f64>,
-    pub lost: bool,
 }
 
 /// HED-PF: the particle filter and what its likelihood reads.
@@ -167,7 +166,6 @@ impl HedPf {
             ess: Some(e.ess),
             lines_used: located.map(|(_, l)| l.lines_used as u32),
             residual: located.map(|(_, l)| l.scale),
-            lost: located.is_some_and(|(_, l)| l.lines_used == 0),
             ..Measurement::default()
         }
     }
@@ -188,17 +186,9 @@ impl Tracker {
                 reading: f.setup().cloned(),
                 unreadable: f.unreadable().cloned(),
                 particles: Some(f.particles()),
-                across_y: f.across().map(|a| a == Across::Y),
+                measures: f.across().map(Across::direction),
             },
             _ => crate::vision::quality::TrackerSetup::default(),
-        }
-    }
-
-    /// Lines across the edge that the tracker reads, where it has them.
-    pub fn lines(&self) -> Option<usize> {
-        match self {
-            Tracker::HedPf(f) => f.setup().map(|s| s.lines),
-            _ => None,
         }
     }
 

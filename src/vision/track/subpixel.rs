@@ -32,7 +32,27 @@
 
 use super::GrayView;
 use super::particle_filter::{EdgeView, FilterParams};
+use crate::modal::Direction;
 use crate::synth::blurred_overlap;
+
+impl Across {
+    /// The direction of motion an edge across this axis measures.
+    pub fn direction(self) -> Direction {
+        match self {
+            Across::Y => Direction::Y,
+            Across::X => Direction::X,
+        }
+    }
+}
+
+impl From<Direction> for Across {
+    fn from(d: Direction) -> Self {
+        match d {
+            Direction::X => Across::X,
+            Direction::Y => Across::Y,
+        }
+    }
+}
 
 /// Which of the ROI's axes runs across its edge.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
