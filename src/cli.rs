@@ -5,6 +5,7 @@ use std::path::Path;
 use anyhow::Context;
 
 use crate::config::Limits;
+use crate::ingest;
 use crate::job::{Job, JobLimits, JobSpec, Recording};
 use crate::pipeline::{self, FolderSource, Observer};
 use crate::synth::{Cantilever, Mode, Scene, Square, Truth};
@@ -36,25 +37,115 @@ pub struct RunOutput {
     pub previews: Vec<pipeline::Preview>,
 }
 
-/// Parses `spec_json`, runs it over the frames in `frames`, returns the results' JSON;
-/// stage times and the resonances go to stderr.
+/// Where `hedpf run` takes its frames from: a folder of image files, or a `.cine` or video
+/// file decoded (one frame at a time) into a scratch folder that is removed afterwards.
+pub struct RunFrames {
+    pub source: FolderSource,
+    pub fps: f64,
+    /// The decoded frames' files and their folder, kept until the run ends.
+    _decoded: Option<(Vec<crate::store::NewFrame>, ScratchDir)>,
+}
+
+/// A folder removed when dropped.
+struct ScratchDir(std::path::PathBuf);
+
+impl Drop for ScratchDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+impl RunFrames {
+    /// Opens `path`: a folder (`fps` required), a `.cine` file or a video file (`fps`
+    /// optional: the file's own rate, which a given one must match). `bit_depth` is the
+    /// significant bits of 16-bit image files; a camera file says its own.
+    pub fn open(path: &Path, fps: Option<f64>, bit_depth: u8) -> anyhow::Result<Self> {
+        let limits = Limits::default();
+        if path.is_dir() {
+            let mut source = FolderSource::open(path, limits)
+                .with_context(|| format!("reading {}", path.display()))?;
+            source.bit_depth16 = bit_depth;
+            anyhow::ensure!(
+                !pipeline::FrameSource::is_empty(&source),
+                "no frames (PNG, TIFF, BMP, JPEG) in {}",
+                path.display()
+            );
+            let fps = fps.context("--fps is needed for a folder of frames")?;
+            anyhow::ensure!(fps.is_finite() && fps > 0.0, "--fps must be > 0");
+            return Ok(Self {
+                source,
+                fps,
+                _decoded: None,
+            });
+        }
+        anyhow::ensure!(
+            path.is_file(),
+            "{} is neither a folder of frames nor a file",
+            path.display()
+        );
+        let scratch = ScratchDir(
+            std::env::temp_dir().join(format!("hedpf-run-{}", uuid::Uuid::now_v7().simple())),
+        );
+        let files = crate::store::FrameFiles::open(&scratch.0)?;
+        let is_cine = path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("cine"));
+        let (frames, fps, depth) = if is_cine {
+            let header = ingest::cine::CineHeader::read(&mut std::fs::File::open(path)?, &limits)
+                .with_context(|| format!("reading {}", path.display()))?;
+            let fps = fps.unwrap_or(header.fps);
+            let (frames, header) = ingest::cine::read_frames(path, fps, &files, &limits)
+                .with_context(|| format!("reading {}", path.display()))?;
+            (frames, fps, header.bit_depth)
+        } else {
+            let ffmpeg = crate::ffmpeg::ensure().map_err(anyhow::Error::msg)?;
+            let info = ingest::video::probe(&ffmpeg, path)
+                .with_context(|| format!("reading {}", path.display()))?;
+            let fps = fps.unwrap_or(info.fps);
+            let (frames, info) = ingest::video::read_frames(path, fps, &files, &limits)
+                .with_context(|| format!("reading {}", path.display()))?;
+            if info.lossy {
+                eprintln!(
+                    "warning: {} is {}, a lossy codec; sub-pixel displacements carry its error",
+                    path.display(),
+                    info.codec
+                );
+            }
+            (frames, fps, info.bit_depth)
+        };
+        eprintln!(
+            "decoded {} frames from {} at {fps} fps",
+            frames.len(),
+            path.display()
+        );
+        let mut source = FolderSource::from_files(
+            frames.iter().map(|f| f.temp.path().to_owned()).collect(),
+            limits,
+        );
+        source.bit_depth16 = depth.max(9);
+        Ok(Self {
+            source,
+            fps,
+            _decoded: Some((frames, scratch)),
+        })
+    }
+}
+
+/// Parses `spec_json`, runs it over the frames in `frames` (see [`RunFrames::open`]),
+/// returns the results' JSON; stage times and the resonances go to stderr.
 pub fn run_job(
     spec_json: &str,
     frames: &Path,
-    fps: f64,
+    fps: Option<f64>,
     bit_depth: u8,
 ) -> anyhow::Result<RunOutput> {
     let spec: JobSpec =
         serde_json::from_str(spec_json).context("the job spec is not valid JSON for a JobSpec")?;
-    let mut source = FolderSource::open(frames, Limits::default())
-        .with_context(|| format!("reading {}", frames.display()))?;
-    source.bit_depth16 = bit_depth;
-    anyhow::ensure!(
-        !pipeline::FrameSource::is_empty(&source),
-        "no frames (PNG, TIFF, BMP, JPEG) in {}",
-        frames.display()
-    );
-    anyhow::ensure!(fps.is_finite() && fps > 0.0, "--fps must be > 0");
+    let RunFrames {
+        source,
+        fps,
+        _decoded,
+    } = RunFrames::open(frames, fps, bit_depth)?;
     let (width, height) = source.dimensions()?;
     let models = Registry::new(&edge_model_paths(), threads())?;
     let recording = Recording {

@@ -6,9 +6,11 @@
 pub mod api;
 pub mod app;
 pub mod config;
+pub mod ffmpeg;
 pub mod ingest;
 pub mod onnxruntime;
 pub mod store;
+pub mod wheel;
 
 /// The current time as RFC 3339 UTC, as stored and served.
 pub fn time_now() -> String {

@@ -28,19 +28,22 @@ enum Command {
     },
     /// Print the OpenAPI document.
     Openapi,
-    /// Fetch and check the ONNX Runtime library (done automatically when missing).
+    /// Fetch and check the ONNX Runtime library and the FFmpeg program (done
+    /// automatically when missing).
     Setup,
-    /// Run one job spec on a folder of frames, without a server: the displacements
-    /// document on stdout, progress on stderr.
+    /// Run one job spec on a folder of frames, a Phantom `.cine` or a video file, without
+    /// a server: the displacements document on stdout, progress on stderr.
     Run {
         /// The JobSpec (JSON; `recording_id` is not needed).
         job: PathBuf,
-        /// Folder of frames (PNG, TIFF, BMP, JPEG), taken in natural file-name order.
+        /// A folder of frames (PNG, TIFF, BMP, JPEG, taken in natural file-name order), a
+        /// `.cine` file, or a video file (MP4, AVI, MOV, MKV …, decoded with FFmpeg).
         #[arg(long)]
         frames: PathBuf,
-        /// Frame rate of the frames.
+        /// Frame rate of the frames; a `.cine` or video file gives its own (a rate given
+        /// here must match it).
         #[arg(long)]
-        fps: f64,
+        fps: Option<f64>,
         /// Significant bits of 16-bit frames (12 for a 12-bit camera).
         #[arg(long, default_value_t = 16)]
         bit_depth: u8,
@@ -255,6 +258,14 @@ async fn main() -> anyhow::Result<()> {
                 "ONNX Runtime {} ready at {}",
                 hedpf::onnxruntime::VERSION,
                 runtime.path.display()
+            );
+            let ffmpeg = tokio::task::spawn_blocking(hedpf::ffmpeg::ensure)
+                .await?
+                .map_err(anyhow::Error::msg)?;
+            println!(
+                "FFmpeg {} ready at {}",
+                hedpf::ffmpeg::VERSION,
+                ffmpeg.display()
             );
         }
     }

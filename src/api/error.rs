@@ -148,6 +148,14 @@ impl From<IngestError> for ApiError {
             IngestError::PhotronFpsMismatch { .. } => {
                 (S::UNPROCESSABLE_ENTITY, "photron_fps_mismatch")
             }
+            IngestError::Cine(_) => (S::UNPROCESSABLE_ENTITY, "cine_invalid"),
+            IngestError::CineUnsupported(_) => (S::UNPROCESSABLE_ENTITY, "cine_unsupported"),
+            IngestError::CineFpsMismatch { .. } => (S::UNPROCESSABLE_ENTITY, "cine_fps_mismatch"),
+            IngestError::Video(_) => (S::UNPROCESSABLE_ENTITY, "video_invalid"),
+            IngestError::VideoUnavailable(_) => {
+                (S::SERVICE_UNAVAILABLE, "video_decoder_unavailable")
+            }
+            IngestError::VideoFpsMismatch { .. } => (S::UNPROCESSABLE_ENTITY, "video_fps_mismatch"),
             IngestError::NoFrames => (S::UNPROCESSABLE_ENTITY, "no_frames"),
             IngestError::Multipart(_) => (S::BAD_REQUEST, "multipart_invalid"),
             IngestError::Io(e) => return Self::internal(e),

@@ -14,8 +14,10 @@ use super::AppState;
 use super::error::{ApiError, ApiResult, Problem};
 use super::extract::{ApiJson, ApiPath, ApiQuery};
 use crate::ingest::spool::{broken_body, limited_reader, spool};
-use crate::ingest::{self, IngestError, Label, decode, photron, tar_archive};
-use crate::store::{FrameRow, NewFrame, NewRecording, PutOutcome, RecordingRow, TempFile};
+use crate::ingest::{self, IngestError, Label, cine, decode, photron, tar_archive, video};
+use crate::store::{
+    FrameRow, NewFrame, NewRecording, PutOutcome, RecordingRow, SourceWarning, TempFile,
+};
 
 /// What a lab station says about a new recording.
 #[derive(Debug, Deserialize, ToSchema)]
@@ -58,10 +60,29 @@ pub struct Recording {
     pub bytes: u64,
     pub created_at: String,
     pub sealed_at: Option<String>,
+    /// What the ingest noticed about the source that bears on the measurement, such as
+    /// `lossy_codec` for frames decoded from a lossy video codec. Empty for most.
+    pub warnings: Vec<RecordingWarning>,
+}
+
+/// A warning about a recording's source.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct RecordingWarning {
+    /// Stable code: `lossy_codec`.
+    pub code: String,
+    pub message: String,
 }
 
 impl From<RecordingRow> for Recording {
     fn from(r: RecordingRow) -> Self {
+        let warnings = r
+            .warnings()
+            .into_iter()
+            .map(|w| RecordingWarning {
+                code: w.code,
+                message: w.message,
+            })
+            .collect();
         Self {
             state: match r.state() {
                 crate::store::RecordingState::Open => RecordingState::Open,
@@ -77,6 +98,7 @@ impl From<RecordingRow> for Recording {
             channels: r.channels.map(|v| v as u8),
             frame_count: r.frame_count as u64,
             bytes: r.bytes as u64,
+            warnings,
             created_at: r.created_at,
             sealed_at: r.sealed_at,
         }
@@ -135,6 +157,37 @@ impl From<FrameRow> for Frame {
 pub struct FramesAdded {
     pub added: u64,
     pub frame_count: u64,
+    /// What a camera file or video said about itself; absent for image files.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub source: Option<SourceInfo>,
+}
+
+/// What a `.cine` file's headers or a video container said about the frames.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct SourceInfo {
+    /// `cine` or `video`.
+    pub kind: String,
+    /// The frame rate the file gives (checked against the recording's).
+    pub fps: f64,
+    /// Significant bits of the stored samples.
+    pub bit_depth: u8,
+    /// `.cine`: the camera's number of the first saved image (negative before the trigger).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub first_image_number: Option<i32>,
+    /// `.cine`: which setup field gave the rate (`dFrameRate`, `FrameRate`, `FrameRate16`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fps_field: Option<String>,
+    /// `.cine`: the pixel layout (`raw8`, `raw16`, `packed10`, `packed12`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub packing: Option<String>,
+    /// Video: FFmpeg's codec and pixel format names.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub codec: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub pixel_format: Option<String>,
+    /// Video: whether the codec loses detail (then the recording carries `lossy_codec`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub lossy: Option<bool>,
 }
 
 /// Raw image bytes.
@@ -393,7 +446,11 @@ pub async fn post_frames(
         .unwrap_or("")
         .to_ascii_lowercase();
     let files = state.store.files().clone();
-    let frames: Vec<NewFrame> = if content_type.starts_with("multipart/form-data") {
+    let Ingested {
+        frames,
+        source,
+        warnings,
+    } = if content_type.starts_with("multipart/form-data") {
         let multipart = axum::extract::Multipart::from_request(request, &state)
             .await
             .map_err(|e| ApiError::from(IngestError::Multipart(e.body_text())))?;
@@ -410,27 +467,100 @@ pub async fn post_frames(
         if exceeded.load(std::sync::atomic::Ordering::SeqCst) {
             return Err(ApiError::payload_too_large(limits.max_body_bytes));
         }
-        frames?
+        Ingested::frames(frames?)
     } else {
         return Err(ApiError::new(
             StatusCode::UNSUPPORTED_MEDIA_TYPE,
             "unsupported_media_type",
-            "send multipart/form-data (one part per frame, or a Photron .cih/.cihx with its .mraw) or application/x-tar",
+            "send multipart/form-data (one part per frame; a Photron .cih/.cihx with its .mraw; one part named cine or video) or application/x-tar",
         ));
     };
     let (added, frame_count) = state
         .store
-        .append_frames(&id, frames, limits.max_frames_per_recording)
+        .append_frames(&id, frames, limits.max_frames_per_recording, &warnings)
         .await?;
     Ok((
         StatusCode::CREATED,
-        Json(FramesAdded { added, frame_count }),
+        Json(FramesAdded {
+            added,
+            frame_count,
+            source,
+        }),
     ))
+}
+
+/// Frames read from an upload, with what the source said about itself.
+struct Ingested {
+    frames: Vec<NewFrame>,
+    source: Option<SourceInfo>,
+    warnings: Vec<SourceWarning>,
+}
+
+impl Ingested {
+    fn frames(frames: Vec<NewFrame>) -> Self {
+        Self {
+            frames,
+            source: None,
+            warnings: Vec::new(),
+        }
+    }
+
+    fn cine((frames, header): (Vec<NewFrame>, cine::CineHeader)) -> Self {
+        let packing = serde_json::to_value(header.packing)
+            .ok()
+            .and_then(|v| v.as_str().map(str::to_owned));
+        Self {
+            frames,
+            source: Some(SourceInfo {
+                kind: "cine".into(),
+                fps: header.fps,
+                bit_depth: header.bit_depth,
+                first_image_number: Some(header.first_image_number),
+                fps_field: Some(header.fps_field.into()),
+                packing,
+                codec: None,
+                pixel_format: None,
+                lossy: None,
+            }),
+            warnings: Vec::new(),
+        }
+    }
+
+    fn video((frames, info): (Vec<NewFrame>, video::VideoInfo)) -> Self {
+        let warnings = if info.lossy {
+            vec![SourceWarning {
+                code: "lossy_codec".into(),
+                message: format!(
+                    "frames were decoded from {}, a lossy codec: compression moves edges by fractions of a pixel, so sub-pixel displacements carry its error (see the README's table of codecs); record with a lossless codec (FFV1) or as image files where you can",
+                    info.codec
+                ),
+            }]
+        } else {
+            Vec::new()
+        };
+        Self {
+            frames,
+            source: Some(SourceInfo {
+                kind: "video".into(),
+                fps: info.fps,
+                bit_depth: info.bit_depth,
+                first_image_number: None,
+                fps_field: None,
+                packing: None,
+                lossy: Some(info.lossy),
+                codec: Some(info.codec),
+                pixel_format: Some(info.pixel_format),
+            }),
+            warnings,
+        }
+    }
 }
 
 /// One multipart part on disk, with the file name (or field name) it came with.
 struct Part {
     name: String,
+    /// The form field's name, which marks a `cine` or `video` part.
+    field: Option<String>,
     temp: TempFile,
 }
 
@@ -457,9 +587,14 @@ async fn spool_parts(
             .or(field.name())
             .map(str::to_owned)
             .unwrap_or_else(|| format!("part {}", parts.len()));
+        let field_name = field.name().map(str::to_owned);
         let field = field.map(|chunk| chunk.map_err(|e| multipart_error(e, limits.max_body_bytes)));
         let temp = spool(field, state.store.files(), limits.max_body_bytes).await?;
-        parts.push(Part { name, temp });
+        parts.push(Part {
+            name,
+            field: field_name,
+            temp,
+        });
     }
     Ok(parts)
 }
@@ -480,11 +615,43 @@ fn has_extension(name: &str, ext: &str) -> bool {
 }
 
 async fn frames_from_parts(
-    parts: Vec<Part>,
+    mut parts: Vec<Part>,
     fps: f64,
     files: crate::store::FrameFiles,
     limits: crate::config::Limits,
-) -> ApiResult<Vec<NewFrame>> {
+) -> ApiResult<Ingested> {
+    let named = |p: &Part, kind: &str| {
+        p.field
+            .as_deref()
+            .is_some_and(|f| f.eq_ignore_ascii_case(kind))
+    };
+    for kind in ["cine", "video"] {
+        if !parts.iter().any(|p| named(p, kind)) {
+            continue;
+        }
+        if parts.len() != 1 {
+            let message = format!(
+                "a {kind} upload is one multipart part named {kind}; got {} parts",
+                parts.len()
+            );
+            return Err(match kind {
+                "cine" => IngestError::Cine(message),
+                _ => IngestError::Video(message),
+            }
+            .into());
+        }
+        let mut part = parts.pop().expect("one part");
+        return blocking(move || {
+            part.temp.finish()?;
+            let path = part.temp.path();
+            if kind == "cine" {
+                cine::read_frames(path, fps, &files, &limits).map(Ingested::cine)
+            } else {
+                video::read_frames(path, fps, &files, &limits).map(Ingested::video)
+            }
+        })
+        .await;
+    }
     let is_header = |p: &Part| has_extension(&p.name, "cih") || has_extension(&p.name, "cihx");
     let is_mraw = |p: &Part| has_extension(&p.name, "mraw");
     let headers = parts.iter().filter(|p| is_header(p)).count();
@@ -509,7 +676,7 @@ async fn frames_from_parts(
             let (mut h, mut m) = (header.temp, mraw.temp);
             h.finish()?;
             m.finish()?;
-            photron::read_frames(h.path(), m.path(), fps, &files, &limits)
+            photron::read_frames(h.path(), m.path(), fps, &files, &limits).map(Ingested::frames)
         })
         .await;
     }
@@ -520,7 +687,8 @@ async fn frames_from_parts(
         parts
             .into_iter()
             .map(|p| ingest::frame_from_temp(p.temp, Label(Some(p.name)), &limits))
-            .collect()
+            .collect::<Result<_, _>>()
+            .map(Ingested::frames)
     })
     .await
 }

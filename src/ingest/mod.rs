@@ -1,13 +1,17 @@
 //! Turning uploaded bytes into stored frames: format sniffing and decoding under limits
-//! (`decode`), request bodies streamed to disk (`spool`), tar archives (`tar_archive`) and
-//! Photron camera files (`photron`). Everything here checks sizes from headers before it
-//! allocates, and leaves nothing behind when it fails.
+//! (`decode`), request bodies streamed to disk (`spool`), tar archives (`tar_archive`),
+//! Photron and Phantom camera files (`photron`, `cine`) and video files (`video`).
+//! Everything here checks sizes from headers before it allocates, and leaves nothing
+//! behind when it fails.
 
+pub mod cine;
+mod cine_lut;
 pub mod decode;
 pub mod natural_order;
 pub mod photron;
 pub mod spool;
 pub mod tar_archive;
+pub mod video;
 
 use std::io::Read;
 
@@ -59,6 +63,26 @@ pub enum IngestError {
         save_step: u64,
         recording_fps: f64,
     },
+    #[error("the .cine file is invalid: {0}")]
+    Cine(String),
+    #[error("the .cine file cannot be read: {0}")]
+    CineUnsupported(String),
+    #[error(
+        "the .cine setup gives {header_fps} fps (field {field}), but the recording was created with {recording_fps} fps"
+    )]
+    CineFpsMismatch {
+        header_fps: f64,
+        field: &'static str,
+        recording_fps: f64,
+    },
+    #[error("the video cannot be read: {0}")]
+    Video(String),
+    #[error("the video decoder is not available: {0}")]
+    VideoUnavailable(String),
+    #[error(
+        "the video stream runs at {video_fps} fps, but the recording was created with {recording_fps} fps"
+    )]
+    VideoFpsMismatch { video_fps: f64, recording_fps: f64 },
     #[error("the upload holds no frames")]
     NoFrames,
     #[error("the multipart body is invalid: {0}")]

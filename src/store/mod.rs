@@ -21,7 +21,8 @@ pub use jobs::{
     StoredPreview, StoredResults, Swept, now_ms,
 };
 pub use recordings::{
-    FrameRow, NewFrame, NewRecording, PutOutcome, RecordingRow, RecordingState, StoreError,
+    FrameRow, NewFrame, NewRecording, PutOutcome, RecordingRow, RecordingState, SourceWarning,
+    StoreError,
 };
 
 /// Handle on one data dir: database pool plus frame files.

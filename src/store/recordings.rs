@@ -80,9 +80,23 @@ pub struct RecordingRow {
     pub bytes: i64,
     pub created_at: String,
     pub sealed_at: Option<String>,
+    /// JSON array of [`SourceWarning`].
+    pub warnings: String,
+}
+
+/// Something the ingest noticed about a recording's source (a lossy codec, for one).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SourceWarning {
+    pub code: String,
+    pub message: String,
 }
 
 impl RecordingRow {
+    /// The stored warnings; a row the store wrote always parses.
+    pub fn warnings(&self) -> Vec<SourceWarning> {
+        serde_json::from_str(&self.warnings).unwrap_or_default()
+    }
+
     pub fn state(&self) -> RecordingState {
         if self.state == "sealed" {
             RecordingState::Sealed
@@ -148,7 +162,7 @@ macro_rules! select_recordings {
     ($tail:literal) => {
         concat!(
             "SELECT id, name, fps, pixel_size_mm, notes, state, width, height, channels, \
-             frame_count, bytes, created_at, sealed_at FROM recordings ",
+             frame_count, bytes, created_at, sealed_at, warnings FROM recordings ",
             $tail
         )
     };
@@ -237,7 +251,7 @@ impl Store {
                 index,
             });
         }
-        self.commit_frames(&rec, vec![(index, frame)]).await?;
+        self.commit_frames(&rec, vec![(index, frame)], &[]).await?;
         Ok(PutOutcome::Created)
     }
 
@@ -258,11 +272,14 @@ impl Store {
 
     /// Appends frames after the highest stored index, all or nothing.
     /// Returns (added, frame_count).
+    /// Appends `frames` after the last one, all or nothing, and adds `warnings` (those
+    /// not already there) to the recording in the same transaction.
     pub async fn append_frames(
         &self,
         recording: &str,
         frames: Vec<NewFrame>,
         max_frames: u64,
+        warnings: &[SourceWarning],
     ) -> Result<(u64, u64), StoreError> {
         let _guard = self.commit_lock.lock().await;
         let rec = self.writable_recording(recording).await?;
@@ -284,7 +301,7 @@ impl Store {
             .enumerate()
             .map(|(i, f)| (next + i as u64, f))
             .collect();
-        let count = self.commit_frames(&rec, numbered).await?;
+        let count = self.commit_frames(&rec, numbered, warnings).await?;
         Ok((added, count))
     }
 
@@ -302,6 +319,7 @@ impl Store {
         &self,
         rec: &RecordingRow,
         frames: Vec<(u64, NewFrame)>,
+        warnings: &[SourceWarning],
     ) -> Result<u64, StoreError> {
         let Some((_, first)) = frames.first() else {
             return Ok(rec.frame_count as u64);
@@ -326,7 +344,13 @@ impl Store {
 
         let mut placed = Vec::with_capacity(frames.len());
         let result = self
-            .place_and_index(rec, frames, (width, height, channels), &mut placed)
+            .place_and_index(
+                rec,
+                frames,
+                (width, height, channels),
+                warnings,
+                &mut placed,
+            )
             .await;
         if result.is_err() {
             for path in placed {
@@ -341,6 +365,7 @@ impl Store {
         rec: &RecordingRow,
         frames: Vec<(u64, NewFrame)>,
         (width, height, channels): (i64, i64, i64),
+        warnings: &[SourceWarning],
         placed: &mut Vec<std::path::PathBuf>,
     ) -> Result<u64, StoreError> {
         let added_bytes: i64 = frames.iter().map(|(_, f)| f.size as i64).sum();
@@ -396,6 +421,20 @@ impl Store {
         .bind(&rec.id)
         .fetch_one(&mut *tx)
         .await?;
+        let mut all = rec.warnings();
+        let before = all.len();
+        for w in warnings {
+            if !all.contains(w) {
+                all.push(w.clone());
+            }
+        }
+        if all.len() > before {
+            sqlx::query("UPDATE recordings SET warnings = ? WHERE id = ?")
+                .bind(serde_json::to_string(&all).expect("warnings serialise"))
+                .bind(&rec.id)
+                .execute(&mut *tx)
+                .await?;
+        }
         tx.commit().await?;
         Ok(count as u64)
     }

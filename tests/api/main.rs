@@ -3,6 +3,7 @@
 mod helpers;
 
 mod auth;
+mod cine;
 mod frames;
 mod jobs;
 mod limits;
