@@ -1,7 +1,9 @@
 //! hedpf: vibration measurement from high-speed camera image sequences.
 //!
 //! The service shell (`api`, `store`, `ingest`, `app`) takes recordings in and keeps them;
-//! `onnxruntime` provides the runtime that executes edge models.
+//! `onnxruntime` provides the runtime that executes edge models and `ffmpeg` the program
+//! that decodes video uploads, both fetched from the package index by `wheel` when the
+//! machine lacks them.
 
 pub mod api;
 pub mod app;

@@ -914,6 +914,36 @@ pub fn write_video(scene: &dyn Scene, dir: &std::path::Path) -> std::io::Result<
     Ok(truth)
 }
 
+/// Encodes the frames [`write_video`] wrote into `dir` as one video file `out`, with
+/// FFmpeg and the given codec options (e.g. `["-c:v", "ffv1", "-pix_fmt", "gray"]`).
+pub fn encode_video(
+    dir: &std::path::Path,
+    fps: f64,
+    codec: &[&str],
+    out: &std::path::Path,
+) -> Result<(), String> {
+    let ffmpeg = crate::ffmpeg::ensure()?;
+    let output = std::process::Command::new(&ffmpeg)
+        .args(["-hide_banner", "-nostdin", "-loglevel", "error", "-y"])
+        .arg("-framerate")
+        .arg(fps.to_string())
+        .arg("-i")
+        .arg(dir.join("frame_%06d.png"))
+        .args(codec)
+        .arg(out)
+        .output()
+        .map_err(|e| format!("cannot run {}: {e}", ffmpeg.display()))?;
+    if output.status.success() {
+        Ok(())
+    } else {
+        Err(format!(
+            "FFmpeg could not encode {}: {}",
+            out.display(),
+            String::from_utf8_lossy(&output.stderr).trim()
+        ))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -93,3 +93,93 @@ fn run_names_the_bad_field_of_a_job() {
     let stderr = String::from_utf8_lossy(&run.stderr);
     assert!(stderr.contains("rois[0].x"), "{stderr}");
 }
+
+fn hedpf(args: &[&std::ffi::OsStr]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_hedpf"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn run_takes_a_video_file_and_reads_what_the_folder_reads() {
+    let dir = tempfile::tempdir().unwrap();
+    let video = dir.path().join("square");
+    let synth = hedpf(&[
+        "synth".as_ref(),
+        "--kind".as_ref(),
+        "square".as_ref(),
+        "--frames".as_ref(),
+        "40".as_ref(),
+        "--fps".as_ref(),
+        "250".as_ref(),
+        "--out".as_ref(),
+        video.as_os_str(),
+    ]);
+    assert!(synth.status.success());
+    let mkv = dir.path().join("square.mkv");
+    hedpf::synth::encode_video(&video, 250.0, &["-c:v", "ffv1", "-pix_fmt", "gray"], &mkv).unwrap();
+    let job = video.join("job.json");
+    let from_folder = hedpf(&[
+        "run".as_ref(),
+        job.as_os_str(),
+        "--frames".as_ref(),
+        video.as_os_str(),
+        "--fps".as_ref(),
+        "250".as_ref(),
+    ]);
+    assert!(from_folder.status.success());
+    // No --fps: the container gives it.
+    let from_video = hedpf(&[
+        "run".as_ref(),
+        job.as_os_str(),
+        "--frames".as_ref(),
+        mkv.as_os_str(),
+    ]);
+    let stderr = String::from_utf8_lossy(&from_video.stderr);
+    assert!(from_video.status.success(), "{stderr}");
+    assert!(stderr.contains("decoded 40 frames"), "{stderr}");
+    assert_eq!(
+        from_video.stdout, from_folder.stdout,
+        "a lossless video tracks exactly as its frames"
+    );
+
+    // A rate that is not the file's is refused.
+    let wrong = hedpf(&[
+        "run".as_ref(),
+        job.as_os_str(),
+        "--frames".as_ref(),
+        mkv.as_os_str(),
+        "--fps".as_ref(),
+        "100".as_ref(),
+    ]);
+    assert!(!wrong.status.success());
+    assert!(String::from_utf8_lossy(&wrong.stderr).contains("250 fps"));
+}
+
+#[test]
+fn run_takes_a_cine_file_at_its_own_rate() {
+    let dir = tempfile::tempdir().unwrap();
+    let job = dir.path().join("job.json");
+    std::fs::write(
+        &job,
+        r#"{"rois": [{"name": "bolt", "x": 130, "y": 2, "width": 40, "height": 24}], "method": "pme"}"#,
+    )
+    .unwrap();
+    let cine = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/phantom/data_small_cine.cine");
+    let run = hedpf(&[
+        "run".as_ref(),
+        job.as_os_str(),
+        "--frames".as_ref(),
+        cine.as_os_str(),
+    ]);
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(run.status.success(), "{stderr}");
+    assert!(stderr.contains("decoded 235 frames"), "{stderr}");
+    let out: Displacements = serde_json::from_slice(&run.stdout).unwrap();
+    assert_eq!((out.fps, out.series.len()), (100.0, 1));
+    let s = &out.series[0];
+    assert_eq!(s.dx.len(), 235);
+    assert!(s.dx.iter().chain(&s.dy).all(|v| v.is_finite()));
+}

@@ -1,5 +1,5 @@
-//! `/v1/recordings`: create, upload frames (one, many as multipart or tar, Photron), seal,
-//! read, list, delete.
+//! `/v1/recordings`: create, upload frames (one, many as multipart or tar, Photron, Phantom
+//! `.cine`, video), seal, read, list, delete.
 
 use axum::Json;
 use axum::body::Body;
@@ -195,9 +195,10 @@ pub struct SourceInfo {
 #[schema(value_type = String, format = Binary)]
 pub struct ImageBytes(#[allow(dead_code)] Vec<u8>);
 
-/// A multipart upload: one file per part, taken in part order (part names are free), or
+/// A multipart upload: one file per part, taken in part order (part names are free); or
 /// exactly two parts, a Photron `.cih`/`.cihx` header and its `.mraw`, told apart by the
-/// parts' file names.
+/// parts' file names; or one part named `cine` (a Phantom `.cine` file) or `video` (a
+/// video file).
 #[derive(ToSchema)]
 #[allow(dead_code)]
 pub struct MultipartFrames {
@@ -416,7 +417,7 @@ pub async fn put_frame(
 #[utoipa::path(
     post, path = "/v1/recordings/{id}/frames", tag = "recordings",
     params(("id" = String, Path, description = "Recording id")),
-    request_body(description = "Many frames, appended after the last one: multipart (one part per frame, in part order; or a Photron `.cih`/`.cihx` header plus its `.mraw`) or a tar archive (entries in natural file-name order). All or nothing.",
+    request_body(description = "Many frames, appended after the last one, all or nothing. Multipart: one part per image file, in part order; or a Photron `.cih`/`.cihx` header plus its `.mraw`; or one part named `cine` holding a Phantom `.cine` file (gray; 8- or 16-bit, packed 10- or 12-bit; its setup's frame rate must equal the recording's fps, else 422 `cine_fps_mismatch`; a malformed file is 422 `cine_invalid`, a colour or compressed one 422 `cine_unsupported`); or one part named `video` holding a video file (MP4, AVI, MOV, MKV …; decoded by FFmpeg to gray, the luma of colour video; the stream's rate must equal the recording's fps, else 422 `video_fps_mismatch`; unreadable or damaged: 422 `video_invalid`; frames from a lossy codec are stored and the recording gets a `lossy_codec` warning). Or a tar archive (entries in natural file-name order).",
         content(
             (MultipartFrames = "multipart/form-data"),
             (ImageBytes = "application/x-tar"),
@@ -428,6 +429,7 @@ pub async fn put_frame(
         (status = 413, description = "Over a configured limit", body = Problem, content_type = "application/problem+json"),
         (status = 415, description = "Neither multipart nor tar", body = Problem, content_type = "application/problem+json"),
         (status = 422, description = "Unprocessable content", body = Problem, content_type = "application/problem+json"),
+        (status = 503, description = "A video upload while the FFmpeg program can be neither found nor fetched (`video_decoder_unavailable`)", body = Problem, content_type = "application/problem+json"),
     ),
     security(("api_key" = []))
 )]

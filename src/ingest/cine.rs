@@ -249,7 +249,7 @@ impl CineHeader {
             Packing::Packed12 => 2,
             _ => 1,
         };
-        if pixels % group != 0 {
+        if !pixels.is_multiple_of(group) {
             return Err(invalid(format!(
                 "a packed image must hold a multiple of {group} pixels; {width} × {height} does not"
             )));

@@ -222,7 +222,19 @@ pub fn read_frames(
     let child = Command::new(&ffmpeg)
         .args(["-hide_banner", "-nostdin", "-loglevel", "error", "-i"])
         .arg(path)
-        .args(["-map", "0:v:0", "-an", "-sn", "-fps_mode", "passthrough"])
+        // Every frame in stream order. Frame numbers as timestamps: a container whose
+        // clock is coarser than the frame interval (Matroska's 1 ms at 1500 fps) repeats
+        // timestamps, which the raw output would report as errors.
+        .args([
+            "-map",
+            "0:v:0",
+            "-an",
+            "-sn",
+            "-fps_mode",
+            "passthrough",
+            "-vf",
+            "setpts=N",
+        ])
         .args([
             "-f",
             "rawvideo",
@@ -297,9 +309,12 @@ pub fn read_frames(
     drop(stdout);
     let status = decoder.0.wait()?;
     let complaints = complaints.join().unwrap_or_default();
-    if !status.success() {
+    // FFmpeg reads a file cut short ("File ended prematurely") or with damaged frames
+    // as far as it can and still exits 0; an error-level message means frames are
+    // missing or wrong, so the upload is refused.
+    if !status.success() || !complaints.is_empty() {
         return Err(invalid(format!(
-            "FFmpeg could not decode it: {}",
+            "FFmpeg could not decode all of it: {}",
             if complaints.is_empty() {
                 status.to_string()
             } else {

@@ -12,3 +12,4 @@ mod photron;
 mod recordings;
 mod results;
 mod tar_uploads;
+mod video;

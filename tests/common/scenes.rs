@@ -157,8 +157,20 @@ pub fn job(beam: &Cantilever, method: &str, particles: usize) -> Job {
 
 /// Runs `method` on `beam` and scores it.
 pub fn score(beam: &Cantilever, method: &str, particles: usize, model: &dyn EdgeModel) -> Score {
+    score_on(beam, &SceneSource(beam), method, particles, model)
+}
+
+/// Runs `method` on `frames`, which show `beam` (rendered, or decoded from a video of
+/// it), and scores it against `beam`'s truth.
+pub fn score_on(
+    beam: &Cantilever,
+    frames: &dyn pipeline::FrameSource,
+    method: &str,
+    particles: usize,
+    model: &dyn EdgeModel,
+) -> Score {
     let job = job(beam, method, particles);
-    let d = pipeline::run(&job, &SceneSource(beam), model, &pipeline::Quiet)
+    let d = pipeline::run(&job, frames, model, &pipeline::Quiet)
         .expect("the job runs")
         .displacements;
     let results = modal::analyse(&job.modal, &d);

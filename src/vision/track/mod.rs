@@ -54,7 +54,16 @@ pub struct HedPf {
     width: usize,
     height: usize,
     reading: ReadingState,
+    /// Whether the first frame has been seen (and the filter settled on it).
+    stepped: bool,
 }
+
+/// Extra passes of the filter over the first frame ([`ParticleFilter::settle`]): its
+/// estimate is the reference of every displacement, so it should be as good as a later
+/// frame's. On the sharp square (0.7 px, noise σ 3, M = 5000, scene seeds 0–2) the
+/// series' constant offset fell from 0.010–0.015 px to ≤ 0.004 px with 2 passes; 4, 8 or
+/// 16 did no better (what is left is the first frame's own reading noise).
+const SETTLE_PASSES: u32 = 4;
 
 /// The sub-pixel reading is set up on the first frame; an ROI where it finds no edge to
 /// read (see [`subpixel::Unreadable`]) is tracked on the map.
@@ -98,6 +107,7 @@ impl HedPf {
                 Reading::Subpixel => ReadingState::Pending,
                 Reading::Map => ReadingState::Map(None),
             },
+            stepped: false,
         }
     }
 
@@ -139,13 +149,24 @@ impl HedPf {
                 Err(why) => ReadingState::Map(Some(why)),
             };
         }
+        let first = !self.stepped;
+        self.stepped = true;
+        let filter = &mut self.filter;
+        let mut weigh = |field: &EdgeView<'_>| {
+            let e = filter.step(field);
+            if first {
+                filter.settle(field, SETTLE_PASSES).unwrap_or(e)
+            } else {
+                e
+            }
+        };
         let (e, located) = match &mut self.reading {
             ReadingState::Subpixel(r) => {
                 let across = r.across();
                 let (located, field) = r.read(gray);
-                (self.filter.step(&field), Some((across, located)))
+                (weigh(&field), Some((across, located)))
             }
-            _ => (self.filter.step(map), None),
+            _ => (weigh(map), None),
         };
         let (mut std_x, mut std_y) = (e.std_x(), e.std_y());
         // The reading's own error (the lines' scatter about the fit) adds to the filter's

@@ -32,6 +32,10 @@ const CHUNK: usize = 1024;
 /// per task, 5000 and 10 000 stayed on one thread). A job's ROIs run in parallel anyway.
 const CHUNKS_PER_TASK: usize = 2;
 
+/// The child of a filter's stream that [`ParticleFilter::settle`] draws from (frames use
+/// their index, the initial cloud `u64::MAX`).
+const SETTLE_STREAM: u64 = u64::MAX - 1;
+
 /// Tuning of the filter. By default the likelihood reads the sub-pixel edge reading's
 /// field ([`Reading::Subpixel`]): a Gaussian of `edge_sigma_px` about the located edge,
 /// the same at every sub-pixel phase, so the cloud can be narrow and the process noise
@@ -700,9 +704,45 @@ impl ParticleFilter {
 
     /// One frame: predict (except on the first), weigh, estimate, resample if needed.
     pub fn step(&mut self, map: &EdgeView<'_>) -> Estimate {
-        assert!(map.is_valid(), "an edge map smaller than its stated size");
         let draws = self.stream.child(self.frame);
-        let predict = self.frame > 0;
+        let (predict, first) = (self.frame > 0, self.frame == 0);
+        self.frame += 1;
+        // The resampling offset comes from the next frame's stream (its own index there).
+        let resampling = self.stream.child(self.frame);
+        self.pass(map, draws, resampling, predict, first)
+    }
+
+    /// Weighs the frame just stepped on `passes` more times, each after a prediction
+    /// whose velocity is then set back to zero; returns the last estimate. On the first
+    /// frame the cloud starts uniform over the ROI and only the few particles that land
+    /// within the likelihood's width of the edge carry weight, so that frame's estimate,
+    /// the reference every displacement is taken from, has a Monte Carlo error several
+    /// times a later frame's (the sharp square: a 0.010–0.015 px offset on every sample
+    /// of a series, at M = 5000). Settling gives the first frame a cloud like a later
+    /// frame's. The draws come from a stream of their own, so the frames' draws are
+    /// those of a filter that did not settle.
+    pub fn settle(&mut self, map: &EdgeView<'_>, passes: u32) -> Option<Estimate> {
+        let settle = self.stream.child(SETTLE_STREAM);
+        let mut last = None;
+        for pass in 0..passes as u64 {
+            let draws = settle.child(2 * pass);
+            let resampling = settle.child(2 * pass + 1);
+            last = Some(self.pass(map, draws, resampling, true, false));
+            self.vx.fill(0.0);
+            self.vy.fill(0.0);
+        }
+        last
+    }
+
+    fn pass(
+        &mut self,
+        map: &EdgeView<'_>,
+        draws: Stream,
+        resampling: Stream,
+        predict: bool,
+        first: bool,
+    ) -> Estimate {
+        assert!(map.is_valid(), "an edge map smaller than its stated size");
         let params = self.params;
         let (width, height) = (self.width, self.height);
         let normals = &*self.normals;
@@ -736,14 +776,13 @@ impl ParticleFilter {
             })
             .collect();
         let total = sums.iter().copied().fold(Sums::default(), Sums::add);
-        self.frame += 1;
-        self.finish(total, &sums)
+        self.finish(total, &sums, resampling, first)
     }
 
     /// Normalises the weights (eq. 18, lazily through `norm`), forms the estimate, and
     /// resamples if needed; `chunks` are the step's per-chunk sums, whose Σ w place each
     /// chunk's slots.
-    fn finish(&mut self, s: Sums, chunks: &[Sums]) -> Estimate {
+    fn finish(&mut self, s: Sums, chunks: &[Sums], resampling: Stream, first: bool) -> Estimate {
         let m = self.params.particles as f64;
         if !(s.w > 0.0 && s.w.is_finite()) {
             // No particle sees an edge: keep the cloud, weigh it evenly.
@@ -768,7 +807,7 @@ impl ParticleFilter {
             (s.wyy * inv - my * my).max(0.0),
         );
         let ess = 1.0 / (s.ww * inv * inv);
-        if self.frame == 1 {
+        if first {
             self.anchor = Anchor::from_first_posterior(
                 self.params.along_edge_pull,
                 self.width,
@@ -800,7 +839,7 @@ impl ParticleFilter {
         };
         if ess < self.params.resample_below as f64 * m {
             let totals: Vec<f64> = chunks.iter().map(|c| c.w).collect();
-            self.resample(&totals);
+            self.resample(&totals, resampling);
         }
         estimate
     }
@@ -812,14 +851,9 @@ impl ParticleFilter {
     /// start and fill them in parallel into the spare buffers (no allocation), which then
     /// become the live ones. The partition into chunks is fixed, so the picks do not
     /// depend on the thread count.
-    fn resample(&mut self, chunk_totals: &[f64]) {
+    fn resample(&mut self, chunk_totals: &[f64], draws: Stream) {
         let m = self.params.particles;
-        let plan = Resampling::new(
-            chunk_totals,
-            self.stream.child(self.frame).uniform(u64::MAX),
-            m,
-            self.kernels,
-        );
+        let plan = Resampling::new(chunk_totals, draws.uniform(u64::MAX), m, self.kernels);
         let bounds = &plan.bounds;
         let [sx, sy, svx, svy] = &mut self.spare;
         let (x, y, vx, vy, w) = (&self.x, &self.y, &self.vx, &self.vy, &self.w);
