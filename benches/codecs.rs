@@ -15,7 +15,7 @@ use std::path::Path;
 
 use hedpf::config::Limits;
 use hedpf::ingest::video;
-use hedpf::job::{Job, JobLimits, JobSpec, Recording};
+use hedpf::job::{Job, JobLimits, JobSpec};
 use hedpf::modal::trac::trac;
 use hedpf::pipeline::{self, FolderSource, FrameSource};
 use hedpf::store::{FrameFiles, NewFrame};
@@ -96,12 +96,7 @@ fn square_job(scene: &Square, method: &str) -> Job {
         "particles": 5000,
     }))
     .unwrap();
-    let recording = Recording {
-        width: truth.width,
-        height: truth.height,
-        fps: truth.fps,
-        frame_count: truth.frame_count,
-    };
+    let recording = truth.recording();
     Job::parse(&spec, recording, |m| m == "builtin", &JobLimits::default()).unwrap()
 }
 

@@ -9,7 +9,7 @@
 
 use std::time::Instant;
 
-use hedpf::job::{Job, JobLimits, JobSpec, Recording};
+use hedpf::job::{Job, JobLimits, JobSpec};
 use hedpf::modal::trac::trac;
 use hedpf::pipeline::{self, FrameSource, GrayImage, PipelineError};
 use hedpf::rng::Stream;
@@ -277,12 +277,7 @@ fn main() -> anyhow::Result<()> {
         serde_json::from_value(serde_json::json!({ "rois": rois, "particles": 1000 }))?;
     let job = Job::parse(
         &spec,
-        Recording {
-            width: truth.width,
-            height: truth.height,
-            fps: truth.fps,
-            frame_count: truth.frame_count,
-        },
+        truth.recording(),
         |m| m == "builtin",
         &JobLimits::default(),
     )?;

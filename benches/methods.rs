@@ -5,7 +5,7 @@
 //!
 //! `cargo bench --bench methods`
 
-use hedpf::job::{Job, JobLimits, JobSpec, Recording};
+use hedpf::job::{Job, JobLimits, JobSpec};
 use hedpf::pipeline::{self, SceneSource};
 use hedpf::synth::{Scene, Square};
 use hedpf::vision::edges::{OnnxEdgeModel, builtin_manifest_path};
@@ -17,12 +17,7 @@ fn main() {
     };
     let truth = square.truth();
     let model = OnnxEdgeModel::load(&builtin_manifest_path(), 2).expect("the built-in model loads");
-    let rec = Recording {
-        width: truth.width,
-        height: truth.height,
-        fps: truth.fps,
-        frame_count: truth.frame_count,
-    };
+    let rec = truth.recording();
     println!("| method | edges ms/frame/ROI | track ms/frame/ROI | total ms/frame/ROI |");
     println!("|---|---|---|---|");
     for method in ["hed-pf", "pme", "threshold", "template"] {

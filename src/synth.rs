@@ -49,6 +49,18 @@ pub struct Truth {
     pub rois: Vec<TruthRoi>,
 }
 
+impl Truth {
+    /// The recording a job on this video runs against.
+    pub fn recording(&self) -> crate::job::Recording {
+        crate::job::Recording {
+            width: self.width,
+            height: self.height,
+            fps: self.fps,
+            frame_count: self.frame_count,
+        }
+    }
+}
+
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct TruthRoi {
     pub name: String,

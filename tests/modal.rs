@@ -2,7 +2,7 @@
 //! modes, 1500 fps, 1 s, 16 ROIs along the beam's top edge): resonances, deflection
 //! shapes and series against the truth the scene was rendered from.
 
-use hedpf::job::{Job, JobLimits, JobSpec, Recording};
+use hedpf::job::{Job, JobLimits, JobSpec};
 use hedpf::modal::shapes::{OdsMethod, mac_present};
 use hedpf::modal::{self, Direction};
 use hedpf::pipeline::{self, SceneSource};
@@ -44,12 +44,7 @@ fn cantilever_job(beam: &Cantilever, truth: &Truth, particles: usize) -> Job {
         }
     }))
     .unwrap();
-    let recording = Recording {
-        width: truth.width,
-        height: truth.height,
-        fps: truth.fps,
-        frame_count: truth.frame_count,
-    };
+    let recording = truth.recording();
     Job::parse(&spec, recording, |m| m == "builtin", &JobLimits::default()).unwrap()
 }
 

@@ -1,6 +1,6 @@
 //! Accuracy of the vision core against synthetic videos whose motion is known exactly.
 
-use hedpf::job::{Job, JobLimits, JobSpec, Recording};
+use hedpf::job::{Job, JobLimits, JobSpec};
 use hedpf::modal::fit::{amplitude_at, rmse};
 use hedpf::modal::trac::trac;
 use hedpf::pipeline::{self, Displacements, SceneSource};
@@ -25,12 +25,7 @@ fn job_with(truth: &Truth, rois: &[usize], extra: serde_json::Value) -> Job {
         spec[k] = v.clone();
     }
     let spec: JobSpec = serde_json::from_value(spec).unwrap();
-    let rec = Recording {
-        width: truth.width,
-        height: truth.height,
-        fps: truth.fps,
-        frame_count: truth.frame_count,
-    };
+    let rec = truth.recording();
     Job::parse(&spec, rec, |m| m == "builtin", &JobLimits::default()).unwrap()
 }
 
@@ -148,6 +143,37 @@ fn sharp_edges_are_tracked_without_peak_locking_within_twice_template_matching_s
             template[k]
         );
     }
+}
+
+/// The first frame is every displacement's reference, so its estimate must be as good as
+/// a later frame's: the filter settles on it (extra passes) before it moves on. The
+/// series' mean error is then that frame's own error: its reading noise (≈ 0.0027 px, see
+/// above) and Monte Carlo error (≈ 0.0015 px), ≈ 0.0031 px together. Over four scenes the
+/// RMS of that offset stays within twice that; without settling it was 0.010–0.015 px on
+/// every scene (the uniform first cloud leaves a few dozen particles near the edge).
+#[test]
+fn the_first_frame_is_estimated_as_well_as_the_others() {
+    let mut offsets = Vec::new();
+    for seed in 0..4 {
+        let square = Square {
+            noise_sigma: 3.0,
+            amplitude_px: 0.7,
+            frequency_hz: 7.0,
+            psf_px: 0.0,
+            frames: 40,
+            seed,
+            ..Square::default()
+        };
+        let truth = square.truth();
+        let out = run(&square, &job_for(&truth, &[0, 1], 5000, seed));
+        for (got, want) in across_edges(&out, &truth) {
+            let mean = got.iter().zip(want).map(|(g, w)| g - w).sum::<f64>() / got.len() as f64;
+            offsets.push(mean);
+        }
+    }
+    let rms = (offsets.iter().map(|o| o * o).sum::<f64>() / offsets.len() as f64).sqrt();
+    eprintln!("first-frame offsets {offsets:.4?}, RMS {rms:.4} px");
+    assert!(rms <= 2.0 * 0.0031, "offsets {offsets:?}");
 }
 
 /// The bias curve across one pixel: the square's bottom edge, which rests on a pixel
@@ -297,12 +323,7 @@ fn an_roi_over_both_edges_of_a_thin_beam_is_rejected_with_a_reason() {
         "rois": [{ "name": "both", "x": 600, "y": 72, "width": 32, "height": 48 }],
     }))
     .unwrap();
-    let rec = Recording {
-        width: truth.width,
-        height: truth.height,
-        fps: truth.fps,
-        frame_count: truth.frame_count,
-    };
+    let rec = truth.recording();
     let job = Job::parse(&spec, rec, |m| m == "builtin", &JobLimits::default()).unwrap();
     let err = pipeline::run(&job, &SceneSource(&beam), &builtin(), &pipeline::Quiet)
         .unwrap_err()

@@ -28,7 +28,7 @@ use std::path::Path;
 use serde::Serialize;
 
 use super::cine_lut::LUT_10_TO_12;
-use super::{FrameFormat, FrameInfo, IngestError, Label, decode, frame_from_bytes};
+use super::{IngestError, Label, decode, gray_frame};
 use crate::config::Limits;
 use crate::store::{FrameFiles, NewFrame};
 
@@ -507,20 +507,15 @@ pub fn read_frames(
     let offsets = header.image_offsets(&mut file)?;
     let mut raw = Vec::new();
     let mut frames = Vec::with_capacity(offsets.len());
-    let stored_depth = if header.bit_depth == 8 { 8 } else { 16 };
     for (i, &offset) in offsets.iter().enumerate() {
         let samples = header.read_image(&mut file, i as u32, offset, &mut raw)?;
-        let png = decode::encode_png(header.width, header.height, 1, &samples);
-        let info = FrameInfo {
-            width: header.width,
-            height: header.height,
-            channels: 1,
-            bit_depth: stored_depth,
-            format: FrameFormat::Png,
-        };
-        let mut frame = frame_from_bytes(files, &png, info)?;
-        frame.bit_depth = store_depth(header.bit_depth);
-        frames.push(frame);
+        frames.push(gray_frame(
+            files,
+            header.width,
+            header.height,
+            &samples,
+            store_depth(header.bit_depth),
+        )?);
     }
     Ok((frames, header))
 }

@@ -146,3 +146,28 @@ pub fn frame_from_bytes(
         format: info.format.extension(),
     })
 }
+
+/// One camera or video frame's gray samples, stored as a PNG (8- or 16-bit samples) whose
+/// index entry records `significant_bits` (8, 10, 12 or 16).
+pub fn gray_frame(
+    files: &crate::store::FrameFiles,
+    width: u32,
+    height: u32,
+    samples: &decode::Pixels,
+    significant_bits: u8,
+) -> Result<NewFrame, IngestError> {
+    let png = decode::encode_png(width, height, 1, samples);
+    let info = FrameInfo {
+        width,
+        height,
+        channels: 1,
+        bit_depth: match samples {
+            decode::Pixels::U8(_) => 8,
+            decode::Pixels::U16(_) => 16,
+        },
+        format: FrameFormat::Png,
+    };
+    let mut frame = frame_from_bytes(files, &png, info)?;
+    frame.bit_depth = significant_bits;
+    Ok(frame)
+}

@@ -6,7 +6,7 @@
 use std::io::{BufReader, Read};
 use std::path::Path;
 
-use super::{FrameFormat, FrameInfo, IngestError, decode, frame_from_bytes};
+use super::{IngestError, decode, gray_frame};
 use crate::config::Limits;
 use crate::store::{FrameFiles, NewFrame};
 
@@ -193,21 +193,16 @@ pub fn read_frames(
     let mut reader = BufReader::with_capacity(1 << 20, mraw);
     let mut raw = vec![0u8; header.frame_bytes() as usize];
     let mut frames = Vec::with_capacity(header.frame_count as usize);
-    let stored_depth = if header.bit_depth == 8 { 8 } else { 16 };
     for _ in 0..header.frame_count {
         reader.read_exact(&mut raw)?;
         let samples = unpack(&raw, header.bit_depth);
-        let png = decode::encode_png(header.width, header.height, 1, &samples);
-        let info = FrameInfo {
-            width: header.width,
-            height: header.height,
-            channels: 1,
-            bit_depth: stored_depth,
-            format: FrameFormat::Png,
-        };
-        let mut frame = frame_from_bytes(files, &png, info)?;
-        frame.bit_depth = header.bit_depth;
-        frames.push(frame);
+        frames.push(gray_frame(
+            files,
+            header.width,
+            header.height,
+            &samples,
+            header.bit_depth,
+        )?);
     }
     Ok(frames)
 }

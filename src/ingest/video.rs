@@ -13,7 +13,7 @@ use std::process::{Child, Command, Stdio};
 
 use serde::Serialize;
 
-use super::{FrameFormat, FrameInfo, IngestError, Label, decode, frame_from_bytes};
+use super::{IngestError, Label, decode, gray_frame};
 use crate::config::Limits;
 use crate::store::{FrameFiles, NewFrame};
 
@@ -289,22 +289,12 @@ pub fn read_frames(
         } else {
             decode::Pixels::U8(raw.clone())
         };
-        let png = decode::encode_png(info.width, info.height, 1, &samples);
-        let stored = FrameInfo {
-            width: info.width,
-            height: info.height,
-            channels: 1,
-            bit_depth: if wide { 16 } else { 8 },
-            format: FrameFormat::Png,
+        let bits = match info.bit_depth {
+            8 => 8,
+            b @ (10 | 12 | 16) => b,
+            _ => 16,
         };
-        let mut frame = frame_from_bytes(files, &png, stored)?;
-        if wide {
-            frame.bit_depth = match info.bit_depth {
-                b @ (10 | 12 | 16) => b,
-                _ => 16,
-            };
-        }
-        frames.push(frame);
+        frames.push(gray_frame(files, info.width, info.height, &samples, bits)?);
     }
     drop(stdout);
     let status = decoder.0.wait()?;

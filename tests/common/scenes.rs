@@ -8,7 +8,7 @@
 #![allow(dead_code)]
 
 use hedpf::cli::{Hazard, with_hazards};
-use hedpf::job::{Job, JobLimits, JobSpec, Recording};
+use hedpf::job::{Job, JobLimits, JobSpec};
 use hedpf::modal;
 use hedpf::pipeline::{self, SceneSource};
 use hedpf::synth::{Cantilever, Mode, Scene};
@@ -146,12 +146,7 @@ pub fn job(beam: &Cantilever, method: &str, particles: usize) -> Job {
         }
     }))
     .expect("a spec");
-    let recording = Recording {
-        width: truth.width,
-        height: truth.height,
-        fps: truth.fps,
-        frame_count: truth.frame_count,
-    };
+    let recording = truth.recording();
     Job::parse(&spec, recording, |m| m == "builtin", &JobLimits::default()).expect("a valid job")
 }
 
