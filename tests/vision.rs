@@ -755,3 +755,106 @@ fn small_motions_read_with_unit_gain_on_sharp_and_blurred_edges() {
         }
     }
 }
+
+/// #15's two-tone case: 0.25 px at 6 Hz and 0.35 px at 15 Hz, band 5–7 Hz, α = 10. Each
+/// method's band series is read at 6 Hz; its gain there, over 1 + α = 11, is what the
+/// magnification delivered to the tracker. The band-pass is causal (a streaming
+/// Butterworth of 2 Hz width), so the magnified motion builds up over its first second;
+/// the gain is read over the whole record and over the part after 1 s. Swept over the
+/// lens (psf 0: perfect steps; 1 px) and the pyramid's spacing. Prints the figures:
+/// `cargo test --release --test vision -- --ignored --nocapture two_tone`.
+#[test]
+#[ignore = "magnified 750-frame runs of every method"]
+fn two_tone_in_band_gain() {
+    for (psf, pyramid) in [
+        (0.0, "octave"),
+        (0.0, "half_octave"),
+        (1.0, "octave"),
+        (1.0, "half_octave"),
+    ] {
+        let square = Square {
+            amplitude_px: 0.25,
+            frequency_hz: 6.0,
+            tones: vec![hedpf::synth::Tone {
+                amplitude_px: 0.35,
+                frequency_hz: 15.0,
+                phase_rad: 0.0,
+            }],
+            noise_sigma: 2.0,
+            psf_px: psf,
+            frames: 750,
+            seed: 5,
+            ..Square::default()
+        };
+        let truth = square.truth();
+        let mut rois = vec![];
+        for (i, r) in truth.rois.iter().enumerate() {
+            // ±3 px of magnified motion and the other tone: 48 px across the edge.
+            let (x, y, w, h) = if i == 0 {
+                (r.x - 8, r.y, 48, r.height)
+            } else {
+                (r.x, r.y - 8, r.width, 48)
+            };
+            rois.push(
+                serde_json::json!({ "name": r.name, "x": x, "y": y, "width": w, "height": h }),
+            );
+        }
+        for method in ["hed-pf", "pme", "threshold", "template"] {
+            let mut extra = serde_json::json!({
+                "rois": rois,
+                "method": method,
+                "bands": [{ "low_hz": 5.0, "high_hz": 7.0, "alpha": 10.0 }],
+                "magnification": { "pyramid": pyramid },
+            });
+            if method == "template" {
+                extra["template"] = serde_json::json!({ "search_px": 8 });
+            }
+            let job = job_with(&truth, &[0, 1], extra);
+            let out = pipeline::run(&job, &SceneSource(&square), &builtin(), &pipeline::Quiet)
+                .expect("the job runs");
+            let gains: Vec<String> = out
+                .displacements
+                .series
+                .iter()
+                .enumerate()
+                .filter(|(_, s)| s.band.is_some())
+                .map(|(k, s)| {
+                    let v = if k % 2 == 0 { &s.dx } else { &s.dy };
+                    let (whole, settled) = (
+                        amplitude_at(v, 6.0, 250.0) / 0.25,
+                        amplitude_at(&v[250..], 6.0, 250.0) / 0.25,
+                    );
+                    // Measured 10.0–11.0 after the band-pass's first second, every method
+                    // and setting; over the whole record lower by the build-up (8.8–9.6).
+                    assert!(
+                        (settled / 11.0 - 1.0).abs() <= 0.10 && whole < settled,
+                        "{method}, psf {psf}, {pyramid}: {whole} / {settled}"
+                    );
+                    format!(
+                        "{:.2}, after 1 s {:.2} (15 Hz {:.2})",
+                        amplitude_at(v, 6.0, 250.0) / 0.25,
+                        amplitude_at(&v[250..], 6.0, 250.0) / 0.25,
+                        amplitude_at(&v[250..], 15.0, 250.0) / 0.35
+                    )
+                })
+                .collect();
+            let clipped: Vec<String> = out.displacements.magnification[0]
+                .levels
+                .iter()
+                .filter(|l| l.clipped_fraction > 0.005)
+                .map(|l| {
+                    format!(
+                        "λ {} px {:.0} %",
+                        l.wavelength_px,
+                        100.0 * l.clipped_fraction
+                    )
+                })
+                .collect();
+            eprintln!(
+                "| psf {psf} | {pyramid} | {method} | {} | {} |",
+                gains.join(" / "),
+                clipped.join(", ")
+            );
+        }
+    }
+}
