@@ -508,9 +508,6 @@ impl Ingested {
     }
 
     fn cine((frames, header): (Vec<NewFrame>, cine::CineHeader)) -> Self {
-        let packing = serde_json::to_value(header.packing)
-            .ok()
-            .and_then(|v| v.as_str().map(str::to_owned));
         Self {
             frames,
             source: Some(SourceInfo {
@@ -519,7 +516,7 @@ impl Ingested {
                 bit_depth: header.bit_depth,
                 first_image_number: Some(header.first_image_number),
                 fps_field: Some(header.fps_field.into()),
-                packing,
+                packing: Some(header.packing.as_str().into()),
                 codec: None,
                 pixel_format: None,
                 lossy: None,

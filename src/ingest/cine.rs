@@ -54,6 +54,16 @@ pub enum Packing {
 }
 
 impl Packing {
+    /// The name the API reports (`raw8`, `raw16`, `packed10`, `packed12`).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Raw8 => "raw8",
+            Self::Raw16 => "raw16",
+            Self::Packed10 => "packed10",
+            Self::Packed12 => "packed12",
+        }
+    }
+
     /// Bytes of one image of `pixels` pixels (rows of raw images are not padded: a
     /// padded row layout is recognised from the image size, see [`CineHeader::row_bytes`]).
     fn image_bytes(self, pixels: u64) -> u64 {
