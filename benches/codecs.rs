@@ -60,7 +60,7 @@ fn decode(dir: &Path, fps: f64, ext: &str, codec: &[&str]) -> Decoded {
     synth::encode_video(dir, fps, codec, &file).unwrap();
     let bytes = std::fs::metadata(&file).unwrap().len();
     let files = FrameFiles::open(scratch.path()).unwrap();
-    let (frames, _) = video::read_frames(&file, fps, &files, &Limits::default()).unwrap();
+    let (frames, _) = video::read_frames(&file, Some(fps), &files, &Limits::default()).unwrap();
     let source = FolderSource::from_files(
         frames.iter().map(|f| f.temp.path().to_owned()).collect(),
         Limits::default(),

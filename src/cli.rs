@@ -90,20 +90,16 @@ impl RunFrames {
         let is_cine = path
             .extension()
             .is_some_and(|e| e.eq_ignore_ascii_case("cine"));
+        let reading = || format!("reading {}", path.display());
+        // The headers are read once, by the ingest, which also takes the file's own rate
+        // when none is given.
         let (frames, fps, depth) = if is_cine {
-            let header = ingest::cine::CineHeader::read(&mut std::fs::File::open(path)?, &limits)
-                .with_context(|| format!("reading {}", path.display()))?;
-            let fps = fps.unwrap_or(header.fps);
-            let (frames, header) = ingest::cine::read_frames(path, fps, &files, &limits)
-                .with_context(|| format!("reading {}", path.display()))?;
-            (frames, fps, header.bit_depth)
+            let (frames, header) =
+                ingest::cine::read_frames(path, fps, &files, &limits).with_context(reading)?;
+            (frames, fps.unwrap_or(header.fps), header.bit_depth)
         } else {
-            let ffmpeg = crate::ffmpeg::ensure().map_err(anyhow::Error::msg)?;
-            let info = ingest::video::probe(&ffmpeg, path)
-                .with_context(|| format!("reading {}", path.display()))?;
-            let fps = fps.unwrap_or(info.fps);
-            let (frames, info) = ingest::video::read_frames(path, fps, &files, &limits)
-                .with_context(|| format!("reading {}", path.display()))?;
+            let (frames, info) =
+                ingest::video::read_frames(path, fps, &files, &limits).with_context(reading)?;
             if info.lossy {
                 eprintln!(
                     "warning: {} is {}, a lossy codec; sub-pixel displacements carry its error",
@@ -111,7 +107,7 @@ impl RunFrames {
                     info.codec
                 );
             }
-            (frames, fps, info.bit_depth)
+            (frames, fps.unwrap_or(info.fps), info.bit_depth)
         };
         eprintln!(
             "decoded {} frames from {} at {fps} fps",

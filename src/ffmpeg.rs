@@ -38,14 +38,7 @@ pub fn locate() -> Option<PathBuf> {
     if let Some(path) = std::env::var_os("HEDPF_FFMPEG").filter(|p| !p.is_empty()) {
         return Some(PathBuf::from(path));
     }
-    let beside_exe = std::env::current_exe()
-        .ok()
-        .and_then(|exe| exe.parent().map(Path::to_path_buf));
-    beside_exe
-        .into_iter()
-        .chain([project_dir()])
-        .map(|dir| dir.join(PROGRAM_FILE))
-        .find(|p| p.is_file())
+    crate::wheel::find_installed(&project_dir(), &[PROGRAM_FILE])
 }
 
 /// A found program is kept for the process; a failed fetch is tried again next time.

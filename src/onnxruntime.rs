@@ -63,18 +63,7 @@ pub fn locate() -> Option<PathBuf> {
     if let Some(path) = std::env::var_os("ORT_DYLIB_PATH").filter(|p| !p.is_empty()) {
         return Some(PathBuf::from(path));
     }
-    let beside_exe = std::env::current_exe()
-        .ok()
-        .and_then(|exe| exe.parent().map(Path::to_path_buf));
-    for dir in beside_exe.into_iter().chain([project_dir()]) {
-        for name in [LIBRARY_FILE, "libonnxruntime.so"] {
-            let candidate = dir.join(name);
-            if candidate.is_file() {
-                return Some(candidate);
-            }
-        }
-    }
-    None
+    crate::wheel::find_installed(&project_dir(), &[LIBRARY_FILE, "libonnxruntime.so"])
 }
 
 /// Finds the library, fetching it into `.ort/` when it is nowhere.

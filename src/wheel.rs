@@ -114,6 +114,18 @@ impl PinnedFile {
     }
 }
 
+/// The first of `names` found beside the running executable, then in `project_dir`.
+pub fn find_installed(project_dir: &Path, names: &[&str]) -> Option<PathBuf> {
+    let beside_exe = std::env::current_exe()
+        .ok()
+        .and_then(|exe| exe.parent().map(Path::to_path_buf));
+    beside_exe
+        .into_iter()
+        .chain([project_dir.to_path_buf()])
+        .flat_map(|dir| names.iter().map(move |n| dir.join(n)))
+        .find(|p| p.is_file())
+}
+
 /// The interpreter that runs pip: `$PYTHON`, else `python3`.
 pub fn python() -> String {
     std::env::var("PYTHON").unwrap_or_else(|_| "python3".into())

@@ -94,7 +94,7 @@ fn run_names_the_bad_field_of_a_job() {
     assert!(stderr.contains("rois[0].x"), "{stderr}");
 }
 
-fn hedpf(args: &[&std::ffi::OsStr]) -> std::process::Output {
+fn hedpf<S: AsRef<std::ffi::OsStr>>(args: &[S]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_hedpf"))
         .args(args)
         .output()

@@ -594,6 +594,24 @@ fn template_matching_follows_a_speckled_square_to_two_hundredths_of_a_pixel() {
     assert!(worst_q > 0.95, "ZNCC {worst_q}");
 }
 
+/// The square's two ROIs (right edge, bottom edge) made `across` px long across their edge,
+/// starting `before` px ahead of the truth's ROI, for magnified motion.
+fn widened_rois(truth: &Truth, before: u32, across: u32) -> Vec<serde_json::Value> {
+    truth
+        .rois
+        .iter()
+        .enumerate()
+        .map(|(i, r)| {
+            let (x, y, w, h) = if i == 0 {
+                (r.x - before, r.y, across, r.height)
+            } else {
+                (r.x, r.y - before, r.width, across)
+            };
+            serde_json::json!({ "name": r.name, "x": x, "y": y, "width": w, "height": h })
+        })
+        .collect()
+}
+
 /// The paper's magnified comparison (Fig. 5 case, 2 px peak to peak, α = 20): each
 /// method's band series against the true motion; asserts that every method reads the
 /// unmagnified motion and sees the magnified one grown. Heavy, so ignored
@@ -606,16 +624,8 @@ fn magnified_methods_compared_on_the_papers_square() {
         ..Square::default()
     };
     let truth = square.truth();
-    let mut rois = vec![];
-    for (i, r) in truth.rois.iter().enumerate() {
-        // ±21 px of magnified motion: 80 px across the edge.
-        let (x, y, w, h) = if i == 0 {
-            (r.x - 20, r.y, 80, r.height)
-        } else {
-            (r.x, r.y - 20, r.width, 80)
-        };
-        rois.push(serde_json::json!({ "name": r.name, "x": x, "y": y, "width": w, "height": h }));
-    }
+    // ±21 px of magnified motion: 80 px across the edge.
+    let rois = widened_rois(&truth, 20, 80);
     for method in ["hed-pf", "pme", "threshold", "template"] {
         let mut extra = serde_json::json!({
             "rois": rois,
@@ -787,18 +797,8 @@ fn two_tone_in_band_gain() {
             ..Square::default()
         };
         let truth = square.truth();
-        let mut rois = vec![];
-        for (i, r) in truth.rois.iter().enumerate() {
-            // ±3 px of magnified motion and the other tone: 48 px across the edge.
-            let (x, y, w, h) = if i == 0 {
-                (r.x - 8, r.y, 48, r.height)
-            } else {
-                (r.x, r.y - 8, r.width, 48)
-            };
-            rois.push(
-                serde_json::json!({ "name": r.name, "x": x, "y": y, "width": w, "height": h }),
-            );
-        }
+        // ±3 px of magnified motion and the other tone: 48 px across the edge.
+        let rois = widened_rois(&truth, 8, 48);
         for method in ["hed-pf", "pme", "threshold", "template"] {
             let mut extra = serde_json::json!({
                 "rois": rois,

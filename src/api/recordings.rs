@@ -644,9 +644,9 @@ async fn frames_from_parts(
             part.temp.finish()?;
             let path = part.temp.path();
             if kind == "cine" {
-                cine::read_frames(path, fps, &files, &limits).map(Ingested::cine)
+                cine::read_frames(path, Some(fps), &files, &limits).map(Ingested::cine)
             } else {
-                video::read_frames(path, fps, &files, &limits).map(Ingested::video)
+                video::read_frames(path, Some(fps), &files, &limits).map(Ingested::video)
             }
         })
         .await;

@@ -496,18 +496,20 @@ fn read_at(file: &mut File, offset: u64, buf: &mut [u8]) -> std::io::Result<()> 
     file.read_exact(buf)
 }
 
-/// Checks the headers against the file, the limits and the recording's fps, then
-/// converts every image to a gray PNG, one at a time. Nothing is stored here: the frames
+/// Checks the headers against the file, the limits and the recording's fps (`None`: the
+/// file's own rate is taken), then converts every image to a gray PNG, one at a time. Nothing is stored here: the frames
 /// are temporary files until the store commits them all.
 pub fn read_frames(
     path: &Path,
-    recording_fps: f64,
+    recording_fps: Option<f64>,
     files: &FrameFiles,
     limits: &Limits,
 ) -> Result<(Vec<NewFrame>, CineHeader), IngestError> {
     let mut file = File::open(path)?;
     let header = CineHeader::read(&mut file, limits)?;
-    if ((header.fps - recording_fps) / recording_fps).abs() > 1e-6 {
+    if let Some(recording_fps) = recording_fps
+        && ((header.fps - recording_fps) / recording_fps).abs() > 1e-6
+    {
         return Err(IngestError::CineFpsMismatch {
             header_fps: header.fps,
             field: header.fps_field,

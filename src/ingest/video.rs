@@ -191,12 +191,13 @@ impl Drop for Decoder {
     }
 }
 
-/// Probes the file, checks it against the limits and the recording's fps, then decodes
+/// Probes the file, checks it against the limits and the recording's fps (`None`: the
+/// file's own rate is taken), then decodes
 /// every frame to a gray PNG, one at a time. Nothing is stored here: the frames are
 /// temporary files until the store commits them all.
 pub fn read_frames(
     path: &Path,
-    recording_fps: f64,
+    recording_fps: Option<f64>,
     files: &FrameFiles,
     limits: &Limits,
 ) -> Result<(Vec<NewFrame>, VideoInfo), IngestError> {
@@ -212,7 +213,9 @@ pub fn read_frames(
             limit: limits.max_frame_pixels,
         });
     }
-    if !info.rate_matches(recording_fps) {
+    if let Some(recording_fps) = recording_fps
+        && !info.rate_matches(recording_fps)
+    {
         return Err(IngestError::VideoFpsMismatch {
             video_fps: info.fps,
             recording_fps,
