@@ -4,13 +4,14 @@
 use std::future::Future;
 use std::net::SocketAddr;
 use std::sync::Arc;
+use std::time::Duration;
 
 use tokio::net::TcpListener;
 
 use tokio_util::sync::CancellationToken;
 
 use crate::api::{self, AppState};
-use crate::config::Config;
+use crate::config::{Config, HttpConfig};
 use crate::queue::Queue;
 use crate::store::Store;
 use crate::vision::edges::Registry;
@@ -24,7 +25,9 @@ impl Application {
     /// Opens the data dir (applying migrations) and binds the listener.
     pub async fn build(config: Config) -> anyhow::Result<Self> {
         config.validate()?;
-        let store = Store::open(&config.data_dir).await?;
+        crate::ingest::decode::budget::set_capacity(config.limits.max_decode_bytes);
+        let mut store = Store::open(&config.data_dir).await?;
+        store.crash_after_rename(config.crash_after_frame_rename);
         let models = tokio::task::spawn_blocking(|| {
             crate::onnxruntime::init().map_err(anyhow::Error::msg)?;
             Registry::new(&crate::cli::edge_model_paths(), crate::cli::threads())
@@ -71,14 +74,14 @@ impl Application {
         let store = self.state.store.clone();
         let stop = self.state.shutdown.clone();
         let workers = tokio::spawn(self.state.queue.clone().run(stop.clone()));
+        let http = self.state.config.http;
         let router = api::router(self.state);
         let signal = stop.clone();
-        let result = axum::serve(self.listener, router)
-            .with_graceful_shutdown(async move {
-                shutdown.await;
-                signal.cancel();
-            })
-            .await;
+        let result = serve(self.listener, router, http, async move {
+            shutdown.await;
+            signal.cancel();
+        })
+        .await;
         stop.cancel();
         if let Err(e) = workers.await {
             tracing::error!("job workers: {e}");
@@ -86,6 +89,58 @@ impl Application {
         store.close().await;
         result
     }
+}
+
+/// Accepts connections and serves `router` on each until `shutdown` resolves, then
+/// stops accepting and waits for the connections to finish their requests. A connection
+/// that sends no complete request head within `http.header_timeout_secs` of being ready
+/// for one (new, or idle between requests) is closed.
+async fn serve(
+    listener: TcpListener,
+    router: axum::Router,
+    http: HttpConfig,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> std::io::Result<()> {
+    use hyper_util::rt::{TokioIo, TokioTimer};
+    use tower::ServiceExt;
+
+    let mut builder = hyper::server::conn::http1::Builder::new();
+    builder.timer(TokioTimer::new());
+    builder.header_read_timeout(
+        (http.header_timeout_secs > 0.0).then(|| Duration::from_secs_f64(http.header_timeout_secs)),
+    );
+    let graceful = hyper_util::server::graceful::GracefulShutdown::new();
+    let mut shutdown = std::pin::pin!(shutdown);
+    loop {
+        let (stream, peer) = tokio::select! {
+            accepted = listener.accept() => match accepted {
+                Ok(accepted) => accepted,
+                Err(e) => {
+                    // Out of descriptors or a connection reset before it was accepted:
+                    // keep serving the others.
+                    tracing::warn!("accept failed: {e}");
+                    tokio::time::sleep(Duration::from_millis(50)).await;
+                    continue;
+                }
+            },
+            () = &mut shutdown => break,
+        };
+        let _ = stream.set_nodelay(true);
+        let service = hyper_util::service::TowerToHyperService::new(router.clone().map_request(
+            |request: axum::http::Request<hyper::body::Incoming>| {
+                request.map(axum::body::Body::new)
+            },
+        ));
+        let connection = graceful.watch(builder.serve_connection(TokioIo::new(stream), service));
+        tokio::spawn(async move {
+            if let Err(e) = connection.await {
+                tracing::debug!("connection from {peer}: {e}");
+            }
+        });
+    }
+    drop(listener);
+    graceful.shutdown().await;
+    Ok(())
 }
 
 /// Resolves on Ctrl-C or SIGTERM.

@@ -10,7 +10,9 @@ use serde::Deserialize;
 #[derive(Debug, Clone, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Config {
-    /// Address the HTTP server listens on.
+    /// Address the HTTP server listens on: an IP and port, or a host name that resolves
+    /// to one (`localhost:8080`).
+    #[serde(deserialize_with = "deserialize_bind")]
     pub bind: SocketAddr,
     /// Folder holding the SQLite file and the frame store.
     pub data_dir: PathBuf,
@@ -18,6 +20,65 @@ pub struct Config {
     pub api_keys: Vec<String>,
     pub limits: Limits,
     pub jobs: JobsConfig,
+    pub http: HttpConfig,
+    /// Test hook (`HEDPF_CRASH_AFTER_FRAME_RENAME=1`): abort after an upload's files are
+    /// moved into place, before their rows commit.
+    #[doc(hidden)]
+    #[serde(skip)]
+    pub crash_after_frame_rename: bool,
+}
+
+/// How long the server waits on a client before it gives up on the connection.
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct HttpConfig {
+    /// Seconds a connection may take to send a request's headers, counted from when the
+    /// server is ready for them: a new connection, or an idle kept-alive one, that sends
+    /// no complete head in this time is closed. 0 disables.
+    pub header_timeout_secs: f64,
+    /// Seconds a request body may pause between two chunks; then the request is answered
+    /// 408 `request_timeout` and the connection closed. 0 disables.
+    pub body_idle_timeout_secs: f64,
+    /// The slowest a request body may arrive, bytes per second, averaged over each
+    /// `body_rate_window_secs`: a body that trickles in slower is answered 408. 0 disables.
+    pub min_body_bytes_per_sec: u64,
+    /// The window over which `min_body_bytes_per_sec` is measured, seconds.
+    pub body_rate_window_secs: f64,
+}
+
+impl Default for HttpConfig {
+    fn default() -> Self {
+        Self {
+            header_timeout_secs: 30.0,
+            body_idle_timeout_secs: 60.0,
+            min_body_bytes_per_sec: 1024,
+            body_rate_window_secs: 30.0,
+        }
+    }
+}
+
+/// A bind address: `IP:PORT`, or `HOST:PORT` resolved now (the first address, IPv4
+/// first, so that `localhost` means 127.0.0.1).
+pub fn parse_bind(text: &str) -> Result<SocketAddr, String> {
+    if let Ok(addr) = text.parse() {
+        return Ok(addr);
+    }
+    use std::net::ToSocketAddrs;
+    let addrs: Vec<SocketAddr> = text
+        .to_socket_addrs()
+        .map_err(|e| format!("{text:?} is not an IP:PORT or HOST:PORT address: {e}"))?
+        .collect();
+    addrs
+        .iter()
+        .find(|a| a.is_ipv4())
+        .or(addrs.first())
+        .copied()
+        .ok_or_else(|| format!("{text:?} resolves to no address"))
+}
+
+fn deserialize_bind<'de, D: serde::Deserializer<'de>>(d: D) -> Result<SocketAddr, D::Error> {
+    let text = String::deserialize(d)?;
+    parse_bind(&text).map_err(serde::de::Error::custom)
 }
 
 /// The job queue and its workers.
@@ -74,7 +135,15 @@ pub struct Limits {
     pub max_unpacked_bytes: u64,
     /// Bytes of one job spec (it is read whole; reference series make it large).
     pub max_job_spec_bytes: u64,
+    /// Bytes of decoded samples held by all frame decodes at once (uploads checking their
+    /// frames, frames served as PNG); a decode waits for room, and a frame that needs
+    /// more than all of it is refused (413 `frame_too_large`).
+    pub max_decode_bytes: u64,
 }
+
+/// The default decode memory budget: two of the largest frames the default pixel limit
+/// admits (64 Mi pixels of 16-bit RGB, 384 MiB each) with their decoders' buffers.
+pub const DEFAULT_MAX_DECODE_BYTES: u64 = 800 << 20;
 
 impl Default for Limits {
     fn default() -> Self {
@@ -85,6 +154,7 @@ impl Default for Limits {
             max_tar_entries: 200_000,
             max_unpacked_bytes: 8 << 30,
             max_job_spec_bytes: 64 << 20,
+            max_decode_bytes: DEFAULT_MAX_DECODE_BYTES,
         }
     }
 }
@@ -97,6 +167,8 @@ impl Default for Config {
             api_keys: Vec::new(),
             limits: Limits::default(),
             jobs: JobsConfig::default(),
+            http: HttpConfig::default(),
+            crash_after_frame_rename: false,
         }
     }
 }
@@ -157,8 +229,14 @@ impl Config {
 
     fn apply_env(&mut self, env: impl Fn(&str) -> Option<String>) -> Result<(), ConfigError> {
         if let Some(v) = env("HEDPF_BIND") {
-            self.bind = parse_env("HEDPF_BIND", v)?;
+            self.bind = parse_bind(&v).map_err(|reason| ConfigError::Env {
+                name: "HEDPF_BIND",
+                value: v.clone(),
+                reason,
+            })?;
         }
+        self.crash_after_frame_rename =
+            env("HEDPF_CRASH_AFTER_FRAME_RENAME").as_deref() == Some("1");
         if let Some(v) = env("HEDPF_DATA_DIR") {
             self.data_dir = PathBuf::from(v);
         }
@@ -181,6 +259,11 @@ impl Config {
             ("HEDPF_MAX_TAR_ENTRIES", &mut limits.max_tar_entries),
             ("HEDPF_MAX_UNPACKED_BYTES", &mut limits.max_unpacked_bytes),
             ("HEDPF_MAX_JOB_SPEC_BYTES", &mut limits.max_job_spec_bytes),
+            ("HEDPF_MAX_DECODE_BYTES", &mut limits.max_decode_bytes),
+            (
+                "HEDPF_MIN_BODY_BYTES_PER_SEC",
+                &mut self.http.min_body_bytes_per_sec,
+            ),
         ] {
             if let Some(v) = env(name) {
                 *slot = parse_env(name, v)?;
@@ -201,6 +284,18 @@ impl Config {
             ("HEDPF_LEASE_SECS", &mut jobs.lease_secs),
             ("HEDPF_RETRY_BACKOFF_SECS", &mut jobs.retry_backoff_secs),
             ("HEDPF_SHUTDOWN_GRACE_SECS", &mut jobs.shutdown_grace_secs),
+            (
+                "HEDPF_HEADER_TIMEOUT_SECS",
+                &mut self.http.header_timeout_secs,
+            ),
+            (
+                "HEDPF_BODY_IDLE_TIMEOUT_SECS",
+                &mut self.http.body_idle_timeout_secs,
+            ),
+            (
+                "HEDPF_BODY_RATE_WINDOW_SECS",
+                &mut self.http.body_rate_window_secs,
+            ),
         ] {
             if let Some(v) = env(name) {
                 *slot = parse_env(name, v)?;
@@ -231,6 +326,18 @@ impl Config {
             Some("jobs.shutdown_grace_secs must be ≥ 0")
         } else if j.max_particles < 100 || j.max_rois == 0 {
             Some("jobs.max_particles must be ≥ 100 and jobs.max_rois ≥ 1")
+        } else if self.limits.max_decode_bytes < 1 << 20 {
+            Some("limits.max_decode_bytes must be at least 1 MiB")
+        } else if ![
+            self.http.header_timeout_secs,
+            self.http.body_idle_timeout_secs,
+        ]
+        .iter()
+        .all(|t| t.is_finite() && *t >= 0.0)
+        {
+            Some("http.header_timeout_secs and http.body_idle_timeout_secs must be ≥ 0")
+        } else if !positive(self.http.body_rate_window_secs) {
+            Some("http.body_rate_window_secs must be > 0")
         } else {
             None
         };

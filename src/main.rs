@@ -16,8 +16,8 @@ struct Cli {
 enum Command {
     /// Run the HTTP service.
     Serve {
-        /// Address to listen on [default 127.0.0.1:8080; env HEDPF_BIND].
-        #[arg(long)]
+        /// Address to listen on: IP:PORT or HOST:PORT [default 127.0.0.1:8080; env HEDPF_BIND].
+        #[arg(long, value_parser = hedpf::config::parse_bind)]
         bind: Option<std::net::SocketAddr>,
         /// Folder for the database and frames [default ./hedpf-data; env HEDPF_DATA_DIR].
         #[arg(long)]

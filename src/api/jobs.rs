@@ -129,8 +129,10 @@ pub struct JobQuery {
     /// Only jobs of this recording.
     pub recording_id: Option<String>,
     /// Items per page, 1 to 500 (default 50).
+    #[param(minimum = 1, maximum = 500)]
     pub limit: Option<u32>,
     /// Items to skip (default 0).
+    #[param(maximum = 9223372036854775807_u64)]
     pub offset: Option<u64>,
 }
 
@@ -146,9 +148,21 @@ fn refusal(e: Refusal) -> ApiError {
 fn parse_spec(body: &[u8]) -> Result<JobSpec, ApiError> {
     let mut de = serde_json::Deserializer::from_slice(body);
     serde_path_to_error::deserialize(&mut de).map_err(|e| {
+        use serde_json::error::Category;
         let path = e.path().to_string();
-        let field = if path == "." { "body".into() } else { path };
-        ApiError::invalid_job_spec(field, e.into_inner().to_string())
+        let inner = e.into_inner();
+        match inner.classify() {
+            // Not JSON at all: the same answer as every other JSON body gets.
+            Category::Syntax | Category::Eof | Category::Io => ApiError::new(
+                StatusCode::BAD_REQUEST,
+                "malformed_json",
+                format!("the body is not valid JSON: {inner}"),
+            ),
+            Category::Data => {
+                let field = if path == "." { "body".into() } else { path };
+                ApiError::invalid_job_spec(field, inner.to_string())
+            }
+        }
     })
 }
 
@@ -194,7 +208,28 @@ pub async fn create(
         ),
     };
     let mut spec = parse_spec(&body)?;
-    let prepared = state.queue.prepare(&spec, true).await.map_err(refusal)?;
+    // A recording deleted while its job is admitted reads as one that never was: its
+    // frames vanish under the checks, or the insert finds no recording.
+    let gone = async |state: &AppState, id: &str| {
+        matches!(
+            state.store.recording(id).await,
+            Err(crate::store::StoreError::RecordingNotFound(_))
+        )
+    };
+    let no_recording =
+        |id: &str| ApiError::invalid_job_spec("recording_id", format!("no recording {id:?}"));
+    let prepared = match state.queue.prepare(&spec, true).await {
+        Ok(prepared) => prepared,
+        Err(e @ (Refusal::Internal(_) | Refusal::Store(_))) => {
+            let id = spec.recording_id.clone().unwrap_or_default();
+            return Err(if gone(&state, &id).await {
+                no_recording(&id)
+            } else {
+                refusal(e)
+            });
+        }
+        Err(e) => return Err(refusal(e)),
+    };
     // Stored with its defaults filled in: the spec a worker runs is the one shown.
     spec.particles = prepared.job.filter.particles as i64;
     let text = serde_json::to_string(&spec).map_err(ApiError::internal)?;
@@ -207,7 +242,11 @@ pub async fn create(
             max_attempts: state.config.jobs.max_attempts,
             frames: prepared.job.frame_count as u64,
         })
-        .await?;
+        .await
+        .map_err(|e| match e {
+            crate::store::StoreError::RecordingNotFound(id) => no_recording(&id),
+            e => e.into(),
+        })?;
     if created {
         tracing::info!(job = %row.id, "job queued");
         state.queue.queued(&row.id);

@@ -10,6 +10,7 @@ pub mod health;
 pub mod jobs;
 pub mod recordings;
 pub mod results;
+pub mod timeouts;
 
 use std::sync::Arc;
 
@@ -50,7 +51,7 @@ pub struct AppState {
         results::magnified, comparisons::create,
     ),
     components(schemas(error::Problem)),
-    modifiers(&BearerAuth),
+    modifiers(&BearerAuth, &CommonResponses),
     tags(
         (name = "recordings", description = "Uploaded image sequences"),
         (name = "jobs", description = "Analyses of sealed recordings, run by the worker pool"),
@@ -69,6 +70,120 @@ impl utoipa::Modify for BearerAuth {
             "api_key",
             SecurityScheme::Http(HttpBuilder::new().scheme(HttpAuthScheme::Bearer).build()),
         );
+    }
+}
+
+/// The answers every route of a kind can give, added to each operation that lacks them,
+/// so that the document lists every status the server uses: 401 on `/v1` (when keys are
+/// configured), 400 where a path, query or header can be malformed, 408/413/415 and 400
+/// where a body is read, 404 where a path names a resource. Also the bounds that the
+/// handlers enforce but the types cannot carry.
+struct CommonResponses;
+
+impl utoipa::Modify for CommonResponses {
+    fn modify(&self, openapi: &mut utoipa::openapi::OpenApi) {
+        use utoipa::openapi::path::{Operation, ParameterIn};
+        use utoipa::openapi::schema::{ObjectBuilder, Schema, Type};
+        use utoipa::openapi::{ContentBuilder, Ref, RefOr, ResponseBuilder};
+
+        let problem = |description: &str| {
+            RefOr::T(
+                ResponseBuilder::new()
+                    .description(description)
+                    .content(
+                        "application/problem+json",
+                        ContentBuilder::new()
+                            .schema(Some(Ref::from_schema_name("Problem")))
+                            .build(),
+                    )
+                    .build(),
+            )
+        };
+        let add = |op: &mut Operation, status: &str, description: &str| {
+            op.responses
+                .responses
+                .entry(status.to_owned())
+                .or_insert_with(|| problem(description));
+        };
+        for (path, item) in openapi.paths.paths.iter_mut() {
+            let operations = [
+                item.get.as_mut(),
+                item.put.as_mut(),
+                item.post.as_mut(),
+                item.delete.as_mut(),
+            ];
+            for op in operations.into_iter().flatten() {
+                let params = op.parameters.iter().flatten();
+                let (mut in_path, mut in_query, mut in_header) = (false, false, false);
+                for p in params {
+                    if let RefOr::T(p) = p {
+                        match p.parameter_in {
+                            ParameterIn::Path => in_path = true,
+                            ParameterIn::Query => in_query = true,
+                            ParameterIn::Header => in_header = true,
+                            _ => {}
+                        }
+                    }
+                }
+                let has_body = op.request_body.is_some();
+                if path.starts_with("/v1/") {
+                    add(
+                        op,
+                        "401",
+                        "`unauthorized`: API keys are configured and the bearer token is missing or not one of them",
+                    );
+                }
+                if in_path || in_query || in_header || has_body {
+                    add(
+                        op,
+                        "400",
+                        "`invalid_path`, `invalid_query`, `invalid_header` or `malformed_json`: the request cannot be parsed",
+                    );
+                }
+                if in_path {
+                    add(op, "404", "Not found");
+                }
+                if has_body {
+                    add(
+                        op,
+                        "408",
+                        "`request_timeout`: the body stalled (`http.body_idle_timeout_secs`) or trickled below `http.min_body_bytes_per_sec`; nothing was stored",
+                    );
+                    add(
+                        op,
+                        "413",
+                        "`payload_too_large`: the body is over `limits.max_body_bytes`",
+                    );
+                    add(
+                        op,
+                        "415",
+                        "`unsupported_media_type`: the body's Content-Type is not one this route reads",
+                    );
+                }
+                for p in op.parameters.iter_mut().flatten() {
+                    if let RefOr::T(p) = p
+                        && p.parameter_in == ParameterIn::Header
+                        && p.name.eq_ignore_ascii_case("idempotency-key")
+                    {
+                        p.schema = Some(RefOr::T(Schema::Object(
+                            ObjectBuilder::new()
+                                .schema_type(Type::String)
+                                .min_length(Some(1))
+                                .max_length(Some(255))
+                                .pattern(Some("^[\\x21-\\x7e]([\\x20-\\x7e]*[\\x21-\\x7e])?$"))
+                                .build(),
+                        )));
+                    }
+                }
+            }
+        }
+        // `hedpf run` reads a spec without a recording; the API needs one.
+        if let Some(components) = openapi.components.as_mut()
+            && let Some(RefOr::T(Schema::Object(spec))) = components.schemas.get_mut("JobSpec")
+            && !spec.required.iter().any(|r| r == "recording_id")
+        {
+            spec.required.push("recording_id".into());
+        }
     }
 }
 
@@ -129,6 +244,10 @@ pub fn router(state: AppState) -> Router {
         .fallback(not_found)
         .method_not_allowed_fallback(method_not_allowed)
         .layer(DefaultBodyLimit::max(body_limit))
+        .layer(axum::middleware::from_fn_with_state(
+            state.config.http,
+            timeouts::watch_body,
+        ))
         .layer(tower_http::trace::TraceLayer::new_for_http())
         .with_state(state)
 }
@@ -143,7 +262,15 @@ pub(crate) fn page_bounds(limit: Option<u32>, offset: Option<u64>) -> Result<(u3
             "limit: must be 1 to 500",
         ));
     }
-    Ok((limit, offset.unwrap_or(0)))
+    let offset = offset.unwrap_or(0);
+    if offset > i64::MAX as u64 {
+        return Err(ApiError::new(
+            StatusCode::BAD_REQUEST,
+            "invalid_query",
+            format!("offset: must be 0 to {}", i64::MAX),
+        ));
+    }
+    Ok((limit, offset))
 }
 
 async fn openapi() -> impl IntoResponse {

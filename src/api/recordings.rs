@@ -23,14 +23,19 @@ use crate::store::{
 #[derive(Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct CreateRecording {
-    /// A person's name for the recording.
+    /// A person's name for the recording (1 to 200 characters, trimmed).
+    #[schema(min_length = 1, max_length = 200)]
     pub name: String,
     /// Frames per second of the stored frames (> 0).
+    #[schema(exclusive_minimum = 0.0)]
     pub fps: f64,
     /// Size of one pixel on the structure, for reports in millimetres.
     #[serde(default)]
+    #[schema(exclusive_minimum = 0.0)]
     pub pixel_size_mm: Option<f64>,
+    /// Free text, at most 10 000 characters.
     #[serde(default)]
+    #[schema(max_length = 10000)]
     pub notes: Option<String>,
 }
 
@@ -118,8 +123,10 @@ pub struct RecordingPage {
 #[into_params(parameter_in = Query)]
 pub struct PageQuery {
     /// Items per page, 1 to 500 (default 50).
+    #[param(minimum = 1, maximum = 500)]
     pub limit: Option<u32>,
     /// Items to skip (default 0).
+    #[param(maximum = 9223372036854775807_u64)]
     pub offset: Option<u64>,
 }
 
@@ -224,6 +231,13 @@ fn validate_new(body: CreateRecording) -> ApiResult<NewRecording> {
         && !(p.is_finite() && p > 0.0)
     {
         return Err(invalid("pixel_size_mm: must be a number greater than 0"));
+    }
+    if body
+        .notes
+        .as_ref()
+        .is_some_and(|n| n.chars().count() > 10_000)
+    {
+        return Err(invalid("notes: must be at most 10000 characters"));
     }
     Ok(NewRecording {
         name,

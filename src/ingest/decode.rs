@@ -2,7 +2,8 @@
 //! The header is read first; a frame over the pixel limit is rejected before any pixel
 //! buffer is allocated.
 
-use std::io::Cursor;
+use std::io::{BufRead, BufReader, Cursor, Read, Seek, SeekFrom};
+use std::path::Path;
 
 use image::{ColorType, ImageDecoder, ImageFormat, ImageReader};
 
@@ -83,13 +84,53 @@ pub fn inspect(bytes: &[u8], name: Label, limits: &Limits) -> Result<FrameInfo, 
     decode(bytes, name, limits).map(|(info, _)| info)
 }
 
+/// Checks and fully decodes the frame in the file at `path`, read as it is decoded (the
+/// file is never in memory whole; only the decoded samples are, under the budget).
+pub fn inspect_file(path: &Path, name: Label, limits: &Limits) -> Result<FrameInfo, IngestError> {
+    decode_file(path, name, limits).map(|(info, _)| info)
+}
+
 /// Decodes a frame under `limits`, returning its description and samples.
 pub fn decode(
     bytes: &[u8],
     name: Label,
     limits: &Limits,
 ) -> Result<(FrameInfo, Pixels), IngestError> {
-    let format = sniff(bytes).ok_or_else(|| IngestError::Undecodable {
+    decode_from(Cursor::new(bytes), bytes, name, limits)
+}
+
+/// [`decode`] of the frame in the file at `path`, read through a buffer.
+pub fn decode_file(
+    path: &Path,
+    name: Label,
+    limits: &Limits,
+) -> Result<(FrameInfo, Pixels), IngestError> {
+    let mut file = std::fs::File::open(path)?;
+    let mut head = [0u8; 64];
+    let mut got = 0;
+    while got < head.len() {
+        match file.read(&mut head[got..])? {
+            0 => break,
+            n => got += n,
+        }
+    }
+    file.seek(SeekFrom::Start(0))?;
+    decode_from(
+        BufReader::with_capacity(64 << 10, file),
+        &head[..got],
+        name,
+        limits,
+    )
+}
+
+/// Decodes the image `reader` holds, whose first bytes are `head` (for the format).
+fn decode_from<R: BufRead + Seek>(
+    source: R,
+    head: &[u8],
+    name: Label,
+    limits: &Limits,
+) -> Result<(FrameInfo, Pixels), IngestError> {
+    let format = sniff(head).ok_or_else(|| IngestError::Undecodable {
         name: name.clone(),
         reason: "not a PNG, TIFF, BMP or JPEG image".into(),
     })?;
@@ -97,7 +138,7 @@ pub fn decode(
         name: name.clone(),
         reason: e.to_string(),
     };
-    let mut reader = ImageReader::with_format(Cursor::new(bytes), format.image_format());
+    let mut reader = ImageReader::with_format(source, format.image_format());
     let mut image_limits = image::Limits::default();
     // Bounds the decoder's own allocations as well; the pixel check below gives the
     // clear error, this keeps a lying header from allocating before we see it.
@@ -141,8 +182,19 @@ pub fn decode(
             });
         }
     };
+    // The decoded samples and the decoder's own buffers come out of the process's
+    // decode budget: a decode waits while others hold it, and one that could never fit
+    // is refused.
+    let need = decoder.total_bytes().saturating_add(DECODER_SLACK);
+    let _reserved = budget::reserve(need).map_err(|capacity| IngestError::DecoderLimit {
+        name: name.clone(),
+        limit: limits.max_frame_pixels,
+        reason: format!(
+            "decoding needs {need} bytes, more than the decode memory budget of {capacity} bytes (limits.max_decode_bytes)"
+        ),
+    })?;
     let mut image_limits = image::Limits::default();
-    image_limits.max_alloc = Some(decoder.total_bytes().saturating_add(1 << 20));
+    image_limits.max_alloc = Some(need);
     decoder.set_limits(image_limits).map_err(undecodable)?;
     let samples = width as usize * height as usize * channels as usize;
     let samples = if bit_depth == 8 {
@@ -166,6 +218,69 @@ pub fn decode(
         },
         samples,
     ))
+}
+
+/// What a decoder may allocate beside the samples it returns (row and inflate buffers).
+const DECODER_SLACK: u64 = 1 << 20;
+
+/// The process's memory for decoded samples: what every frame decode holds while it runs.
+/// Memory is the process's, so the budget is too; [`budget::set_capacity`] sizes it from
+/// `limits.max_decode_bytes` when the service starts.
+pub mod budget {
+    use std::sync::{Condvar, Mutex};
+
+    struct State {
+        capacity: u64,
+        used: u64,
+    }
+
+    static STATE: Mutex<State> = Mutex::new(State {
+        capacity: crate::config::DEFAULT_MAX_DECODE_BYTES,
+        used: 0,
+    });
+    static FREED: Condvar = Condvar::new();
+
+    /// Sets the budget (bytes). Reservations already held keep theirs.
+    pub fn set_capacity(bytes: u64) {
+        lock().capacity = bytes;
+        FREED.notify_all();
+    }
+
+    fn lock() -> std::sync::MutexGuard<'static, State> {
+        STATE.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Bytes of the budget held until it is dropped.
+    #[derive(Debug)]
+    pub struct Reservation(u64);
+
+    impl Drop for Reservation {
+        fn drop(&mut self) {
+            lock().used -= self.0;
+            FREED.notify_all();
+        }
+    }
+
+    /// Waits until `bytes` are free and holds them; `Err(capacity)` at once when `bytes`
+    /// exceed the whole budget.
+    pub fn reserve(bytes: u64) -> Result<Reservation, u64> {
+        let mut state = lock();
+        loop {
+            if bytes > state.capacity {
+                return Err(state.capacity);
+            }
+            if state.used + bytes <= state.capacity {
+                state.used += bytes;
+                return Ok(Reservation(bytes));
+            }
+            state = FREED.wait(state).unwrap_or_else(|e| e.into_inner());
+        }
+    }
+
+    /// Bytes reserved now (for tests and metrics).
+    pub fn in_use() -> u64 {
+        lock().used
+    }
 }
 
 /// `image` writes 16-bit samples in native byte order into a byte buffer.

@@ -13,8 +13,6 @@ pub mod spool;
 pub mod tar_archive;
 pub mod video;
 
-use std::io::Read;
-
 use crate::config::Limits;
 use crate::store::{NewFrame, TempFile};
 
@@ -111,9 +109,7 @@ pub fn frame_from_temp(
     limits: &Limits,
 ) -> Result<NewFrame, IngestError> {
     let sha256 = temp.finish()?;
-    let mut bytes = Vec::with_capacity(temp.size() as usize);
-    std::fs::File::open(temp.path())?.read_to_end(&mut bytes)?;
-    let info = decode::inspect(&bytes, name, limits)?;
+    let info = decode::inspect_file(temp.path(), name, limits)?;
     Ok(NewFrame {
         size: temp.size(),
         temp,

@@ -1,14 +1,24 @@
 //! Frames from a tar archive read as it arrives: entries checked (names, count, unpacked
-//! size) as they are met, decoded on a few threads while the rest is still being received,
-//! ordered by natural file name. All or nothing: the first bad entry fails the archive.
+//! size) as they are met, each streamed to its own temporary file (never held in memory
+//! whole) and decoded on a few threads while the rest is still being received, ordered by
+//! natural file name. All or nothing: the first bad entry in the archive fails it, and
+//! reading stops there.
 
 use std::io::Read;
 use std::path::{Component, Path};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Mutex, mpsc};
 
-use super::{IngestError, Label, decode, frame_from_bytes, natural_order};
+use super::{IngestError, Label, natural_order};
 use crate::config::Limits;
-use crate::store::{FrameFiles, NewFrame};
+use crate::store::{FrameFiles, NewFrame, TempFile};
+
+/// One regular file of the archive, spooled: its place in the archive, name and bytes.
+struct Spooled {
+    index: usize,
+    name: String,
+    temp: TempFile,
+}
 
 /// Reads every regular file in the archive as a frame, in natural name order.
 pub fn read_frames<R: Read>(
@@ -22,52 +32,60 @@ pub fn read_frames<R: Read>(
         .map_err(|e| IngestError::TarInvalid(e.to_string()))?;
 
     let workers = std::thread::available_parallelism().map_or(2, |n| n.get().min(4));
-    let (work_tx, work_rx) = mpsc::sync_channel::<(String, Vec<u8>)>(workers * 2);
+    let (work_tx, work_rx) = mpsc::sync_channel::<Spooled>(workers * 2);
     let work_rx = Mutex::new(work_rx);
-    let (done_tx, done_rx) = mpsc::channel::<(String, Result<NewFrame, IngestError>)>();
+    let (done_tx, done_rx) = mpsc::channel::<(usize, String, Result<NewFrame, IngestError>)>();
+    // Set by the first failure; the reader stops at the next entry, and the workers only
+    // drain what was already queued (so the reader can never wait on a full queue that
+    // nobody empties).
+    let failed = AtomicBool::new(false);
 
     let read_result = std::thread::scope(|scope| {
         for _ in 0..workers {
             let done_tx = done_tx.clone();
-            let work_rx = &work_rx;
+            let (work_rx, failed) = (&work_rx, &failed);
             scope.spawn(move || {
                 loop {
                     let job = work_rx.lock().map(|rx| rx.recv());
-                    let Ok(Ok((name, bytes))) = job else { break };
-                    let label = Label(Some(name.clone()));
-                    let frame = decode::inspect(&bytes, label, limits)
-                        .and_then(|info| frame_from_bytes(files, &bytes, info));
-                    let failed = frame.is_err();
-                    if done_tx.send((name, frame)).is_err() || failed {
+                    let Ok(Ok(Spooled { index, name, temp })) = job else {
+                        break;
+                    };
+                    if failed.load(Ordering::SeqCst) {
+                        continue; // dropped: its file is removed
+                    }
+                    let frame = super::frame_from_temp(temp, Label(Some(name.clone())), limits);
+                    if frame.is_err() {
+                        failed.store(true, Ordering::SeqCst);
+                    }
+                    if done_tx.send((index, name, frame)).is_err() {
                         break;
                     }
                 }
             });
         }
         drop(done_tx);
-        let result = feed_entries(entries, limits, &work_tx);
+        let result = feed_entries(entries, files, limits, &work_tx, &failed);
         drop(work_tx);
         result
     });
 
     let mut frames: Vec<(String, NewFrame)> = Vec::new();
-    let mut first_error: Option<(String, IngestError)> = None;
-    for (name, frame) in done_rx {
+    let mut first_error: Option<(usize, IngestError)> = None;
+    for (index, name, frame) in done_rx {
         match frame {
             Ok(frame) => frames.push((name, frame)),
             Err(e) => {
-                let earlier = first_error
-                    .as_ref()
-                    .is_some_and(|(n, _)| natural_order::compare(n, &name).is_le());
-                if !earlier {
-                    first_error = Some((name, e));
+                if first_error.as_ref().is_none_or(|(i, _)| index < *i) {
+                    first_error = Some((index, e));
                 }
             }
         }
     }
-    read_result?;
-    if let Some((_, e)) = first_error {
-        return Err(e);
+    // The reader's own failure is at the entry it was reading, after every entry it
+    // queued; a frame that failed before it is the first bad entry.
+    match (read_result, first_error) {
+        (_, Some((_, e))) | (Err(e), None) => return Err(e),
+        (Ok(()), None) => {}
     }
     if frames.is_empty() {
         return Err(IngestError::NoFrames);
@@ -76,15 +94,21 @@ pub fn read_frames<R: Read>(
     Ok(frames.into_iter().map(|(_, f)| f).collect())
 }
 
-/// Walks the entries, enforcing the limits, and hands each regular file to the workers.
+/// Walks the entries, enforcing the limits, and hands each regular file to the workers,
+/// spooled to a temporary file; stops at the first entry after a worker failed.
 fn feed_entries<R: Read>(
     entries: tar::Entries<'_, R>,
+    files: &FrameFiles,
     limits: &Limits,
-    work_tx: &mpsc::SyncSender<(String, Vec<u8>)>,
+    work_tx: &mpsc::SyncSender<Spooled>,
+    failed: &AtomicBool,
 ) -> Result<(), IngestError> {
     let mut count = 0u64;
     let mut unpacked = 0u64;
-    for entry in entries {
+    for (index, entry) in entries.enumerate() {
+        if failed.load(Ordering::SeqCst) {
+            return Ok(()); // a worker's error is the one to report
+        }
         let mut entry = entry.map_err(|e| IngestError::TarInvalid(e.to_string()))?;
         count += 1;
         if count > limits.max_tar_entries {
@@ -112,19 +136,16 @@ fn feed_entries<R: Read>(
                 limit: limits.max_unpacked_bytes,
             });
         }
-        // The header's size is a claim; reading proves it, so reserve only a bounded part.
-        let mut bytes = Vec::with_capacity(size.min(64 << 20) as usize);
-        entry
-            .read_to_end(&mut bytes)
+        let mut temp = files.temp_file()?;
+        let copied = std::io::copy(&mut entry, &mut temp)
             .map_err(|e| IngestError::TarInvalid(format!("entry {name:?}: {e}")))?;
-        if (bytes.len() as u64) < size {
+        if copied < size {
             return Err(IngestError::TarInvalid(format!(
                 "entry {name:?} is truncated"
             )));
         }
-        if work_tx.send((name, bytes)).is_err() {
-            // A worker stopped on a bad frame; its error is the one to report.
-            return Ok(());
+        if work_tx.send(Spooled { index, name, temp }).is_err() {
+            return Ok(()); // no worker is left; theirs are the errors to report
         }
     }
     Ok(())

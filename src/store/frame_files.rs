@@ -86,6 +86,41 @@ impl FrameFiles {
         Ok(())
     }
 
+    /// Removes the files under `frames/` whose path relative to it is not in `keep`,
+    /// and folders left empty. Returns how many files were removed.
+    pub fn remove_unreferenced(
+        &self,
+        keep: &std::collections::HashSet<String>,
+    ) -> std::io::Result<u64> {
+        let mut removed = 0;
+        for dir in std::fs::read_dir(&self.frames)? {
+            let dir = dir?;
+            let recording = dir.file_name().to_string_lossy().into_owned();
+            if !dir.file_type()?.is_dir() {
+                std::fs::remove_file(dir.path())?;
+                removed += 1;
+                continue;
+            }
+            let mut left = 0;
+            for file in std::fs::read_dir(dir.path())? {
+                let file = file?;
+                let relative = format!("{recording}/{}", file.file_name().to_string_lossy());
+                if keep.contains(&relative) {
+                    left += 1;
+                } else if file.file_type()?.is_dir() {
+                    std::fs::remove_dir_all(file.path())?;
+                } else {
+                    std::fs::remove_file(file.path())?;
+                    removed += 1;
+                }
+            }
+            if left == 0 {
+                std::fs::remove_dir(dir.path())?;
+            }
+        }
+        Ok(removed)
+    }
+
     /// Removes every frame file of a recording.
     pub fn remove_recording(&self, recording: &str) -> std::io::Result<()> {
         let dir = self.frames.join(recording);
@@ -105,6 +140,7 @@ pub struct TempFile {
 }
 
 impl TempFile {
+    /// Appends `bytes`, hashing them.
     pub fn write_all(&mut self, bytes: &[u8]) -> std::io::Result<()> {
         let file = self
             .file
@@ -137,6 +173,17 @@ impl TempFile {
         self.finish()?;
         std::fs::rename(&self.path, target)?;
         self.path = PathBuf::new();
+        Ok(())
+    }
+}
+
+impl Write for TempFile {
+    fn write(&mut self, bytes: &[u8]) -> std::io::Result<usize> {
+        self.write_all(bytes)?;
+        Ok(bytes.len())
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
         Ok(())
     }
 }

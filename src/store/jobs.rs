@@ -174,9 +174,13 @@ impl Store {
     /// key made (and `false`), provided the spec is the same.
     pub async fn create_job(&self, new: NewJob) -> Result<(JobRow, bool), StoreError> {
         let id = uuid::Uuid::now_v7().to_string();
+        // One statement: the job is inserted only while its recording exists, so a
+        // concurrent delete of the recording either sees this job (and refuses) or came
+        // first (and this insert does nothing).
         let inserted = sqlx::query(
             "INSERT INTO jobs (id, recording_id, spec, idempotency_key, max_attempts, progress_total, created_at) \
-             VALUES (?, ?, ?, ?, ?, ?, ?) ON CONFLICT (idempotency_key) DO NOTHING",
+             SELECT ?1, ?2, ?3, ?4, ?5, ?6, ?7 WHERE EXISTS (SELECT 1 FROM recordings WHERE id = ?2) \
+             ON CONFLICT (idempotency_key) DO NOTHING",
         )
         .bind(&id)
         .bind(&new.recording_id)
@@ -190,11 +194,15 @@ impl Store {
         if inserted.rows_affected() == 1 {
             return Ok((self.job(&id).await?, true));
         }
-        let key = new.idempotency_key.unwrap_or_default();
+        let not_found = || StoreError::RecordingNotFound(new.recording_id.clone());
+        let Some(key) = new.idempotency_key.clone() else {
+            return Err(not_found());
+        };
         let first: JobRow = sqlx::query_as(select_jobs!("WHERE idempotency_key = ?"))
             .bind(&key)
-            .fetch_one(&self.pool)
-            .await?;
+            .fetch_optional(&self.pool)
+            .await?
+            .ok_or_else(not_found)?;
         if first.spec != new.spec || first.recording_id != new.recording_id {
             return Err(StoreError::IdempotencyKeyReused { key, job: first.id });
         }

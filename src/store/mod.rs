@@ -33,6 +33,7 @@ pub struct Store {
     /// Serialises the short check-and-commit step of frame writes, so that the
     /// "same recording shape" and "index free" checks cannot race.
     commit_lock: std::sync::Arc<tokio::sync::Mutex<()>>,
+    crash_after_rename: bool,
 }
 
 impl Store {
@@ -52,11 +53,43 @@ impl Store {
             .connect_with(options)
             .await?;
         sqlx::migrate!("./migrations").run(&pool).await?;
-        Ok(Self {
+        let store = Self {
             pool,
             files,
             commit_lock: Default::default(),
-        })
+            crash_after_rename: false,
+        };
+        let removed = store.remove_orphan_files().await?;
+        if removed > 0 {
+            tracing::warn!(
+                "removed {removed} frame file(s) that no committed frame references (left by a process that stopped mid-upload)"
+            );
+        }
+        Ok(store)
+    }
+
+    /// Test hook: abort the process after an upload's files are renamed into `frames/`
+    /// and before the transaction that indexes them commits (the crash window that
+    /// [`Store::remove_orphan_files`] cleans up after).
+    #[doc(hidden)]
+    pub fn crash_after_rename(&mut self, crash: bool) {
+        self.crash_after_rename = crash;
+    }
+
+    /// Removes every file under `frames/` that no frame row references, and the folders
+    /// of recordings that no longer exist. A process stopped between moving an upload's
+    /// files into place and committing their rows leaves such files; run at start,
+    /// before any request is served. Returns how many files were removed.
+    pub async fn remove_orphan_files(&self) -> anyhow::Result<u64> {
+        let referenced: Vec<(String,)> = sqlx::query_as("SELECT file FROM frames")
+            .fetch_all(&self.pool)
+            .await?;
+        let referenced: std::collections::HashSet<String> =
+            referenced.into_iter().map(|(f,)| f).collect();
+        let files = self.files.clone();
+        let removed =
+            tokio::task::spawn_blocking(move || files.remove_unreferenced(&referenced)).await??;
+        Ok(removed)
     }
 
     pub fn files(&self) -> &FrameFiles {

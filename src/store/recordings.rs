@@ -390,6 +390,10 @@ impl Store {
         .map_err(std::io::Error::other)?;
         placed.extend(moved);
         result?;
+        if self.crash_after_rename {
+            tracing::error!("crash_after_rename: aborting before the frames' rows commit");
+            std::process::abort();
+        }
 
         let mut tx = self.pool.begin().await?;
         for (index, sha256, size, bit_depth, format, relative) in &rows {
@@ -488,19 +492,35 @@ impl Store {
     /// Deletes a recording, its frame index and its files.
     pub async fn delete_recording(&self, id: &str) -> Result<(), StoreError> {
         let _guard = self.commit_lock.lock().await;
-        let jobs = self.active_jobs_of(id).await?;
-        if jobs > 0 {
-            return Err(StoreError::RecordingInUse {
-                id: id.to_owned(),
-                jobs,
-            });
-        }
-        let done = sqlx::query("DELETE FROM recordings WHERE id = ?")
+        // The check for active jobs and the delete are one statement, so a job admitted
+        // at the same moment (whose insert checks that the recording exists, likewise in
+        // one statement) comes either wholly before the delete (409) or after it (404).
+        loop {
+            let done = sqlx::query(
+                "DELETE FROM recordings WHERE id = ?1 AND NOT EXISTS \
+                 (SELECT 1 FROM jobs WHERE recording_id = ?1 AND state IN ('queued', 'running'))",
+            )
             .bind(id)
             .execute(&self.pool)
             .await?;
-        if done.rows_affected() == 0 {
-            return Err(StoreError::RecordingNotFound(id.to_owned()));
+            if done.rows_affected() == 1 {
+                break;
+            }
+            let jobs = self.active_jobs_of(id).await?;
+            if jobs > 0 {
+                return Err(StoreError::RecordingInUse {
+                    id: id.to_owned(),
+                    jobs,
+                });
+            }
+            let exists: Option<(i64,)> = sqlx::query_as("SELECT 1 FROM recordings WHERE id = ?")
+                .bind(id)
+                .fetch_optional(&self.pool)
+                .await?;
+            if exists.is_none() {
+                return Err(StoreError::RecordingNotFound(id.to_owned()));
+            }
+            // Its last active job ended between the two statements: try again.
         }
         let files = self.files.clone();
         let id = id.to_owned();

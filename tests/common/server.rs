@@ -1,0 +1,203 @@
+//! The real `hedpf serve` binary as a child process, for tests that kill it, restart it
+//! or watch its threads and memory. Each test binary uses a part of it.
+#![allow(dead_code)]
+
+use std::io::{BufRead, BufReader};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use hedpf::synth::Scene;
+use serde_json::{Value, json};
+
+pub struct Server {
+    pub child: Child,
+    pub base: String,
+    pub client: reqwest::Client,
+}
+
+/// Starts `hedpf serve` on a free loopback port over `data_dir`.
+pub fn start(data_dir: &std::path::Path, env: &[(&str, &str)]) -> Server {
+    start_on("127.0.0.1:0", data_dir, env)
+}
+
+/// As [`start`], listening on `bind` (which may name a host, as `localhost:0`).
+pub fn start_on(bind: &str, data_dir: &std::path::Path, env: &[(&str, &str)]) -> Server {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_hedpf"))
+        .args(["serve", "--bind", bind, "--data-dir"])
+        .arg(data_dir)
+        .env("HEDPF_LOG", "hedpf=info")
+        .env("NO_COLOR", "1")
+        .envs(env.iter().copied())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("hedpf serve starts");
+    let stderr = child.stderr.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    // Reads the log until the listening line, then keeps draining it (to our stderr).
+    std::thread::spawn(move || {
+        let mut sent = false;
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            eprintln!("[server] {line}");
+            if !sent && let Some(at) = line.find("listening on http://") {
+                let addr: String = line[at + "listening on ".len()..]
+                    .chars()
+                    .take_while(|c| !c.is_whitespace() && *c != '\u{1b}')
+                    .collect();
+                let _ = tx.send(addr);
+                sent = true;
+            }
+        }
+    });
+    let base = rx
+        .recv_timeout(Duration::from_secs(60))
+        .expect("the server says where it listens");
+    Server {
+        child,
+        base,
+        client: reqwest::Client::new(),
+    }
+}
+
+impl Server {
+    pub fn url(&self, path: &str) -> String {
+        format!("{}{path}", self.base)
+    }
+
+    pub async fn json(&self, path: &str) -> Value {
+        let response = self.client.get(self.url(path)).send().await.unwrap();
+        assert!(
+            response.status().is_success(),
+            "GET {path}: {}",
+            response.status()
+        );
+        response.json().await.unwrap()
+    }
+
+    pub async fn upload(&self, scene: &dyn Scene) -> String {
+        let rec: Value = self
+            .client
+            .post(self.url("/v1/recordings"))
+            .json(&json!({ "name": "square", "fps": scene.truth().fps }))
+            .send()
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
+        let id = rec["id"].as_str().unwrap().to_owned();
+        let mut tar = tar::Builder::new(Vec::new());
+        for i in 0..scene.frame_count() {
+            let png = hedpf::synth::frame_png(scene, i);
+            let mut header = tar::Header::new_gnu();
+            header.set_size(png.len() as u64);
+            header.set_mode(0o644);
+            header.set_cksum();
+            tar.append_data(&mut header, hedpf::synth::frame_name(i), png.as_slice())
+                .unwrap();
+        }
+        let response = self
+            .client
+            .post(self.url(&format!("/v1/recordings/{id}/frames")))
+            .header("content-type", "application/x-tar")
+            .body(tar.into_inner().unwrap())
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(response.status(), 201);
+        let sealed = self
+            .client
+            .post(self.url(&format!("/v1/recordings/{id}/seal")))
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(sealed.status(), 200);
+        id
+    }
+
+    pub async fn submit(&self, spec: &Value) -> String {
+        let response = self
+            .client
+            .post(self.url("/v1/jobs"))
+            .json(spec)
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(response.status(), 202);
+        response.json::<Value>().await.unwrap()["id"]
+            .as_str()
+            .unwrap()
+            .to_owned()
+    }
+
+    pub async fn wait(&self, id: &str, done: impl Fn(&Value) -> bool) -> Value {
+        let deadline = Instant::now() + Duration::from_secs(180);
+        loop {
+            let job = self.json(&format!("/v1/jobs/{id}")).await;
+            if done(&job) {
+                return job;
+            }
+            assert!(Instant::now() < deadline, "job never got there: {job}");
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    }
+
+    pub async fn wait_finished(&self, id: &str) -> Value {
+        self.wait(id, |j| {
+            ["succeeded", "failed", "cancelled"].contains(&j["state"].as_str().unwrap())
+        })
+        .await
+    }
+
+    /// The displacements document exactly as served.
+    pub async fn displacements_text(&self, id: &str) -> String {
+        let response = self
+            .client
+            .get(self.url(&format!("/v1/jobs/{id}/displacements")))
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(response.status(), 200);
+        response.text().await.unwrap()
+    }
+
+    pub fn terminate(&mut self) -> std::process::ExitStatus {
+        // SAFETY: signalling our own child process by its pid.
+        unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) };
+        let deadline = Instant::now() + Duration::from_secs(60);
+        loop {
+            if let Some(status) = self.child.try_wait().unwrap() {
+                return status;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "the server did not stop on SIGTERM"
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
+impl Server {
+    /// A line of the child's `/proc/<pid>/status` (`VmHWM`, `VmRSS`, `Threads`), as the
+    /// number it starts with (kB for memory).
+    pub fn status(&self, field: &str) -> u64 {
+        let text = std::fs::read_to_string(format!("/proc/{}/status", self.child.id()))
+            .expect("the server's /proc status");
+        text.lines()
+            .find_map(|l| l.strip_prefix(field)?.strip_prefix(':'))
+            .and_then(|v| v.split_whitespace().next()?.parse().ok())
+            .unwrap_or_else(|| panic!("no {field} in /proc status"))
+    }
+
+    /// The host:port the server listens on.
+    pub fn addr(&self) -> String {
+        self.base.trim_start_matches("http://").to_owned()
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
