@@ -92,7 +92,7 @@ impl Application {
 }
 
 /// Accepts connections and serves `router` on each until `shutdown` resolves, then
-/// stops accepting and waits for the connections to finish their requests. A connection
+/// stops accepting and waits (30 s at most) for the connections to finish their requests. A connection
 /// that sends no complete request head within `http.header_timeout_secs` of being ready
 /// for one (new, or idle between requests) is closed.
 async fn serve(
@@ -139,7 +139,15 @@ async fn serve(
         });
     }
     drop(listener);
-    graceful.shutdown().await;
+    // Requests in flight finish; a client that keeps its connection busy past this is
+    // cut off, so that SIGTERM always stops the process.
+    const DRAIN: Duration = Duration::from_secs(30);
+    if tokio::time::timeout(DRAIN, graceful.shutdown()).await.is_err() {
+        tracing::warn!(
+            "connections still open {} s after shutdown began; closing them",
+            DRAIN.as_secs()
+        );
+    }
     Ok(())
 }
 

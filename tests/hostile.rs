@@ -300,6 +300,18 @@ async fn memory_stays_within_the_decode_budget_whatever_the_body_size() {
         assert_eq!(upload.await.unwrap().unwrap().status(), StatusCode::CREATED);
     }
 
+    let peak = server.status("VmHWM");
+    let grew_mib = peak.saturating_sub(base) / 1024;
+    eprintln!(
+        "RSS at start {} MiB, peak {} MiB: +{grew_mib} MiB (budget {BUDGET_MIB} MiB)",
+        base / 1024,
+        peak / 1024
+    );
+    // The budget plus the spooling buffers, the tar reader's and the PNG encoder's
+    // (without the budget, four decodes at once would add 4 × 96 MiB; reading the bodies
+    // whole, 200 MiB each).
+    assert!(grew_mib <= BUDGET_MIB + 64, "peak grew by {grew_mib} MiB");
+
     // A frame that needs more than the whole budget is refused, not waited for.
     let id = create_recording(&server, 100.0).await;
     let response = server
@@ -317,18 +329,6 @@ async fn memory_stays_within_the_decode_budget_whatever_the_body_size() {
             .contains("max_decode_bytes"),
         "{body}"
     );
-
-    let peak = server.status("VmHWM");
-    let grew_mib = peak.saturating_sub(base) / 1024;
-    eprintln!(
-        "RSS at start {} MiB, peak {} MiB: +{grew_mib} MiB (budget {BUDGET_MIB} MiB)",
-        base / 1024,
-        peak / 1024
-    );
-    // The budget plus the spooling buffers, the tar reader's and the PNG encoder's
-    // (without the budget, four decodes at once would add 4 × 96 MiB; reading the bodies
-    // whole, 200 MiB each).
-    assert!(grew_mib <= BUDGET_MIB + 64, "peak grew by {grew_mib} MiB");
 }
 
 /// Writes `writes` (bytes, then a pause) to the server while reading what it answers;

@@ -467,11 +467,7 @@ pub async fn post_frames(
         source,
         warnings,
     } = if content_type.starts_with("multipart/form-data") {
-        let multipart = axum::extract::Multipart::from_request(request, &state)
-            .await
-            .map_err(|e| ApiError::from(IngestError::Multipart(e.body_text())))?;
-        let parts = spool_parts(multipart, &state).await?;
-        frames_from_parts(parts, rec.fps, files, limits).await?
+        read_multipart(request, rec.fps, files, limits).await?
     } else if content_type.starts_with("application/x-tar")
         || content_type.starts_with("application/tar")
     {
@@ -505,11 +501,27 @@ pub async fn post_frames(
     ))
 }
 
+/// Reads a multipart frame upload, as `POST …/frames` does: every part spooled to disk,
+/// then read as frames, a Photron pair, a `.cine` or a video (for a recording of `fps`).
+/// The frames are not yet stored. (Also the multipart fuzz target's entry point.)
+pub async fn read_multipart(
+    request: Request,
+    fps: f64,
+    files: crate::store::FrameFiles,
+    limits: crate::config::Limits,
+) -> ApiResult<Ingested> {
+    let multipart = axum::extract::Multipart::from_request(request, &())
+        .await
+        .map_err(|e| ApiError::from(IngestError::Multipart(e.body_text())))?;
+    let parts = spool_parts(multipart, &files, &limits).await?;
+    frames_from_parts(parts, fps, files, limits).await
+}
+
 /// Frames read from an upload, with what the source said about itself.
-struct Ingested {
-    frames: Vec<NewFrame>,
-    source: Option<SourceInfo>,
-    warnings: Vec<SourceWarning>,
+pub struct Ingested {
+    pub frames: Vec<NewFrame>,
+    pub source: Option<SourceInfo>,
+    pub warnings: Vec<SourceWarning>,
 }
 
 impl Ingested {
@@ -579,9 +591,9 @@ struct Part {
 
 async fn spool_parts(
     mut multipart: axum::extract::Multipart,
-    state: &AppState,
+    files: &crate::store::FrameFiles,
+    limits: &crate::config::Limits,
 ) -> ApiResult<Vec<Part>> {
-    let limits = state.config.limits;
     let mut parts = Vec::new();
     loop {
         let field = match multipart.next_field().await {
@@ -602,7 +614,7 @@ async fn spool_parts(
             .unwrap_or_else(|| format!("part {}", parts.len()));
         let field_name = field.name().map(str::to_owned);
         let field = field.map(|chunk| chunk.map_err(|e| multipart_error(e, limits.max_body_bytes)));
-        let temp = spool(field, state.store.files(), limits.max_body_bytes).await?;
+        let temp = spool(field, files, limits.max_body_bytes).await?;
         parts.push(Part {
             name,
             field: field_name,
