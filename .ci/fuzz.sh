@@ -19,7 +19,7 @@ for target in tar multipart photron cine job_spec; do
   mkdir -p fuzz/artifacts
   echo "-- fuzz $target for $seconds s"
   if ! cargo fuzz run -O "$target" "fuzz/corpus/$target" "fuzz/seeds/$target" -- \
-    -max_total_time="$seconds" -timeout=20 -rss_limit_mb=2048 -print_final_stats=1 \
+    -max_total_time="$seconds" -seed=1 -timeout=20 -rss_limit_mb=2048 -print_final_stats=1 \
     > "$log" 2>&1; then
     grep -v "^#[0-9]" "$log" | tail -c 8000
     echo "fuzz target $target failed; the input is under fuzz/artifacts/$target/"
