@@ -142,7 +142,10 @@ async fn serve(
     // Requests in flight finish; a client that keeps its connection busy past this is
     // cut off, so that SIGTERM always stops the process.
     const DRAIN: Duration = Duration::from_secs(30);
-    if tokio::time::timeout(DRAIN, graceful.shutdown()).await.is_err() {
+    if tokio::time::timeout(DRAIN, graceful.shutdown())
+        .await
+        .is_err()
+    {
         tracing::warn!(
             "connections still open {} s after shutdown began; closing them",
             DRAIN.as_secs()
