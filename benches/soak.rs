@@ -8,13 +8,15 @@
 #[path = "../tests/common/server.rs"]
 mod server;
 
+use server::{Server, job_spec, png8, tar_of};
+
 use std::collections::BTreeMap;
 use std::io::{Read, Write};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use hedpf::synth::{Scene, Square};
-use serde_json::{Value, json};
+use serde_json::Value;
 use sha2::{Digest, Sha256};
 
 type Latencies = Arc<Mutex<BTreeMap<&'static str, Vec<f64>>>>;
@@ -25,51 +27,15 @@ fn record(lat: &Latencies, kind: &'static str, since: Instant) {
     lat.lock().unwrap().entry(kind).or_default().push(ms);
 }
 
-fn png8(width: u32, height: u32, seed: u32) -> Vec<u8> {
-    let pixels: Vec<u8> = (0..width * height)
-        .map(|i| (i.wrapping_mul(7).wrapping_add(seed * 31)) as u8)
-        .collect();
-    let image = image::GrayImage::from_raw(width, height, pixels).unwrap();
-    let mut out = std::io::Cursor::new(Vec::new());
-    image.write_to(&mut out, image::ImageFormat::Png).unwrap();
-    out.into_inner()
-}
-
-fn tar_of(entries: &[(String, Vec<u8>)]) -> Vec<u8> {
-    let mut tar = tar::Builder::new(Vec::new());
-    for (name, bytes) in entries {
-        let mut header = tar::Header::new_gnu();
-        header.set_size(bytes.len() as u64);
-        header.set_mode(0o644);
-        header.set_cksum();
-        tar.append_data(&mut header, name, bytes.as_slice())
-            .unwrap();
-    }
-    tar.into_inner().unwrap()
-}
-
 fn sha(bytes: &[u8]) -> String {
     hex::encode(Sha256::digest(bytes))
-}
-
-async fn create(client: &reqwest::Client, base: &str) -> String {
-    let r: Value = client
-        .post(format!("{base}/v1/recordings"))
-        .json(&json!({ "name": "soak", "fps": 250.0 }))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
-    r["id"].as_str().unwrap().to_owned()
 }
 
 /// One uploader: recordings of 24 frames (PUTs and a tar), with a hostile request in
 /// every round.
 async fn uploader(
     who: u32,
-    base: String,
+    server: Arc<Server>,
     addr: String,
     until: Instant,
     lat: Latencies,
@@ -77,11 +43,12 @@ async fn uploader(
     server_errors: Arc<Mutex<u64>>,
 ) {
     let client = reqwest::Client::new();
+    let base = server.base.clone();
     let mut round = 0u32;
     while Instant::now() < until {
         round += 1;
         let t = Instant::now();
-        let id = create(&client, &base).await;
+        let id = server.create_recording("soak", 250.0).await;
         record(&lat, "create recording", t);
         for index in 0..16u64 {
             let png = png8(96, 64, who * 1000 + round * 16 + index as u32);
@@ -198,13 +165,7 @@ async fn job_runner(base: String, until: Instant, lat: Latencies, server: &Serve
     };
     let truth = scene.truth();
     let recording = server.upload(&scene).await;
-    let spec = |recording: &str| {
-        json!({
-            "recording_id": recording,
-            "rois": truth.rois.iter().map(|r| json!({ "name": r.name, "x": r.x, "y": r.y, "width": r.width, "height": r.height })).collect::<Vec<_>>(),
-            "particles": 2000,
-        })
-    };
+    let spec = |recording: &str| job_spec(recording, &truth, 2000);
     while Instant::now() < until {
         let t = Instant::now();
         let job: Value = client
@@ -258,8 +219,6 @@ async fn job_runner(base: String, until: Instant, lat: Latencies, server: &Serve
     }
 }
 
-use server::Server;
-
 fn percentile(sorted: &[f64], p: f64) -> f64 {
     if sorted.is_empty() {
         return f64::NAN;
@@ -305,7 +264,7 @@ async fn main() {
     for who in 0..8 {
         tasks.push(tokio::spawn(uploader(
             who,
-            base.clone(),
+            server.clone(),
             addr.clone(),
             until,
             lat.clone(),

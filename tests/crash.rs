@@ -5,7 +5,7 @@
 mod server;
 
 use hedpf::synth::{Scene, Square};
-use serde_json::{Value, json};
+use serde_json::Value;
 use server::start;
 
 fn scene() -> Square {
@@ -21,13 +21,7 @@ fn scene() -> Square {
 }
 
 fn spec(recording: &str, scene: &Square) -> Value {
-    let truth = scene.truth();
-    json!({
-        "recording_id": recording,
-        "rois": truth.rois.iter().map(|r| json!({ "name": r.name, "x": r.x, "y": r.y, "width": r.width, "height": r.height })).collect::<Vec<_>>(),
-        "particles": 20000,
-        "seed": 3,
-    })
+    server::job_spec(recording, &scene.truth(), 20000)
 }
 
 fn running_past(frames: u64) -> impl Fn(&Value) -> bool {

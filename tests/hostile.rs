@@ -16,21 +16,10 @@ use std::time::{Duration, Instant};
 use hedpf::synth::{Scene, Square};
 use reqwest::StatusCode;
 use serde_json::{Value, json};
-use server::{Server, start, start_on};
+use server::{Server, job_spec, png8, start, start_on, tar_of};
 
 async fn create_recording(server: &Server, fps: f64) -> String {
-    let response = server
-        .client
-        .post(server.url("/v1/recordings"))
-        .json(&json!({ "name": "hostile", "fps": fps }))
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(response.status(), StatusCode::CREATED);
-    response.json::<Value>().await.unwrap()["id"]
-        .as_str()
-        .unwrap()
-        .to_owned()
+    server.create_recording("hostile", fps).await
 }
 
 async fn problem(response: reqwest::Response, status: StatusCode, code: &str) -> Value {
@@ -38,28 +27,6 @@ async fn problem(response: reqwest::Response, status: StatusCode, code: &str) ->
     let body: Value = response.json().await.unwrap();
     assert_eq!(body["code"], code, "{body}");
     body
-}
-
-fn png8(width: u32, height: u32, seed: u8) -> Vec<u8> {
-    let pixels: Vec<u8> = (0..width * height)
-        .map(|i| (i as u8).wrapping_mul(7).wrapping_add(seed))
-        .collect();
-    let image = image::GrayImage::from_raw(width, height, pixels).unwrap();
-    let mut out = std::io::Cursor::new(Vec::new());
-    image.write_to(&mut out, image::ImageFormat::Png).unwrap();
-    out.into_inner()
-}
-
-fn tar_of(entries: &[(&str, &[u8])]) -> Vec<u8> {
-    let mut tar = tar::Builder::new(Vec::new());
-    for (name, bytes) in entries {
-        let mut header = tar::Header::new_gnu();
-        header.set_size(bytes.len() as u64);
-        header.set_mode(0o644);
-        header.set_cksum();
-        tar.append_data(&mut header, name, *bytes).unwrap();
-    }
-    tar.into_inner().unwrap()
 }
 
 /// Bytes that are no image (a seeded xorshift).
@@ -172,12 +139,8 @@ async fn a_job_posted_while_its_recording_is_deleted_is_either_kept_or_never_mad
     let (mut kept, mut refused) = (0, 0);
     for round in 0..24 {
         let recording = server.upload(&scene).await;
-        let spec = json!({
-            "recording_id": recording,
-            "rois": truth.rois.iter().map(|r| json!({ "name": r.name, "x": r.x, "y": r.y, "width": r.width, "height": r.height })).collect::<Vec<_>>(),
-            // Long enough to be running still when the delete lands.
-            "particles": 50000,
-        });
+        // Long enough to be running still when the delete lands.
+        let spec = job_spec(&recording, &truth, 50000);
         let post = server
             .client
             .post(server.url("/v1/jobs"))

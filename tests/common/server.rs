@@ -73,33 +73,39 @@ impl Server {
         response.json().await.unwrap()
     }
 
-    pub async fn upload(&self, scene: &dyn Scene) -> String {
-        let rec: Value = self
+    /// Creates an empty recording and returns its id.
+    pub async fn create_recording(&self, name: &str, fps: f64) -> String {
+        let response = self
             .client
             .post(self.url("/v1/recordings"))
-            .json(&json!({ "name": "square", "fps": scene.truth().fps }))
+            .json(&json!({ "name": name, "fps": fps }))
             .send()
             .await
-            .unwrap()
-            .json()
-            .await
             .unwrap();
-        let id = rec["id"].as_str().unwrap().to_owned();
-        let mut tar = tar::Builder::new(Vec::new());
-        for i in 0..scene.frame_count() {
-            let png = hedpf::synth::frame_png(scene, i);
-            let mut header = tar::Header::new_gnu();
-            header.set_size(png.len() as u64);
-            header.set_mode(0o644);
-            header.set_cksum();
-            tar.append_data(&mut header, hedpf::synth::frame_name(i), png.as_slice())
-                .unwrap();
-        }
+        assert_eq!(response.status(), 201);
+        response.json::<Value>().await.unwrap()["id"]
+            .as_str()
+            .unwrap()
+            .to_owned()
+    }
+
+    /// Creates a recording, uploads every frame of `scene` as one tar and seals it.
+    pub async fn upload(&self, scene: &dyn Scene) -> String {
+        let id = self.create_recording("square", scene.truth().fps).await;
+        let frames: Vec<(String, Vec<u8>)> = (0..scene.frame_count())
+            .map(|i| {
+                (
+                    hedpf::synth::frame_name(i),
+                    hedpf::synth::frame_png(scene, i),
+                )
+            })
+            .collect();
+        let tar = tar_of(&frames);
         let response = self
             .client
             .post(self.url(&format!("/v1/recordings/{id}/frames")))
             .header("content-type", "application/x-tar")
-            .body(tar.into_inner().unwrap())
+            .body(tar)
             .send()
             .await
             .unwrap();
@@ -193,6 +199,41 @@ impl Server {
     pub fn addr(&self) -> String {
         self.base.trim_start_matches("http://").to_owned()
     }
+}
+
+/// A job spec over every truth ROI of `truth`, with `particles` and seed 3.
+pub fn job_spec(recording: &str, truth: &hedpf::synth::Truth, particles: u32) -> Value {
+    json!({
+        "recording_id": recording,
+        "rois": truth.rois.iter().map(|r| json!({ "name": r.name, "x": r.x, "y": r.y, "width": r.width, "height": r.height })).collect::<Vec<_>>(),
+        "particles": particles,
+        "seed": 3,
+    })
+}
+
+/// A gray 8-bit PNG whose pixels follow from `seed`.
+pub fn png8(width: u32, height: u32, seed: u32) -> Vec<u8> {
+    let pixels: Vec<u8> = (0..width * height)
+        .map(|i| i.wrapping_mul(7).wrapping_add(seed.wrapping_mul(31)) as u8)
+        .collect();
+    let image = image::GrayImage::from_raw(width, height, pixels).unwrap();
+    let mut out = std::io::Cursor::new(Vec::new());
+    image.write_to(&mut out, image::ImageFormat::Png).unwrap();
+    out.into_inner()
+}
+
+/// A tar of `(name, bytes)` entries, in order.
+pub fn tar_of<N: AsRef<str>, B: AsRef<[u8]>>(entries: &[(N, B)]) -> Vec<u8> {
+    let mut tar = tar::Builder::new(Vec::new());
+    for (name, bytes) in entries {
+        let bytes = bytes.as_ref();
+        let mut header = tar::Header::new_gnu();
+        header.set_size(bytes.len() as u64);
+        header.set_mode(0o644);
+        header.set_cksum();
+        tar.append_data(&mut header, name.as_ref(), bytes).unwrap();
+    }
+    tar.into_inner().unwrap()
 }
 
 impl Drop for Server {
