@@ -100,7 +100,11 @@ impl HttpBody for Watched {
     ) -> Poll<Option<Result<Frame<Bytes>, Self::Error>>> {
         let this = self.get_mut();
         if this.cut.load(Ordering::SeqCst) {
-            return Poll::Ready(None);
+            // Never an end of stream after a cut: a reader that polls again must not take
+            // what it has for the whole body.
+            return Poll::Ready(Some(Err(axum::Error::new(BodyTimedOut(
+                "the body was cut off".into(),
+            )))));
         }
         match Pin::new(&mut this.inner).poll_frame(cx) {
             Poll::Ready(Some(Ok(frame))) => {

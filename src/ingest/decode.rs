@@ -276,11 +276,6 @@ pub mod budget {
             state = FREED.wait(state).unwrap_or_else(|e| e.into_inner());
         }
     }
-
-    /// Bytes reserved now (for tests and metrics).
-    pub fn in_use() -> u64 {
-        lock().used
-    }
 }
 
 /// `image` writes 16-bit samples in native byte order into a byte buffer.
@@ -320,6 +315,14 @@ mod tests {
 
     fn limits() -> Limits {
         Limits::default()
+    }
+
+    #[test]
+    fn a_decode_larger_than_the_whole_budget_is_refused_not_waited_for() {
+        let capacity = budget::reserve(u64::MAX).unwrap_err();
+        assert!(capacity >= 1 << 20, "{capacity}");
+        // One that fits is granted and handed back on drop.
+        drop(budget::reserve(1024).unwrap());
     }
 
     #[test]
