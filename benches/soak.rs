@@ -53,9 +53,8 @@ async fn uploader(
         for index in 0..16u64 {
             let png = png8(96, 64, who * 1000 + round * 16 + index as u32);
             let t = Instant::now();
-            let r = client
-                .put(format!("{base}/v1/recordings/{id}/frames/{index}"))
-                .body(png.clone())
+            let r = server
+                .put_frame(&id, index, png.clone())
                 .send()
                 .await
                 .unwrap();
@@ -75,13 +74,7 @@ async fn uploader(
             })
             .collect();
         let t = Instant::now();
-        let r = client
-            .post(format!("{base}/v1/recordings/{id}/frames"))
-            .header("content-type", "application/x-tar")
-            .body(tar_of(&frames))
-            .send()
-            .await
-            .unwrap();
+        let r = server.post_tar(&id, tar_of(&frames)).send().await.unwrap();
         record(&lat, "POST tar (8 frames)", t);
         if r.status().is_success() {
             let mut s = stored.lock().unwrap();
@@ -95,9 +88,8 @@ async fn uploader(
         let t = Instant::now();
         let kind = match round % 3 {
             0 => {
-                let r = client
-                    .put(format!("{base}/v1/recordings/{id}/frames/99"))
-                    .body(vec![0x5a; 3 << 20])
+                let r = server
+                    .put_frame(&id, 99, vec![0x5a; 3 << 20])
                     .send()
                     .await
                     .unwrap();
@@ -108,13 +100,7 @@ async fn uploader(
                 let mut entries = vec![("a.png".to_owned(), png8(96, 64, 1))];
                 entries.extend((0..6).map(|i| (format!("bad{i}.png"), vec![i as u8; 3000])));
                 entries.extend((0..10).map(|i| (format!("z{i}.png"), png8(96, 64, i))));
-                let r = client
-                    .post(format!("{base}/v1/recordings/{id}/frames"))
-                    .header("content-type", "application/x-tar")
-                    .body(tar_of(&entries))
-                    .send()
-                    .await
-                    .unwrap();
+                let r = server.post_tar(&id, tar_of(&entries)).send().await.unwrap();
                 assert_eq!(r.status(), 422);
                 "tar, 6 bad of 17 (422)"
             }

@@ -84,16 +84,11 @@ async fn a_tar_with_more_bad_frames_than_decoders_is_refused_at_once_and_leaks_n
             .zip(good[1..].iter().map(Vec::as_slice)),
     );
     let tar = tar_of(&entries);
-    let client = reqwest::Client::builder()
-        .timeout(Duration::from_secs(30))
-        .build()
-        .unwrap();
     let mut marks = Vec::new();
     for round in 0..100 {
-        let response = client
-            .post(server.url(&format!("/v1/recordings/{id}/frames")))
-            .header("content-type", "application/x-tar")
-            .body(tar.clone())
+        let response = server
+            .post_tar(&id, tar.clone())
+            .timeout(Duration::from_secs(30))
             .send()
             .await
             .unwrap_or_else(|e| panic!("round {round}: no answer: {e}"));
@@ -215,9 +210,7 @@ async fn memory_stays_within_the_decode_budget_whatever_the_body_size() {
     // A 200 MiB body that is no image, as one frame: spooled to disk, sniffed, refused.
     let id = create_recording(&server, 100.0).await;
     let response = server
-        .client
-        .put(server.url(&format!("/v1/recordings/{id}/frames/0")))
-        .body(garbage(200 << 20, 9))
+        .put_frame(&id, 0, garbage(200 << 20, 9))
         .send()
         .await
         .unwrap();
@@ -232,14 +225,7 @@ async fn memory_stays_within_the_decode_budget_whatever_the_body_size() {
     let big = garbage(200 << 20, 10);
     let tar = tar_of(&[("huge.png", &big)]);
     drop(big);
-    let response = server
-        .client
-        .post(server.url(&format!("/v1/recordings/{id}/frames")))
-        .header("content-type", "application/x-tar")
-        .body(tar)
-        .send()
-        .await
-        .unwrap();
+    let response = server.post_tar(&id, tar).send().await.unwrap();
     problem(
         response,
         StatusCode::UNPROCESSABLE_ENTITY,
@@ -253,10 +239,7 @@ async fn memory_stays_within_the_decode_budget_whatever_the_body_size() {
     let mut uploads = Vec::new();
     for _ in 0..4 {
         let id = create_recording(&server, 100.0).await;
-        let request = server
-            .client
-            .put(server.url(&format!("/v1/recordings/{id}/frames/0")))
-            .body(png.clone());
+        let request = server.put_frame(&id, 0, png.clone());
         uploads.push(tokio::spawn(request.send()));
     }
     for upload in uploads {
@@ -278,9 +261,7 @@ async fn memory_stays_within_the_decode_budget_whatever_the_body_size() {
     // A frame that needs more than the whole budget is refused, not waited for.
     let id = create_recording(&server, 100.0).await;
     let response = server
-        .client
-        .put(server.url(&format!("/v1/recordings/{id}/frames/0")))
-        .body(big_rgb16_png(6200))
+        .put_frame(&id, 0, big_rgb16_png(6200))
         .send()
         .await
         .unwrap();
@@ -412,9 +393,7 @@ async fn clients_that_stall_are_cut_off() {
     assert_eq!(recording["frame_count"], 0);
     // And a client that keeps up is served as before.
     let response = server
-        .client
-        .put(server.url(&format!("/v1/recordings/{id}/frames/0")))
-        .body(png8(64, 48, 1))
+        .put_frame(&id, 0, png8(64, 48, 1))
         .send()
         .await
         .unwrap();
@@ -435,14 +414,7 @@ async fn files_moved_into_place_by_an_upload_that_never_committed_are_removed_at
 
     let mut server = start(dir.path(), &[("HEDPF_CRASH_AFTER_FRAME_RENAME", "1")]);
     let id = create_recording(&server, 100.0).await;
-    let post = |server: &Server| {
-        server
-            .client
-            .post(server.url(&format!("/v1/recordings/{id}/frames")))
-            .header("content-type", "application/x-tar")
-            .body(tar.clone())
-            .send()
-    };
+    let post = |server: &Server| server.post_tar(&id, tar.clone()).send();
     // The process aborts after the rename, before the commit: no answer comes.
     assert!(post(&server).await.is_err());
     let status = server.child.wait().unwrap();

@@ -132,9 +132,9 @@ impl From<IngestError> for ApiError {
         let detail = e.to_string();
         let (status, code) = match e {
             IngestError::PayloadTooLarge { .. } => (S::PAYLOAD_TOO_LARGE, "payload_too_large"),
-            IngestError::FrameTooLarge { .. } | IngestError::DecoderLimit { .. } => {
-                (S::PAYLOAD_TOO_LARGE, "frame_too_large")
-            }
+            IngestError::FrameTooLarge { .. }
+            | IngestError::DecoderLimit { .. }
+            | IngestError::DecodeBudget { .. } => (S::PAYLOAD_TOO_LARGE, "frame_too_large"),
             IngestError::TooManyEntries { .. } => (S::PAYLOAD_TOO_LARGE, "too_many_entries"),
             IngestError::UnpackedTooLarge { .. } => (S::PAYLOAD_TOO_LARGE, "unpacked_too_large"),
             IngestError::TooManyFrames { .. } => (S::PAYLOAD_TOO_LARGE, "too_many_frames"),

@@ -208,28 +208,7 @@ pub async fn create(
         ),
     };
     let mut spec = parse_spec(&body)?;
-    // A recording deleted while its job is admitted reads as one that never was: its
-    // frames vanish under the checks, or the insert finds no recording.
-    let gone = async |state: &AppState, id: &str| {
-        matches!(
-            state.store.recording(id).await,
-            Err(crate::store::StoreError::RecordingNotFound(_))
-        )
-    };
-    let no_recording =
-        |id: &str| ApiError::invalid_job_spec("recording_id", format!("no recording {id:?}"));
-    let prepared = match state.queue.prepare(&spec, true).await {
-        Ok(prepared) => prepared,
-        Err(e @ (Refusal::Internal(_) | Refusal::Store(_))) => {
-            let id = spec.recording_id.clone().unwrap_or_default();
-            return Err(if gone(&state, &id).await {
-                no_recording(&id)
-            } else {
-                refusal(e)
-            });
-        }
-        Err(e) => return Err(refusal(e)),
-    };
+    let prepared = state.queue.prepare(&spec, true).await.map_err(refusal)?;
     // Stored with its defaults filled in: the spec a worker runs is the one shown.
     spec.particles = prepared.job.filter.particles as i64;
     let text = serde_json::to_string(&spec).map_err(ApiError::internal)?;
@@ -244,7 +223,10 @@ pub async fn create(
         })
         .await
         .map_err(|e| match e {
-            crate::store::StoreError::RecordingNotFound(id) => no_recording(&id),
+            // Deleted between the checks and the insert.
+            crate::store::StoreError::RecordingNotFound(id) => {
+                refusal(crate::queue::no_recording(&id).into())
+            }
             e => e.into(),
         })?;
     if created {

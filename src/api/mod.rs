@@ -113,18 +113,14 @@ impl utoipa::Modify for CommonResponses {
                 item.delete.as_mut(),
             ];
             for op in operations.into_iter().flatten() {
-                let params = op.parameters.iter().flatten();
-                let (mut in_path, mut in_query, mut in_header) = (false, false, false);
-                for p in params {
-                    if let RefOr::T(p) = p {
-                        match p.parameter_in {
-                            ParameterIn::Path => in_path = true,
-                            ParameterIn::Query => in_query = true,
-                            ParameterIn::Header => in_header = true,
-                            _ => {}
-                        }
-                    }
-                }
+                let takes = |place: ParameterIn| {
+                    op.parameters
+                        .iter()
+                        .flatten()
+                        .any(|p| matches!(p, RefOr::T(p) if p.parameter_in == place))
+                };
+                let in_path = takes(ParameterIn::Path);
+                let parsed = in_path || takes(ParameterIn::Query) || takes(ParameterIn::Header);
                 let has_body = op.request_body.is_some();
                 if path.starts_with("/v1/") {
                     add(
@@ -133,7 +129,7 @@ impl utoipa::Modify for CommonResponses {
                         "`unauthorized`: API keys are configured and the bearer token is missing or not one of them",
                     );
                 }
-                if in_path || in_query || in_header || has_body {
+                if parsed || has_body {
                     add(
                         op,
                         "400",

@@ -2,7 +2,7 @@
 //! The header is read first; a frame over the pixel limit is rejected before any pixel
 //! buffer is allocated.
 
-use std::io::{BufRead, BufReader, Cursor, Read, Seek, SeekFrom};
+use std::io::{BufRead, BufReader, Cursor, Seek};
 use std::path::Path;
 
 use image::{ColorType, ImageDecoder, ImageFormat, ImageReader};
@@ -96,41 +96,29 @@ pub fn decode(
     name: Label,
     limits: &Limits,
 ) -> Result<(FrameInfo, Pixels), IngestError> {
-    decode_from(Cursor::new(bytes), bytes, name, limits)
+    decode_from(Cursor::new(bytes), sniff(bytes), name, limits)
 }
 
-/// [`decode`] of the frame in the file at `path`, read through a buffer.
+/// [`decode`] of the frame in the file at `path`, read through a buffer (the format
+/// from the buffer's first fill).
 pub fn decode_file(
     path: &Path,
     name: Label,
     limits: &Limits,
 ) -> Result<(FrameInfo, Pixels), IngestError> {
-    let mut file = std::fs::File::open(path)?;
-    let mut head = [0u8; 64];
-    let mut got = 0;
-    while got < head.len() {
-        match file.read(&mut head[got..])? {
-            0 => break,
-            n => got += n,
-        }
-    }
-    file.seek(SeekFrom::Start(0))?;
-    decode_from(
-        BufReader::with_capacity(64 << 10, file),
-        &head[..got],
-        name,
-        limits,
-    )
+    let mut reader = BufReader::with_capacity(64 << 10, std::fs::File::open(path)?);
+    let format = sniff(reader.fill_buf()?);
+    decode_from(reader, format, name, limits)
 }
 
-/// Decodes the image `reader` holds, whose first bytes are `head` (for the format).
+/// Decodes the image `source` holds, of the `format` its first bytes were sniffed as.
 fn decode_from<R: BufRead + Seek>(
     source: R,
-    head: &[u8],
+    format: Option<FrameFormat>,
     name: Label,
     limits: &Limits,
 ) -> Result<(FrameInfo, Pixels), IngestError> {
-    let format = sniff(head).ok_or_else(|| IngestError::Undecodable {
+    let format = format.ok_or_else(|| IngestError::Undecodable {
         name: name.clone(),
         reason: "not a PNG, TIFF, BMP or JPEG image".into(),
     })?;
@@ -186,12 +174,10 @@ fn decode_from<R: BufRead + Seek>(
     // decode budget: a decode waits while others hold it, and one that could never fit
     // is refused.
     let need = decoder.total_bytes().saturating_add(DECODER_SLACK);
-    let _reserved = budget::reserve(need).map_err(|capacity| IngestError::DecoderLimit {
+    let _reserved = budget::reserve(need).map_err(|capacity| IngestError::DecodeBudget {
         name: name.clone(),
-        limit: limits.max_frame_pixels,
-        reason: format!(
-            "decoding needs {need} bytes, more than the decode memory budget of {capacity} bytes (limits.max_decode_bytes)"
-        ),
+        need,
+        capacity,
     })?;
     let mut image_limits = image::Limits::default();
     image_limits.max_alloc = Some(need);

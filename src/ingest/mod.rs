@@ -36,6 +36,14 @@ pub enum IngestError {
         limit: u64,
         reason: String,
     },
+    #[error(
+        "{name}needs {need} bytes to decode, more than the whole decode memory budget of {capacity} bytes (limits.max_decode_bytes)"
+    )]
+    DecodeBudget {
+        name: Label,
+        need: u64,
+        capacity: u64,
+    },
     #[error("{name}cannot be decoded: {reason}")]
     Undecodable { name: Label, reason: String },
     #[error("{name}has pixel type {color}; frames must be gray or RGB, 8 or 16 bit")]

@@ -44,6 +44,14 @@ pub fn documents(results: &modal::ModalResults) -> serde_json::Result<ModalDocum
     })
 }
 
+/// The refusal of a spec whose `recording_id` names no recording.
+pub fn no_recording(id: &str) -> SpecError {
+    SpecError {
+        field: "recording_id".into(),
+        reason: format!("no recording {id:?}"),
+    }
+}
+
 /// Why a job refused to be prepared.
 #[derive(Debug, thiserror::Error)]
 pub enum Refusal {
@@ -223,6 +231,23 @@ impl Queue {
     /// Validates `spec` against its recording, the edge models and the limits; with
     /// `preflight`, also checks the ROIs on the first frame's edges.
     pub async fn prepare(&self, spec: &JobSpec, preflight: bool) -> Result<Prepared, Refusal> {
+        let result = self.check(spec, preflight).await;
+        // A recording deleted while its job is checked: its frames vanish under the
+        // checks, which then fail as reads, not as the spec. It reads as any recording
+        // that is not there.
+        if let Err(Refusal::Internal(_) | Refusal::Store(_)) = &result
+            && let Some(id) = &spec.recording_id
+            && matches!(
+                self.store.recording(id).await,
+                Err(StoreError::RecordingNotFound(_))
+            )
+        {
+            return Err(no_recording(id).into());
+        }
+        result
+    }
+
+    async fn check(&self, spec: &JobSpec, preflight: bool) -> Result<Prepared, Refusal> {
         let reject = |reason: String| SpecError {
             field: "recording_id".into(),
             reason,
@@ -233,9 +258,7 @@ impl Queue {
             .ok_or_else(|| reject("required".into()))?;
         let rec = match self.store.recording(&recording_id).await {
             Ok(r) => r,
-            Err(StoreError::RecordingNotFound(_)) => {
-                return Err(reject(format!("no recording {recording_id:?}")).into());
-            }
+            Err(StoreError::RecordingNotFound(_)) => return Err(no_recording(&recording_id).into()),
             Err(e) => return Err(e.into()),
         };
         if rec.state() != RecordingState::Sealed {

@@ -89,6 +89,26 @@ impl Server {
             .to_owned()
     }
 
+    /// `PUT` of frame `index` of recording `id`, ready to send.
+    pub fn put_frame(
+        &self,
+        id: &str,
+        index: u64,
+        body: impl Into<reqwest::Body>,
+    ) -> reqwest::RequestBuilder {
+        self.client
+            .put(self.url(&format!("/v1/recordings/{id}/frames/{index}")))
+            .body(body)
+    }
+
+    /// `POST` of a tar of frames to recording `id`, ready to send.
+    pub fn post_tar(&self, id: &str, tar: impl Into<reqwest::Body>) -> reqwest::RequestBuilder {
+        self.client
+            .post(self.url(&format!("/v1/recordings/{id}/frames")))
+            .header("content-type", "application/x-tar")
+            .body(tar)
+    }
+
     /// Creates a recording, uploads every frame of `scene` as one tar and seals it.
     pub async fn upload(&self, scene: &dyn Scene) -> String {
         let id = self.create_recording("square", scene.truth().fps).await;
@@ -100,15 +120,7 @@ impl Server {
                 )
             })
             .collect();
-        let tar = tar_of(&frames);
-        let response = self
-            .client
-            .post(self.url(&format!("/v1/recordings/{id}/frames")))
-            .header("content-type", "application/x-tar")
-            .body(tar)
-            .send()
-            .await
-            .unwrap();
+        let response = self.post_tar(&id, tar_of(&frames)).send().await.unwrap();
         assert_eq!(response.status(), 201);
         let sealed = self
             .client
