@@ -6,7 +6,7 @@
 
 use std::io::Read;
 use std::path::{Component, Path};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Mutex, mpsc};
 
 use super::{IngestError, Label, natural_order};
@@ -35,27 +35,29 @@ pub fn read_frames<R: Read>(
     let (work_tx, work_rx) = mpsc::sync_channel::<Spooled>(workers * 2);
     let work_rx = Mutex::new(work_rx);
     let (done_tx, done_rx) = mpsc::channel::<(usize, String, Result<NewFrame, IngestError>)>();
-    // Set by the first failure; the reader stops at the next entry, and the workers only
-    // drain what was already queued (so the reader can never wait on a full queue that
-    // nobody empties).
-    let failed = AtomicBool::new(false);
+    // The archive index of the earliest failure so far (usize::MAX: none). The reader
+    // stops at its next entry once one is set; the workers keep draining the queue (so the
+    // reader never waits on a full queue that nobody empties) and skip only entries after
+    // that index. An entry is skipped only if an earlier one failed, so the earliest bad
+    // entry is always decoded and reported, whichever worker finishes first.
+    let first_failure = AtomicUsize::new(usize::MAX);
 
     let read_result = std::thread::scope(|scope| {
         for _ in 0..workers {
             let done_tx = done_tx.clone();
-            let (work_rx, failed) = (&work_rx, &failed);
+            let (work_rx, first_failure) = (&work_rx, &first_failure);
             scope.spawn(move || {
                 loop {
                     let job = work_rx.lock().map(|rx| rx.recv());
                     let Ok(Ok(Spooled { index, name, temp })) = job else {
                         break;
                     };
-                    if failed.load(Ordering::SeqCst) {
-                        continue; // dropped: its file is removed
+                    if index > first_failure.load(Ordering::SeqCst) {
+                        continue; // after a bad entry: dropped, its file removed
                     }
                     let frame = super::frame_from_temp(temp, Label(Some(name.clone())), limits);
                     if frame.is_err() {
-                        failed.store(true, Ordering::SeqCst);
+                        first_failure.fetch_min(index, Ordering::SeqCst);
                     }
                     if done_tx.send((index, name, frame)).is_err() {
                         break;
@@ -64,7 +66,7 @@ pub fn read_frames<R: Read>(
             });
         }
         drop(done_tx);
-        let result = feed_entries(entries, files, limits, &work_tx, &failed);
+        let result = feed_entries(entries, files, limits, &work_tx, &first_failure);
         drop(work_tx);
         result
     });
@@ -101,12 +103,12 @@ fn feed_entries<R: Read>(
     files: &FrameFiles,
     limits: &Limits,
     work_tx: &mpsc::SyncSender<Spooled>,
-    failed: &AtomicBool,
+    first_failure: &AtomicUsize,
 ) -> Result<(), IngestError> {
     let mut count = 0u64;
     let mut unpacked = 0u64;
     for (index, entry) in entries.enumerate() {
-        if failed.load(Ordering::SeqCst) {
+        if first_failure.load(Ordering::SeqCst) != usize::MAX {
             return Ok(()); // a worker's error is the one to report
         }
         let mut entry = entry.map_err(|e| IngestError::TarInvalid(e.to_string()))?;
