@@ -64,7 +64,7 @@ fn an_roi_beside_a_moving_distractor_follows_the_edge_it_was_drawn_on() {
 /// The issue's figures, on 1200 frames: the clean beam (#15 part 2) and each hard scene
 /// (part 4).
 #[test]
-#[ignore = "six 1200-frame runs: cargo test --release --test scenes -- --ignored"]
+#[ignore = "fourteen 1200-frame runs: cargo test --release --test scenes -- --ignored"]
 fn every_scene_finds_the_four_modes() {
     let model = builtin();
     for (name, beam) in scenes::scenes(1200) {
@@ -75,11 +75,28 @@ fn every_scene_finds_the_four_modes() {
                 assert!(s.median_trac >= 0.995, "{}", s.median_trac);
             }
             // A quarter of the light: the edge's step is 20–37 gray levels against noise
-            // σ 3, each ROI reads 0.03–0.1 px of noise, and the weakest mode stands 1–6×
-            // above it per ROI: found, but its shape's MAC is noise-limited (measured
-            // 0.953; the issue asks 0.98, see the README).
-            "low light, noise σ 3" => assert_modes(name, &s, 5e-4, 0.94),
+            // σ 3, each ROI reads 0.03–0.06 px rms of error, and the weakest mode's
+            // amplitudes over the 16 ROIs have Σa² = 8.9e-4 px². White noise of that rms
+            // leaves its fitted shape 1 − MAC ≈ 16·2σ²/(N·Σa²) ≈ 0.04 from the truth
+            // (σ 0.038 px, N 1200): the bound. Measured 0.976–0.985 (the error is not
+            // white: less of it lies at 500 Hz); the issue asks 0.98, see the README.
+            "low light, noise σ 3" => assert_modes(name, &s, 5e-4, 0.96),
             _ => assert_modes(name, &s, 5e-4, 0.98),
+        }
+        // On the hard scenes HED-PF also beats both baselines on the same frames: a
+        // worse shape or median TRAC than either's is a regression (part 4).
+        if !name.starts_with("clean") {
+            for method in ["pme", "template"] {
+                let b = scenes::score(&beam, method, 5000, &model);
+                assert!(
+                    s.min_mac() >= b.min_mac() && s.median_trac >= b.median_trac,
+                    "{name}: hed-pf MAC {:.4} TRAC {:.4}, {method} {:.4} {:.4}",
+                    s.min_mac(),
+                    s.median_trac,
+                    b.min_mac(),
+                    b.median_trac
+                );
+            }
         }
     }
 }

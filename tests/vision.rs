@@ -66,20 +66,28 @@ fn the_square_is_tracked_to_a_hundredth_of_its_amplitude() {
     let truth = square.truth();
     let job = job_for(&truth, &[0, 1], 5000, 0);
     let out = run(&square, &job);
-    for (name, (got, want)) in ["right dx", "bottom dy"]
+    let template = square_rmse(&square, &[serde_json::json!({ "method": "template" })])[0];
+    for (k, (name, (got, want))) in ["right dx", "bottom dy"]
         .into_iter()
         .zip(across_edges(&out, &truth))
+        .enumerate()
     {
         let t = trac(got, want);
         let amp = amplitude_at(got, 5.0, 250.0);
         let e = rmse(got, want);
         eprintln!(
-            "{name}: TRAC {t:.5} amplitude {amp:.4} (error {:+.2} %) RMSE {e:.4} px",
-            100.0 * (amp - 1.0)
+            "{name}: TRAC {t:.5} amplitude {amp:.4} (error {:+.2} %) RMSE {e:.4} px (template {:.4})",
+            100.0 * (amp - 1.0),
+            template[k]
         );
         assert!(t >= 0.999, "{name}: TRAC {t}");
         assert!((amp - 1.0).abs() <= 0.01, "{name}: amplitude {amp}");
         assert!(e <= 0.02, "{name}: RMSE {e}");
+        assert!(
+            e <= template[k],
+            "{name}: hed-pf {e} vs template {}",
+            template[k]
+        );
     }
 }
 
@@ -97,13 +105,14 @@ fn square_rmse(square: &Square, methods: &[serde_json::Value]) -> Vec<[f64; 2]> 
 }
 
 /// The clean case: perfectly sharp edges (psf 0), 0.7 px at 7 Hz, noise σ 3,
-/// M = 5000. The reading's own noise is about σ·√2/(160·√99) ≈ 0.0027 px per frame (the
-/// two pixels either side of an edge on a pixel boundary, 99 lines) and the Monte Carlo
-/// error about 0.0015 px, so RMSE ≤
-/// 0.010 px has a wide margin; TRAC ≥ 0.9995 follows (1 − TRAC ≈ RMSE²/(A²/2) = 4e-4 at
-/// 0.01 px). Template matching on the same frames is the peer.
+/// M = 5000. The reading's own noise is σ/(160·√99) ≈ 0.0019 px per frame for the one
+/// pixel that holds the edge on each of 99 lines, √2 that (0.0027 px) where it reads two
+/// (an edge near a pixel boundary), and the Monte Carlo error about 0.0015 px, so
+/// RMSE ≤ 0.010 px has a wide margin; TRAC ≥ 0.9995 follows (1 − TRAC ≈ RMSE²/(A²/2) =
+/// 4e-4 at 0.01 px). Template matching on the same frames is the peer, and HED-PF must be
+/// at least as accurate on both edges.
 #[test]
-fn sharp_edges_are_tracked_without_peak_locking_within_twice_template_matching_s_error() {
+fn sharp_edges_are_tracked_without_peak_locking_at_least_as_well_as_template_matching() {
     let square = Square {
         noise_sigma: 3.0,
         amplitude_px: 0.7,
@@ -133,11 +142,11 @@ fn sharp_edges_are_tracked_without_peak_locking_within_twice_template_matching_s
     let template = square_rmse(&square, &[serde_json::json!({ "method": "template" })])[0];
     eprintln!("template RMSE {:.4} / {:.4} px", template[0], template[1]);
     for k in 0..2 {
-        // Not yet the "at least as accurate as template" on the bottom edge (1.2×):
-        // resting on a pixel boundary, the edge has the reading sum the pixels on both
-        // sides of it. This guards what there is: within twice template's error.
+        // The second pass reads only the transition and the first fit's error: on the
+        // bottom edge, which rests on a pixel boundary, 0.0024 px against template's
+        // 0.0025 (the single pass read 2–3 pixels a line there: 0.0030).
         assert!(
-            hed[k] <= 2.0 * template[k],
+            hed[k] <= template[k],
             "edge {k}: hed-pf {} vs template {}",
             hed[k],
             template[k]

@@ -422,6 +422,44 @@ pub fn analyse(spec: &ModalSpec, displacements: &Displacements) -> ModalResults 
             }
         }
     }
+    // The resonances' complex amplitudes per series, fitted together by least squares
+    // with the tones turned down in its group (a harmonic, a distractor's line): no
+    // window, so every frame counts alike (on white noise two thirds of the Hann
+    // transform's variance), and no leakage between the tones fitted.
+    let trend = options.detrend == spectrum::Detrend::Linear;
+    let bin_of_record = fps / n.max(1) as f64;
+    let mut amplitudes_at: Vec<Vec<(f64, Complex64)>> = vec![Vec::new(); series.len()];
+    for (i, s) in series.iter().enumerate() {
+        let Some(r) = roi_index(&s.roi) else { continue };
+        if !usable(i) || silenced[i] {
+            continue;
+        }
+        let mut freqs: Vec<f64> = found
+            .iter()
+            .filter(|(p, _)| p.band == s.band)
+            .map(|(p, _)| p.frequency_hz)
+            .collect();
+        let resonances = freqs.len();
+        if resonances == 0 {
+            continue;
+        }
+        for q in rejected.iter().filter(|q| q.band == s.band) {
+            let f = q.frequency_hz;
+            let apart = freqs.iter().all(|g| (g - f).abs() >= bin_of_record);
+            if apart && f >= bin_of_record && f <= fps / 2.0 - bin_of_record {
+                freqs.push(f);
+            }
+        }
+        let fitted = fit::tones(dirs[r].of(s), &freqs, fps, trend);
+        amplitudes_at[i] = freqs.into_iter().zip(fitted).take(resonances).collect();
+    }
+    let amplitude = |i: usize, f: f64| {
+        amplitudes_at[i]
+            .iter()
+            .find(|(g, _)| *g == f)
+            .expect("every used series of a resonance's group is fitted")
+            .1
+    };
     let modes: Vec<ModeReport> = found
         .iter()
         .map(|(peak, members)| {
@@ -430,12 +468,11 @@ pub fn analyse(spec: &ModalSpec, displacements: &Displacements) -> ModalResults 
             let z: Vec<Option<Complex64>> = spec
                 .rois
                 .iter()
-                .enumerate()
-                .map(|(r, name)| {
+                .map(|name| {
                     members
                         .iter()
                         .find(|&&i| &series[i].roi == name && !silenced[i])
-                        .map(|&i| prepared[i][axis(dirs[r])].at(peak.frequency_hz))
+                        .map(|&i| amplitude(i, peak.frequency_hz))
                 })
                 .collect();
             let present: Vec<Complex64> = z.iter().flatten().copied().collect();

@@ -1,4 +1,4 @@
-//! Operational deflection shapes from the complex spectra of the ROIs at a resonance,
+//! Operational deflection shapes from the ROIs' complex amplitudes at a resonance,
 //! and the modal assurance criterion (paper eq. 26) that compares shapes.
 
 use rustfft::num_complex::Complex64;
@@ -10,12 +10,12 @@ use utoipa::ToSchema;
 #[serde(rename_all = "lowercase")]
 pub enum OdsMethod {
     /// Rotate the vector by the one phase that makes it as real as possible, then take
-    /// the real part: the default, whatever the response's phase relative to the window.
+    /// the real part: the default, whatever the response's phase.
     #[default]
     Real,
-    /// The imaginary part of the transform, as in the paper. It collapses for a mode
-    /// whose response is nearly in phase with the analysis window (its coefficients are
-    /// then nearly real, and their imaginary parts mostly noise).
+    /// The imaginary part of the complex amplitude, as in the paper. It collapses for a mode
+    /// whose response is nearly in phase with the first frame (its amplitudes are then
+    /// nearly real, and their imaginary parts mostly noise).
     Imag,
 }
 

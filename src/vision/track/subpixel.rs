@@ -17,7 +17,11 @@
 //! sub-pixel phase. So each line's edge position is c = k1 + 1 − S, with no table, fit or
 //! interpolation. The edge map chooses the edge (the ridge nearest the ROI's centre, which
 //! is where a user draws the ROI), its direction and the lines that see it; the first
-//! frame fixes each line's window and its two levels; after that only sums are taken.
+//! frame fixes each line's window; after that only sums are taken, each frame twice: about
+//! the prediction, then about the other lines' fit, so that few plateau pixels are read.
+//! The levels are means over every frame read (per line, and per pixel near the edge
+//! from the frames where it lay clear of it), so that neither their noise nor a
+//! pixel's own shade moves the reading.
 //!
 //! The lines' displacements since the first frame are combined by a robust straight-line
 //! fit along the edge (Tukey's biweight, weights by contrast²), so lines crossed by an
@@ -73,11 +77,32 @@ struct Line {
     /// First pixel of the window, crop pixels across the edge (the window is
     /// `lo + hi + 1` long and moves only when the edge nears its end).
     start: usize,
-    /// Levels before (low indices) and after the edge, from the first frame.
+    /// Levels before (low indices) and after the edge: the means of the level pixels
+    /// beside the window over the frames read so far (those of the first frame until a
+    /// frame is read). In low light one frame's three pixels a side set the step's size
+    /// to ±15 % a line (σ 3 on a step of 16), a gain error of 3–4 % an ROI; averaged
+    /// over the frames it shrinks as 1/√frames.
     low: f64,
     high: f64,
-    /// The edge's position across in the first frame, ROI pixels.
+    /// Sums of the level pixels' frame means, and the frames summed.
+    level_sums: (f64, f64),
+    level_frames: u32,
+    /// Per pixel across (crop index): the sums of its values in the frames where it lay
+    /// wholly before, and wholly after, the edge, and how many. A pixel next to the
+    /// transition, read in some frames and taken for plateau in others, must read its
+    /// own plateau value as 0 or 1 exactly, or the switch moves the reading by its
+    /// difference from the line's levels (clutter, shading: in low light a gray level
+    /// is 0.06 px a line) in step with the motion, a gain error of several per cent.
+    plateau: Vec<[(f64, u32); 2]>,
+    /// The edge's position across in the first frame, ROI pixels: read again with every
+    /// frame's levels, from that frame's pixels, so that a displacement is always two
+    /// readings with the same levels.
     first: f64,
+    /// The first frame's window: its start, its pixels, and the position (crop pixels)
+    /// its plateaus are taken about.
+    first_start: usize,
+    first_pixels: Vec<f32>,
+    first_about: f64,
     /// Weight in the fit: contrast².
     weight: f64,
 }
@@ -121,6 +146,9 @@ pub struct EdgeReading {
     /// parameters' half-length, less on a side where another edge lies near.
     lo: usize,
     hi: usize,
+    /// Level pixels beside the window, before and after.
+    level_lo: usize,
+    level_hi: usize,
     lines: Vec<Line>,
     /// What the first frame showed: the chosen edge and any others, the lines' median
     /// contrast (gray levels) and how many lines see the edge.
@@ -131,6 +159,10 @@ pub struct EdgeReading {
     /// How far the edge's transition reaches from it, px: half a pixel (the pixel that
     /// holds a sharp edge) and three times the lens blur fitted on the first frame.
     reach: f64,
+    /// How far from the first frame's position its plateaus begin: the setup's reach and
+    /// [`SLACK_PX`], fixed, so that the reference stays the same reading as the reach is
+    /// refined.
+    first_margin: f64,
     /// The fits' mean squared miss of their prediction, px², an exponential average: it
     /// sets how far from its predicted position an edge may be. (Not the lines' scatter
     /// about the fit: each line is predicted from its own first position, so what
@@ -139,12 +171,99 @@ pub struct EdgeReading {
     miss: f64,
     /// The last two frames' fits (offset, slope), the latest first.
     recent: [(f64, f64); 2],
+    /// The lines' profiles over the frames read so far (to [`BLUR_FRAMES`]): by each
+    /// pixel's distance from the edge, in bins of [`BLUR_BIN_PX`] (the middle bin's
+    /// lower end at 0), the sums of weight, weight·f and weight·f².
+    blur_bins: Vec<[f64; 3]>,
+    blur_frames: u32,
     roi_w: usize,
     roi_h: usize,
     field: Vec<f32>,
     target: f32,
     scale: f32,
     last: Option<Located>,
+}
+
+/// Frames of a line's levels a pixel's own plateau mean is weighed against: its levels
+/// are (n·own mean + PRIOR_FRAMES·line's level) / (n + PRIOR_FRAMES) after n frames, so
+/// they move from the line's to its own smoothly, without a step in the reading.
+const PRIOR_FRAMES: f64 = 16.0;
+
+impl Line {
+    /// The levels pixel `c` (crop index) is read between.
+    fn levels_at(&self, c: usize) -> (f64, f64) {
+        let own = |(sum, n): (f64, u32), line: f64| {
+            (sum + PRIOR_FRAMES * line) / (f64::from(n) + PRIOR_FRAMES)
+        };
+        match self.plateau.get(c) {
+            Some([low, high]) => (own(*low, self.low), own(*high, self.high)),
+            None => (self.low, self.high),
+        }
+    }
+
+    /// Adds this frame's pixels that lie wholly before or after the edge at `at` (crop
+    /// pixels), by more than `clear`, to their own plateau means.
+    fn add_plateaus(
+        &mut self,
+        at: f64,
+        clear: f64,
+        from: usize,
+        to: usize,
+        px: &impl Fn(usize) -> f32,
+    ) {
+        for c in from..to.min(self.plateau.len()) {
+            let d = c as f64 + 0.5 - at;
+            let side = if d < -clear {
+                0
+            } else if d > clear {
+                1
+            } else {
+                continue;
+            };
+            let p = &mut self.plateau[c][side];
+            p.0 += px(c) as f64;
+            p.1 += 1;
+        }
+    }
+
+    /// Adds this frame's level pixels beside the window (unless one is clipped or the
+    /// window has moved to the crop's end) to the levels' means.
+    fn add_levels(
+        &mut self,
+        level_lo: usize,
+        level_hi: usize,
+        len: usize,
+        crop_across: usize,
+        px: &impl Fn(usize) -> f32,
+    ) {
+        let (Some(from), to) = (
+            self.start.checked_sub(level_lo),
+            self.start + len + level_hi,
+        ) else {
+            return;
+        };
+        if to > crop_across || (from..to).any(|c| !(DARK..BRIGHT).contains(&px(c))) {
+            return;
+        }
+        let mean = |a: usize, n: usize| (a..a + n).map(|c| px(c) as f64).sum::<f64>() / n as f64;
+        self.level_sums.0 += mean(from, level_lo);
+        self.level_sums.1 += mean(self.start + len, level_hi);
+        self.level_frames += 1;
+        let n = f64::from(self.level_frames);
+        (self.low, self.high) = (self.level_sums.0 / n, self.level_sums.1 / n);
+    }
+}
+
+/// The pixels of the line `along_px` of `gray` across the edge, by index across.
+fn line_pixels<'a>(
+    gray: &'a GrayView<'_>,
+    across: Across,
+    along_px: usize,
+) -> impl Fn(usize) -> f32 + 'a {
+    move |c| match across {
+        Across::Y => gray.data[c * gray.width + along_px],
+        Across::X => gray.data[along_px * gray.width + c],
+    }
 }
 
 /// Fewest lines a reading needs.
@@ -166,6 +285,23 @@ const BRIGHT: f32 = 254.5;
 const SLACK_PX: f64 = 0.4;
 /// Floor of the robust scale of the lines' residuals, px.
 const SCALE_FLOOR: f64 = 0.005;
+/// How far beyond its reach and its fit's error an edge may be from the frame's first fit
+/// in the second pass, px.
+const REREAD_SLACK_PX: f64 = 0.1;
+/// The lens blurs tried, σ = 0.05·i px for i in 0..31 (to 1.5 px), and the frames whose
+/// lines refine the first frame's fit of it. One frame's mean profile over 15 lines in
+/// low light (σ 3 on a step of 16) fitted σ up to 0.4 px to perfectly sharp edges, and
+/// every 0.1 px of σ reads 0.6 px more of noise per line; fitted on each line at its own
+/// position, over 32 frames, the noise averages out.
+const BLUR_GRID: [(); 31] = [(); 31];
+const BLUR_FRAMES: u32 = 32;
+/// The bins of a pixel's distance from the edge that the blur is fitted on, px (a bin's
+/// spread is that of a blur of 0.006 px).
+const BLUR_BIN_PX: f64 = 0.02;
+
+fn blur_of(i: usize) -> f64 {
+    0.05 * i as f64
+}
 
 impl EdgeReading {
     /// Sets the reading up on the first frame's crop and edge map: the ROI's across axis,
@@ -300,11 +436,20 @@ impl EdgeReading {
                 start: centre - lo,
                 low,
                 high,
+                level_sums: (0.0, 0.0),
+                level_frames: 0,
+                plateau: vec![[(0.0, 0); 2]; crop_across],
                 first: 0.0,
+                first_start: centre - lo,
+                first_pixels: (centre - lo..centre - lo + len)
+                    .map(|c| px(along_px, c))
+                    .collect(),
+                first_about: 0.0,
                 weight: (high - low) * (high - low),
             };
-            line.first =
-                position(&line, len, 0.0, f64::INFINITY, |c| px(along_px, c)) - across_off as f64;
+            line.first = position(&line, line.start, len, 0.0, f64::INFINITY, |c| {
+                px(along_px, c)
+            }) - across_off as f64;
             lines.push(line);
         }
         if lines.len() < fewest {
@@ -335,8 +480,8 @@ impl EdgeReading {
                 })
                 .sum()
         };
-        let sigma = (0..=30)
-            .map(|i| 0.05 * i as f64)
+        let sigma = (0..BLUR_GRID.len())
+            .map(blur_of)
             .min_by(|&a, &b| misfit(a).total_cmp(&misfit(b)))
             .expect("a non-empty grid");
         // A pixel whose centre is 3σ + SLACK_PX beyond the reach of a sharp edge holds
@@ -348,9 +493,10 @@ impl EdgeReading {
         // Each line's first position read again with its plateaus taken as such: the
         // reference every later frame is compared with, and predicted from.
         for l in &mut lines {
-            let c0 = l.first + across_off as f64;
-            l.first =
-                position(l, len, c0, reach + SLACK_PX, |c| px(l.along_px, c)) - across_off as f64;
+            l.first_about = l.first + across_off as f64;
+            l.first = position(l, l.start, len, l.first_about, reach + SLACK_PX, |c| {
+                px(l.along_px, c)
+            }) - across_off as f64;
         }
         // A line crossed by a static occluder (a wire, a bar's end) holds pixels that are
         // neither level: the edge passes under them, and the line reads a fraction of its
@@ -412,14 +558,19 @@ impl EdgeReading {
             across,
             lo,
             hi,
+            level_lo,
+            level_hi,
             lines,
             setup,
             base: (fit.offset, fit.slope),
             centre,
             reach,
+            first_margin: reach + SLACK_PX,
             // As if the fits had missed by 0.13 px: the first frames read generously.
             miss: 0.018,
             recent: [(0.0, 0.0); 2],
+            blur_bins: vec![[0.0; 3]; 2 * ((len + 1) as f64 / BLUR_BIN_PX) as usize],
+            blur_frames: 0,
             roi_w,
             roi_h,
             field: vec![0.0; (roi_w + 2) * (roi_h + 2)],
@@ -448,33 +599,56 @@ impl EdgeReading {
         let [(o1, s1), (o2, s2)] = self.recent;
         let (offset_p, slope_p) = (2.0 * o1 - o2, 2.0 * s1 - s2);
         let margin = self.reach + SLACK_PX + 3.0 * self.miss.sqrt();
-        let mut points = Vec::with_capacity(self.lines.len());
-        for line in &mut self.lines {
-            let along_px = line.along_px;
-            let px = |c: usize| match across {
-                Across::Y => gray.data[c * gray.width + along_px],
-                Across::X => gray.data[along_px * gray.width + c],
-            };
+        // Pass 1: each line read about the prediction, with room for its misses.
+        let mut read = Vec::with_capacity(self.lines.len());
+        for (i, line) in self.lines.iter_mut().enumerate() {
+            let px = line_pixels(gray, across, line.along_px);
             if (line.start..line.start + len).any(|c| !(DARK..BRIGHT).contains(&px(c))) {
                 continue;
             }
+            line.add_levels(self.level_lo, self.level_hi, len, crop_across, &px);
+            let first_pixels = &line.first_pixels;
+            let first_start = line.first_start;
+            line.first = position(
+                line,
+                first_start,
+                len,
+                line.first_about,
+                self.first_margin,
+                |c| first_pixels[c - first_start],
+            ) - across_off as f64;
             let u = line.along - self.centre;
             let predicted = line.first + across_off as f64 + offset_p + slope_p * u;
-            let c = position(line, len, predicted, margin, px) - across_off as f64;
-            points.push((u, c - line.first, line.weight));
-            // Keep the edge inside its window: move the window by whole pixels when the
-            // edge has gone more than a pixel from its centre (levels stay those of the
-            // first frame, so the reading stays continuous).
-            let mid = (line.start + self.lo) as f64 + 0.5 - across_off as f64;
-            let off = c - mid;
-            if off.abs() > RECENTRE_PX {
-                let step = off.round() as isize;
-                let start = line.start as isize + step;
-                if start >= 0 && (start as usize + len) <= crop_across {
-                    line.start = start as usize;
-                }
+            let c = position(line, line.start, len, predicted, margin, px) - across_off as f64;
+            read.push((i, u, c));
+        }
+        // Pass 2: each line read again about this frame's own fit, which has neither the
+        // prediction's overshoot at turning points nor its noise (a constant-velocity
+        // step from two noisy fits has √5 times their noise, and its misses at the beam's
+        // upper modes, 3 frames a period, are 3 times their amplitude), so only the
+        // pixels of the transition and its fit's error are read, not a margin of plateau:
+        // each plateau pixel read adds its noise. (In low light pass 1's margin reaches
+        // 1.3 px, 2–3 pixels a line; pass 2's 0.7 px.)
+        let pass = |read: &[(usize, f64, f64)]| -> Vec<(f64, f64, f64)> {
+            read.iter()
+                .map(|&(i, u, c)| (u, c - self.lines[i].first, self.lines[i].weight))
+                .collect()
+        };
+        if read.len() > MIN_LINES {
+            let first_pass = pass(&read);
+            let (f1, robust) = robust_fit(&first_pass);
+            let margin = self.reach + REREAD_SLACK_PX + 3.0 * f1.std_err;
+            // Each line about the fit of the others: a fit that held this line's own
+            // noise would choose its pixels by that noise, and read it again.
+            let others = leave_one_out(&first_pass, &robust, &f1);
+            for ((i, u, c), (offset, slope)) in read.iter_mut().zip(others) {
+                let line = &self.lines[*i];
+                let px = line_pixels(gray, across, line.along_px);
+                let predicted = line.first + across_off as f64 + offset + slope * *u;
+                *c = position(line, line.start, len, predicted, margin, px) - across_off as f64;
             }
         }
+        let points = pass(&read);
         let fit = if points.len() >= MIN_LINES {
             robust_line(&points)
         } else {
@@ -493,6 +667,38 @@ impl EdgeReading {
                 used: 0,
             }
         };
+        if fit.used > 0 {
+            if self.blur_frames < BLUR_FRAMES {
+                self.add_blur_evidence(gray, &read, fit, len, across_off);
+            }
+            // Pixels clear of the edge where the fit puts it, by the transition's reach
+            // and three times the fit's error, add to their own plateau means.
+            let clear = self.reach + 3.0 * fit.std_err + 0.05;
+            for &(i, u, _) in &read {
+                let line = &mut self.lines[i];
+                let at = line.first + across_off as f64 + fit.offset + fit.slope * u;
+                let px = line_pixels(gray, across, line.along_px);
+                let from = line.start.saturating_sub(self.level_lo);
+                let to = line.start + len + self.level_hi;
+                line.add_plateaus(at, clear, from, to, &px);
+            }
+        }
+        for &(i, _, c) in &read {
+            // Keep the edge inside its window: move the window by whole pixels when the
+            // edge has gone more than a pixel from its centre (the reading stays
+            // continuous: it does not depend on the window while the window holds the
+            // transition).
+            let line = &mut self.lines[i];
+            let mid = (line.start + self.lo) as f64 + 0.5 - across_off as f64;
+            let off = c - mid;
+            if off.abs() > RECENTRE_PX {
+                let step = off.round() as isize;
+                let start = line.start as isize + step;
+                if start >= 0 && (start as usize + len) <= crop_across {
+                    line.start = start as usize;
+                }
+            }
+        }
         let located = Located {
             offset: fit.offset,
             slope: fit.slope,
@@ -515,6 +721,61 @@ impl EdgeReading {
             roi_y: 1,
         };
         (located, view)
+    }
+
+    /// Adds one frame's lines to the evidence on the lens blur: each line's profile
+    /// against where the fits put the edge (not where the line alone reads it: its noise,
+    /// 0.13 px a line in low light, fits as blur), binned by each pixel's distance from
+    /// it. After [`BLUR_FRAMES`] frames the blur whose step fits the bins best sets the
+    /// reach.
+    fn add_blur_evidence(
+        &mut self,
+        gray: &GrayView<'_>,
+        read: &[(usize, f64, f64)],
+        fit: Fit,
+        len: usize,
+        across_off: usize,
+    ) {
+        let half = self.blur_bins.len() / 2;
+        for &(i, u, _) in read {
+            let line = &self.lines[i];
+            let px = line_pixels(gray, self.across, line.along_px);
+            let span = line.high - line.low;
+            let at = self.base.0 + self.base.1 * u + fit.offset + fit.slope * u + across_off as f64;
+            for c in line.start..line.start + len {
+                let x = c as f64 + 0.5 - at;
+                let b = (x / BLUR_BIN_PX).floor() as isize + half as isize;
+                let Some(bin) = usize::try_from(b)
+                    .ok()
+                    .and_then(|b| self.blur_bins.get_mut(b))
+                else {
+                    continue;
+                };
+                let f = (px(c) as f64 - line.low) / span;
+                bin[0] += line.weight;
+                bin[1] += line.weight * f;
+                bin[2] += line.weight * f * f;
+            }
+        }
+        self.blur_frames += 1;
+        if self.blur_frames == BLUR_FRAMES {
+            let misfit = |sigma: f64| -> f64 {
+                self.blur_bins
+                    .iter()
+                    .enumerate()
+                    .map(|(b, [w, wf, wff])| {
+                        let x = (b as f64 - half as f64 + 0.5) * BLUR_BIN_PX;
+                        let m = blurred_overlap(x - 0.5, x + 0.5, 0.0, f64::MAX, sigma);
+                        wff - 2.0 * m * wf + m * m * w
+                    })
+                    .sum()
+            };
+            let best = (0..BLUR_GRID.len())
+                .map(blur_of)
+                .min_by(|&a, &b| misfit(a).total_cmp(&misfit(b)))
+                .expect("a non-empty grid");
+            self.reach = 0.5 + 3.0 * best;
+        }
     }
 
     /// The plane T + σ_RGB·d/s (in 255ths) over the ROI and a pixel round it, d the
@@ -546,14 +807,14 @@ impl EdgeReading {
 /// the same but for their noise, which would otherwise add up over the window.
 fn position(
     line: &Line,
+    start: usize,
     len: usize,
     predicted: f64,
     margin: f64,
     px: impl Fn(usize) -> f32,
 ) -> f64 {
-    let span = line.high - line.low;
-    let end = line.start + len;
-    let s: f64 = (line.start..end)
+    let end = start + len;
+    let s: f64 = (start..end)
         .map(|c| {
             let d = c as f64 + 0.5 - predicted;
             if d < -margin {
@@ -561,7 +822,8 @@ fn position(
             } else if d > margin {
                 1.0
             } else {
-                (px(c) as f64 - line.low) / span
+                let (low, high) = line.levels_at(c);
+                (px(c) as f64 - low) / (high - low)
             }
         })
         .sum();
@@ -757,6 +1019,48 @@ fn weighted_line(points: &[(f64, f64, f64)], robust: &[f64]) -> (f64, f64) {
 /// Tukey's biweight (c = 4.685 robust scales, the scale 1.4826 × the median absolute
 /// residual, at least [`SCALE_FLOOR`]), from the plain weighted fit.
 fn robust_line(points: &[(f64, f64, f64)]) -> Fit {
+    robust_fit(points).0
+}
+
+/// Each point's line without it: the weighted fit of the others, with the robust
+/// weights of the fit of all (a downdate of its sums, not a new robust fit: cheap for
+/// every line of a 48-line ROI). Where the others cannot fix a line, the fit of all.
+fn leave_one_out(points: &[(f64, f64, f64)], robust: &[f64], all: &Fit) -> Vec<(f64, f64)> {
+    let terms = |&(u, c, w): &(f64, f64, f64), r: f64| {
+        let w = w * r;
+        [w, w * u, w * c, w * u * u, w * u * c]
+    };
+    let mut total = [0.0; 5];
+    for (p, &r) in points.iter().zip(robust) {
+        for (t, v) in total.iter_mut().zip(terms(p, r)) {
+            *t += v;
+        }
+    }
+    points
+        .iter()
+        .zip(robust)
+        .map(|(p, &r)| {
+            let mut s = total;
+            for (t, v) in s.iter_mut().zip(terms(p, r)) {
+                *t -= v;
+            }
+            let [sw, su, sc, suu, suc] = s;
+            if sw <= 1e-12 * total[0] {
+                return (all.offset, all.slope);
+            }
+            let (mu, mc) = (su / sw, sc / sw);
+            let (vuu, vuc) = (suu - sw * mu * mu, suc - sw * mu * mc);
+            if vuu <= 1e-9 * sw {
+                return (all.offset, all.slope);
+            }
+            let slope = vuc / vuu;
+            (mc - slope * mu, slope)
+        })
+        .collect()
+}
+
+/// [`robust_line`] and the robust weights it ended with.
+fn robust_fit(points: &[(f64, f64, f64)]) -> (Fit, Vec<f64>) {
     let mut robust = vec![1.0; points.len()];
     let (mut offset, mut slope) = weighted_line(points, &robust);
     let mut scale = SCALE_FLOOR;
@@ -794,13 +1098,14 @@ fn robust_line(points: &[(f64, f64, f64)]) -> Fit {
     } else {
         scale
     };
-    Fit {
+    let fit = Fit {
         offset,
         slope,
         std_err,
         scale,
         used: robust.iter().filter(|&&r| r > 0.5).count(),
-    }
+    };
+    (fit, robust)
 }
 
 #[cfg(test)]
@@ -891,12 +1196,23 @@ mod tests {
                 worst = worst.max((loc.offset - shift).abs());
                 assert_eq!(loc.lines_used, 20);
             }
-            // f32 pixels: 160 levels of contrast to 1e-7 relative, summed over 7 pixels;
-            // and a blurred edge's pixels beyond 3σ + SLACK_PX of the reach taken for
-            // plateau, each holding at most Φ(−3.8)·σ ≈ 6e-5 px of the step (measured 3.7e-5
-            // px at σ = 0.8, 2e-6 at σ ≤ 0.5).
-            let bound = if psf > 0.5 { 5e-5 } else { 2e-5 };
-            assert!(worst < bound, "psf {psf}: worst error {worst} px");
+            // f32 pixels: 160 levels of contrast to 1e-7 relative, summed over 7 pixels
+            // (2e-5 px at most); and a blurred edge's tails: the second pass takes for
+            // plateau the pixels beyond 3σ + REREAD_SLACK_PX of the reach, each side's
+            // holding at most σ·φ(z)/z² of the step, z = 3 + REREAD_SLACK_PX/σ (measured
+            // 7e-8 px at psf 0, 3.3e-5 at σ 0.3, 9.5e-5 at 0.5, 1.6e-4 at 0.8).
+            let tail = if psf > 0.0 {
+                let z = 3.0 + REREAD_SLACK_PX / psf;
+                let phi = (-0.5 * z * z).exp() / (2.0 * std::f64::consts::PI).sqrt();
+                2.0 * psf * phi / (z * z)
+            } else {
+                0.0
+            };
+            let bound = 2e-5 + tail;
+            assert!(
+                worst < bound,
+                "psf {psf}: worst error {worst} px (bound {bound})"
+            );
         }
     }
 
