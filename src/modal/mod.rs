@@ -428,21 +428,22 @@ pub fn analyse(spec: &ModalSpec, displacements: &Displacements) -> ModalResults 
     // transform's variance), and no leakage between the tones fitted.
     let trend = options.detrend == spectrum::Detrend::Linear;
     let bin_of_record = fps / n.max(1) as f64;
-    let mut amplitudes_at: Vec<Vec<(f64, Complex64)>> = vec![Vec::new(); series.len()];
+    // Per series, per resonance (by its index in `found`): the fitted amplitude, for the
+    // resonances of the series' own group.
+    let mut amplitudes_at: Vec<Vec<Option<Complex64>>> =
+        vec![vec![None; found.len()]; series.len()];
     for (i, s) in series.iter().enumerate() {
         let Some(r) = roi_index(&s.roi) else { continue };
         if !usable(i) || silenced[i] {
             continue;
         }
-        let mut freqs: Vec<f64> = found
-            .iter()
-            .filter(|(p, _)| p.band == s.band)
-            .map(|(p, _)| p.frequency_hz)
+        let own: Vec<usize> = (0..found.len())
+            .filter(|&m| found[m].0.band == s.band)
             .collect();
-        let resonances = freqs.len();
-        if resonances == 0 {
+        if own.is_empty() {
             continue;
         }
+        let mut freqs: Vec<f64> = own.iter().map(|&m| found[m].0.frequency_hz).collect();
         for q in rejected.iter().filter(|q| q.band == s.band) {
             let f = q.frequency_hz;
             let apart = freqs.iter().all(|g| (g - f).abs() >= bin_of_record);
@@ -451,18 +452,14 @@ pub fn analyse(spec: &ModalSpec, displacements: &Displacements) -> ModalResults 
             }
         }
         let fitted = fit::tones(dirs[r].of(s), &freqs, fps, trend);
-        amplitudes_at[i] = freqs.into_iter().zip(fitted).take(resonances).collect();
+        for (&m, z) in own.iter().zip(fitted) {
+            amplitudes_at[i][m] = Some(z);
+        }
     }
-    let amplitude = |i: usize, f: f64| {
-        amplitudes_at[i]
-            .iter()
-            .find(|(g, _)| *g == f)
-            .expect("every used series of a resonance's group is fitted")
-            .1
-    };
     let modes: Vec<ModeReport> = found
         .iter()
-        .map(|(peak, members)| {
+        .enumerate()
+        .map(|(m, (peak, members))| {
             // One value per ROI, from the ROI's series in this group; none for an ROI
             // whose series was left out.
             let z: Vec<Option<Complex64>> = spec
@@ -472,7 +469,10 @@ pub fn analyse(spec: &ModalSpec, displacements: &Displacements) -> ModalResults 
                     members
                         .iter()
                         .find(|&&i| &series[i].roi == name && !silenced[i])
-                        .map(|&i| amplitude(i, peak.frequency_hz))
+                        .map(|&i| {
+                            amplitudes_at[i][m]
+                                .expect("every used series of a resonance's group is fitted")
+                        })
                 })
                 .collect();
             let present: Vec<Complex64> = z.iter().flatten().copied().collect();

@@ -157,7 +157,8 @@ pub struct EdgeReading {
     base: (f64, f64),
     centre: f64,
     /// How far the edge's transition reaches from it, px: half a pixel (the pixel that
-    /// holds a sharp edge) and three times the lens blur fitted on the first frame.
+    /// holds a sharp edge) and three times the lens blur, fitted on the first frame and
+    /// again after [`BLUR_FRAMES`].
     reach: f64,
     /// How far from the first frame's position its plateaus begin: the setup's reach and
     /// [`SLACK_PX`], fixed, so that the reference stays the same reading as the reach is
@@ -195,10 +196,8 @@ impl Line {
         let own = |(sum, n): (f64, u32), line: f64| {
             (sum + PRIOR_FRAMES * line) / (f64::from(n) + PRIOR_FRAMES)
         };
-        match self.plateau.get(c) {
-            Some([low, high]) => (own(*low, self.low), own(*high, self.high)),
-            None => (self.low, self.high),
-        }
+        let [low, high] = self.plateau[c];
+        (own(low, self.low), own(high, self.high))
     }
 
     /// Adds this frame's pixels that lie wholly before or after the edge at `at` (crop
@@ -293,7 +292,7 @@ const REREAD_SLACK_PX: f64 = 0.1;
 /// low light (σ 3 on a step of 16) fitted σ up to 0.4 px to perfectly sharp edges, and
 /// every 0.1 px of σ reads 0.6 px more of noise per line; fitted on each line at its own
 /// position, over 32 frames, the noise averages out.
-const BLUR_GRID: [(); 31] = [(); 31];
+const BLUR_STEPS: usize = 31;
 const BLUR_FRAMES: u32 = 32;
 /// The bins of a pixel's distance from the edge that the blur is fitted on, px (a bin's
 /// spread is that of a blur of 0.006 px).
@@ -480,7 +479,7 @@ impl EdgeReading {
                 })
                 .sum()
         };
-        let sigma = (0..BLUR_GRID.len())
+        let sigma = (0..BLUR_STEPS)
             .map(blur_of)
             .min_by(|&a, &b| misfit(a).total_cmp(&misfit(b)))
             .expect("a non-empty grid");
@@ -770,7 +769,7 @@ impl EdgeReading {
                     })
                     .sum()
             };
-            let best = (0..BLUR_GRID.len())
+            let best = (0..BLUR_STEPS)
                 .map(blur_of)
                 .min_by(|&a, &b| misfit(a).total_cmp(&misfit(b)))
                 .expect("a non-empty grid");
