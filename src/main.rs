@@ -29,8 +29,13 @@ enum Command {
     /// Print the OpenAPI document.
     Openapi,
     /// Fetch and check the ONNX Runtime library and the FFmpeg program (done
-    /// automatically when missing).
-    Setup,
+    /// automatically when missing), and with `--edge-model` make that model ready.
+    Setup {
+        /// A model hedpf provisions itself (`hed-bsds`: fetches the pinned weights, checks
+        /// them and converts them to ONNX); may be given more than once.
+        #[arg(long = "edge-model")]
+        edge_models: Vec<String>,
+    },
     /// Run one job spec on a folder of frames, a Phantom `.cine` or a video file, without
     /// a server: the displacements document on stdout, progress on stderr.
     Run {
@@ -252,7 +257,7 @@ async fn main() -> anyhow::Result<()> {
             std::fs::write(&out, hedpf::vision::edges::builtin::onnx_bytes())?;
             eprintln!("wrote {}", out.display());
         }
-        Command::Setup => {
+        Command::Setup { edge_models } => {
             let runtime = load_runtime().await?;
             println!(
                 "ONNX Runtime {} ready at {}",
@@ -267,6 +272,19 @@ async fn main() -> anyhow::Result<()> {
                 hedpf::ffmpeg::VERSION,
                 ffmpeg.display()
             );
+            for name in edge_models {
+                let registry = hedpf::vision::edges::Registry::new(
+                    &hedpf::cli::edge_model_paths(),
+                    hedpf::cli::threads(),
+                )?;
+                let manifest = tokio::task::spawn_blocking(move || {
+                    let manifest = registry.provision(&name)?;
+                    // Loading it checks that ONNX Runtime accepts the converted graph.
+                    registry.get(&name).map(|_| manifest)
+                })
+                .await??;
+                println!("edge model ready: {}", manifest.display());
+            }
         }
     }
     Ok(())

@@ -867,3 +867,94 @@ fn two_tone_in_band_gain() {
         }
     }
 }
+
+/// `hed-bsds`, fetched and converted on first use: the converted graph computes what a
+/// plain forward pass of the same weights does, and its fused map peaks on a square's
+/// true edges and stays low on the flat inside and outside.
+#[test]
+fn the_learned_hed_runs_its_own_forward_pass_and_peaks_on_the_true_edges() {
+    use hedpf::pipeline::FrameSource;
+    use hedpf::vision::edges::{CropBatch, Registry, hed_bsds};
+    let registry = Registry::new(&[], 2).expect("the registry");
+    let model = registry
+        .get(hed_bsds::NAME)
+        .expect("hed-bsds is provisioned from the Python package index");
+    // A square 60 px on a side, its left edge between columns 33 and 34 and its top edge
+    // between rows 17 and 18 (at rest in frame 0).
+    let square = Square {
+        width: 128,
+        height: 96,
+        side: 60.0,
+        noise_sigma: 2.0,
+        frames: 1,
+        ..Square::default()
+    };
+    let frame = SceneSource(&square).frame(0).unwrap();
+    let batch = CropBatch {
+        count: 1,
+        height: frame.height,
+        width: frame.width,
+        pixels: frame.pixels.clone(),
+    };
+    let map = model.edges(&batch).unwrap();
+    let at = |x: usize, y: usize| map.pixels[y * map.width + x];
+    let mut worst_offset = 0f64;
+    let mut weakest_peak = f32::INFINITY;
+    for y in 26..70 {
+        let (x, v) = (20..50)
+            .map(|x| (x, at(x, y)))
+            .max_by(|a, b| a.1.total_cmp(&b.1))
+            .unwrap();
+        worst_offset = worst_offset.max((x as f64 + 0.5 - 34.0).abs());
+        weakest_peak = weakest_peak.min(v);
+    }
+    let flat = [(64, 48), (10, 48), (64, 6), (120, 90)]
+        .iter()
+        .map(|&(x, y)| at(x, y))
+        .fold(0f32, f32::max);
+    eprintln!("peak offset {worst_offset} px, weakest peak {weakest_peak}, flat {flat}");
+    assert!(
+        worst_offset <= 1.0,
+        "the ridge strays {worst_offset} px from the edge"
+    );
+    assert!(
+        weakest_peak > 0.5 && flat < 0.1,
+        "peak {weakest_peak}, flat {flat}"
+    );
+
+    // The graph against the forward pass, on a 20×24 crop over the square's corner.
+    let weights =
+        hed_bsds::Weights::read_keras(&hed_bsds::weights_path(&registry.model_dir("hed-bsds")))
+            .unwrap();
+    let (h, w, x0, y0) = (20, 24, 22, 8);
+    let crop: Vec<f32> = (0..h * w)
+        .map(|i| frame.pixels[(y0 + i / w) * frame.width + x0 + i % w])
+        .collect();
+    let got = model
+        .edges(&CropBatch {
+            count: 1,
+            height: h,
+            width: w,
+            pixels: crop.clone(),
+        })
+        .unwrap();
+    let mut image = Vec::new();
+    for mean in hed_bsds::MEAN_BGR {
+        image.extend(crop.iter().map(|p| p - mean));
+    }
+    let want = hed_bsds::reference(&weights, &image, h, w);
+    let worst = got
+        .pixels
+        .iter()
+        .zip(&want)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0f32, f32::max);
+    let spread =
+        want.iter().fold(0f32, |m, v| m.max(*v)) - want.iter().fold(1f32, |m, v| m.min(*v));
+    eprintln!("graph vs forward pass: {worst}; map spans {spread}");
+    assert!(worst < 1e-4, "largest difference {worst}");
+    assert!(
+        spread > 0.5,
+        "the crop's map is flat ({spread}): the check would be empty"
+    );
+}

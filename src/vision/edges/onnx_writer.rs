@@ -56,6 +56,7 @@ pub enum Attr {
     Int(i64),
     Ints(Vec<i64>),
     Float(f32),
+    Str(&'static str),
 }
 
 /// NodeProto: inputs, outputs, op type and attributes.
@@ -79,6 +80,7 @@ pub fn node(
         a = match attr {
             Attr::Float(f) => a.float(2, *f).int(20, 1),
             Attr::Int(i) => a.int(3, *i).int(20, 2),
+            Attr::Str(text) => a.string(4, text).int(20, 3),
             Attr::Ints(v) => {
                 let mut a = a;
                 for i in v {
