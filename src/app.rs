@@ -14,7 +14,6 @@ use crate::api::{self, AppState};
 use crate::config::{Config, HttpConfig};
 use crate::queue::Queue;
 use crate::store::Store;
-use crate::vision::edges::Registry;
 
 pub struct Application {
     listener: TcpListener,
@@ -28,10 +27,10 @@ impl Application {
         crate::ingest::decode::budget::set_capacity(config.limits.max_decode_bytes);
         let mut store = Store::open(&config.data_dir).await?;
         store.crash_after_rename(config.crash_after_frame_rename);
-        let models = tokio::task::spawn_blocking(|| {
+        let edges = config.edges.clone();
+        let models = tokio::task::spawn_blocking(move || {
             crate::onnxruntime::init().map_err(anyhow::Error::msg)?;
-            Registry::new(&crate::cli::edge_model_paths(), crate::cli::threads())
-                .map_err(anyhow::Error::from)
+            edges.registry().map_err(anyhow::Error::from)
         })
         .await??;
         let queue = Arc::new(Queue::new(

@@ -9,7 +9,6 @@ use crate::ingest;
 use crate::job::{Job, JobLimits, JobSpec, Recording};
 use crate::pipeline::{self, FolderSource, Observer};
 use crate::synth::{Cantilever, Mode, Scene, Square, Truth};
-use crate::vision::edges::Registry;
 
 /// Progress on stderr, one line per stage change or tenth of the work.
 struct StderrProgress {
@@ -143,7 +142,7 @@ pub fn run_job(
         _decoded,
     } = RunFrames::open(frames, fps, bit_depth)?;
     let (width, height) = source.dimensions()?;
-    let models = Registry::new(&edge_model_paths(), threads())?;
+    let models = crate::config::Config::load(None)?.edges.registry()?;
     let recording = Recording {
         width,
         height,
@@ -213,28 +212,6 @@ pub fn beam_table(elements: usize, modes: usize) -> String {
         );
     }
     out
-}
-
-/// Extra edge-model manifests from `HEDPF_EDGE_MODELS` (paths separated by ':').
-pub fn edge_model_paths() -> Vec<std::path::PathBuf> {
-    std::env::var("HEDPF_EDGE_MODELS")
-        .map(|v| {
-            v.split(':')
-                .filter(|p| !p.is_empty())
-                .map(Into::into)
-                .collect()
-        })
-        .unwrap_or_default()
-}
-
-/// Threads for each ONNX Runtime session: `HEDPF_THREADS`, else the machine's cores.
-/// (The particle filters use rayon's pool, sized by `RAYON_NUM_THREADS`.)
-pub fn threads() -> usize {
-    std::env::var("HEDPF_THREADS")
-        .ok()
-        .and_then(|v| v.trim().parse().ok())
-        .filter(|&n: &usize| n > 0)
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
 }
 
 pub struct SynthParams {

@@ -21,11 +21,57 @@ pub struct Config {
     pub limits: Limits,
     pub jobs: JobsConfig,
     pub http: HttpConfig,
+    pub edges: EdgesConfig,
     /// Test hook (`HEDPF_CRASH_AFTER_FRAME_RENAME=1`): abort after an upload's files are
     /// moved into place, before their rows commit.
     #[doc(hidden)]
     #[serde(skip)]
     pub crash_after_frame_rename: bool,
+}
+
+/// Where edge models come from and how they run.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct EdgesConfig {
+    /// Manifests of extra models (`HEDPF_EDGE_MODELS`, `:`-separated).
+    pub manifests: Vec<PathBuf>,
+    /// Folder for the models hedpf provisions itself (`hed-bsds`), one subfolder each
+    /// (`HEDPF_EDGE_MODEL_DIR`; default `.edge-models` in the project folder).
+    pub model_dir: PathBuf,
+    /// Threads of each ONNX Runtime session (`HEDPF_THREADS`); 0 = the machine's cores.
+    pub threads: usize,
+}
+
+impl Default for EdgesConfig {
+    fn default() -> Self {
+        Self {
+            manifests: Vec::new(),
+            model_dir: crate::vision::edges::default_cache_dir(),
+            threads: 0,
+        }
+    }
+}
+
+impl EdgesConfig {
+    /// The threads per session, 0 resolved to the machine's cores.
+    pub fn session_threads(&self) -> usize {
+        if self.threads > 0 {
+            self.threads
+        } else {
+            std::thread::available_parallelism().map_or(1, |n| n.get())
+        }
+    }
+
+    /// The registry of these models.
+    pub fn registry(
+        &self,
+    ) -> Result<crate::vision::edges::Registry, crate::vision::edges::EdgeError> {
+        crate::vision::edges::Registry::with_cache(
+            &self.manifests,
+            self.model_dir.clone(),
+            self.session_threads(),
+        )
+    }
 }
 
 /// How long the server waits on a client before it gives up on the connection.
@@ -168,6 +214,7 @@ impl Default for Config {
             limits: Limits::default(),
             jobs: JobsConfig::default(),
             http: HttpConfig::default(),
+            edges: EdgesConfig::default(),
             crash_after_frame_rename: false,
         }
     }
@@ -239,6 +286,19 @@ impl Config {
             env("HEDPF_CRASH_AFTER_FRAME_RENAME").as_deref() == Some("1");
         if let Some(v) = env("HEDPF_DATA_DIR") {
             self.data_dir = PathBuf::from(v);
+        }
+        if let Some(v) = env("HEDPF_EDGE_MODELS") {
+            self.edges.manifests = v
+                .split(':')
+                .filter(|p| !p.is_empty())
+                .map(PathBuf::from)
+                .collect();
+        }
+        if let Some(v) = env("HEDPF_EDGE_MODEL_DIR").filter(|v| !v.is_empty()) {
+            self.edges.model_dir = PathBuf::from(v);
+        }
+        if let Some(v) = env("HEDPF_THREADS") {
+            self.edges.threads = parse_env("HEDPF_THREADS", v)?;
         }
         if let Some(v) = env("HEDPF_API_KEYS") {
             self.api_keys = v

@@ -273,10 +273,7 @@ async fn main() -> anyhow::Result<()> {
                 ffmpeg.display()
             );
             for name in edge_models {
-                let registry = hedpf::vision::edges::Registry::new(
-                    &hedpf::cli::edge_model_paths(),
-                    hedpf::cli::threads(),
-                )?;
+                let registry = Config::load(None)?.edges.registry()?;
                 let manifest = tokio::task::spawn_blocking(move || {
                     let manifest = registry.provision(&name)?;
                     // Loading it checks that ONNX Runtime accepts the converted graph.

@@ -140,6 +140,11 @@ fn refusal(e: Refusal) -> ApiError {
     match e {
         Refusal::Spec(e) => ApiError::invalid_job_spec(e.field, e.reason),
         Refusal::Store(e) => e.into(),
+        Refusal::EdgeModel(detail) => ApiError::new(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "edge_model_unavailable",
+            detail,
+        ),
         Refusal::Internal(e) => ApiError::internal(e),
     }
 }
@@ -175,6 +180,7 @@ fn parse_spec(body: &[u8]) -> Result<JobSpec, ApiError> {
         (status = 202, description = "Queued (or, for a repeated Idempotency-Key, the first job)", body = Job),
         (status = 413, description = "`payload_too_large`: the spec is over `limits.max_job_spec_bytes`", body = Problem, content_type = "application/problem+json"),
         (status = 422, description = "`invalid_job_spec` naming the field, or `idempotency_key_reused`", body = Problem, content_type = "application/problem+json"),
+        (status = 503, description = "`edge_model_unavailable`: the spec names a model hedpf provisions itself (`hed-bsds`) and it could not be fetched or converted here; `detail` says why and how to fix it (`hedpf setup --edge-model NAME`)", body = Problem, content_type = "application/problem+json"),
     ),
     security(("api_key" = []))
 )]

@@ -4,6 +4,7 @@
 
 pub mod auth;
 pub mod comparisons;
+pub mod edge_models;
 pub mod error;
 pub mod extract;
 pub mod health;
@@ -48,7 +49,7 @@ pub struct AppState {
         recordings::seal, recordings::put_frame, recordings::post_frames, recordings::get_frame,
         jobs::create, jobs::list, jobs::get, jobs::cancel, jobs::events,
         results::displacements, results::spectra, results::frequencies, results::report,
-        results::magnified, comparisons::create,
+        results::magnified, comparisons::create, edge_models::list,
     ),
     components(schemas(error::Problem)),
     modifiers(&BearerAuth, &CommonResponses),
@@ -56,6 +57,7 @@ pub struct AppState {
         (name = "recordings", description = "Uploaded image sequences"),
         (name = "jobs", description = "Analyses of sealed recordings, run by the worker pool"),
         (name = "results", description = "What a succeeded job measured: displacements, spectra, resonances, deflection shapes and agreement figures"),
+        (name = "edge-models", description = "The edge models a job can name"),
         (name = "service", description = "Probes"),
     )
 )]
@@ -227,6 +229,7 @@ pub fn router(state: AppState) -> Router {
         .route("/jobs/{id}/report", get(results::report))
         .route("/jobs/{id}/magnified", get(results::magnified))
         .route("/comparisons", post(comparisons::create))
+        .route("/edge-models", get(edge_models::list))
         .layer(axum::middleware::from_fn_with_state(
             keys,
             auth::require_key,

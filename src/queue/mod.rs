@@ -19,7 +19,7 @@ use crate::store::{
     JobRow, JobState, Lease, ModalDocuments, Progress, RecordingState, ResultDocuments, Store,
     StoreError, StoredPreview,
 };
-use crate::vision::edges::{EdgeModel, Registry};
+use crate::vision::edges::{EdgeError, EdgeModel, Registry};
 
 /// How often a running job's progress is written (and its lease renewed when due).
 const PROGRESS_INTERVAL: Duration = Duration::from_millis(250);
@@ -59,6 +59,9 @@ pub enum Refusal {
     Spec(#[from] SpecError),
     #[error(transparent)]
     Store(#[from] StoreError),
+    /// The job's edge model cannot be had here (see [`EdgeError::Unavailable`]).
+    #[error("{0}")]
+    EdgeModel(String),
     #[error("{0}")]
     Internal(String),
 }
@@ -314,6 +317,9 @@ impl Queue {
                 reason: format!("frame {index} cannot be decoded: {reason}"),
             }
             .into()),
+            Err(PipelineError::Edges(e @ EdgeError::Unavailable { .. })) => {
+                Err(Refusal::EdgeModel(e.to_string()))
+            }
             Err(e) => Err(Refusal::Internal(e.to_string())),
         }
     }
@@ -418,7 +424,11 @@ impl Queue {
             }
             Err(e) => {
                 let detail = e.to_string();
-                let code = "internal_error";
+                let code = if matches!(e, Refusal::EdgeModel(_)) {
+                    "edge_model_unavailable"
+                } else {
+                    "internal_error"
+                };
                 return (Outcome::Transient { code, detail }, before);
             }
         };

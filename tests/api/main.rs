@@ -4,6 +4,7 @@ mod helpers;
 
 mod auth;
 mod cine;
+mod edge_models;
 mod frames;
 mod jobs;
 mod limits;

@@ -72,7 +72,7 @@ pub trait EdgeModel: Send + Sync {
     fn edges(&self, batch: &CropBatch) -> Result<EdgeBatch, EdgeError>;
 }
 
-#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq, utoipa::ToSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum ChannelOrder {
     Gray,
@@ -81,11 +81,12 @@ pub enum ChannelOrder {
 }
 
 /// How to feed a model and read its answer.
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Manifest {
     pub name: String,
     /// The ONNX file, relative to the manifest.
+    #[schema(value_type = String)]
     pub file: PathBuf,
     pub input: String,
     /// Only NCHW is supported.
@@ -164,7 +165,7 @@ pub fn default_cache_dir() -> PathBuf {
 }
 
 /// What `GET /v1/edge-models` says of a model.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
 pub struct ModelInfo {
     pub name: String,
     /// Its file is here, so a job can use it without fetching anything.
