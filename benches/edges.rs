@@ -1,11 +1,20 @@
-//! Edge models and tracking throughput, in one process:
-//! - ms per crop for `builtin` and for a full 5-stage VGG16-shaped HED with random
-//!   weights (written here with the project's ONNX writer), at 128², 400², and crops/s for
-//!   a batch of 16 crops of 48×48 (a beam's ROIs in one frame);
+//! Edge models, in one process:
+//! - cost: ms per ROI crop (one, and the beam's 16 in one batch) and per 1024×192 frame
+//!   for `builtin`, the distilled `hed-student`, the truncated `hed-bsds-3` and the learned
+//!   `hed-bsds`;
+//! - context: how `hed-bsds`'s map inside an ROI differs from the full frame's map as the
+//!   crop's padding grows (the cantilever's 16 ROIs of 15×16 px on the top edge, a clean
+//!   frame and one with occluders);
 //! - point-frames/s of edges + particle filter together for 16 ROIs of 16×15 px along the
-//!   synthetic cantilever at M = 1000 (frames rendered ahead, as pyidi's are in memory).
+//!   synthetic cantilever at M = 1000 (frames rendered ahead, as pyidi's are in memory),
+//!   with each model.
 //!
-//! `cargo bench --bench edges` (`HEDPF_THREADS` sets ONNX Runtime's threads, default 2).
+//! `cargo bench --bench edges` (`HEDPF_THREADS` sets ONNX Runtime's threads, default 2;
+//! `HEDPF_BENCH_FRAMES` the tracking run's frames, default 300). `hed-bsds` is fetched
+//! and converted on first use.
+
+#[path = "../tests/common/scenes.rs"]
+mod scenes;
 
 use std::time::Instant;
 
@@ -14,163 +23,7 @@ use hedpf::modal::trac::trac;
 use hedpf::pipeline::{self, FrameSource, GrayImage, PipelineError};
 use hedpf::rng::Stream;
 use hedpf::synth::{Cantilever, Scene};
-use hedpf::vision::edges::onnx_writer::{
-    Attr, Dim, Message, float_tensor, float_value, graph, model, node,
-};
-use hedpf::vision::edges::{CropBatch, EdgeModel, OnnxEdgeModel, builtin_manifest_path};
-
-/// HED on VGG16 (Xie & Tu 2015): 13 3×3 conv layers with ReLU in 5 stages, 2×2 max
-/// pooling between stages, a 1×1 side output per stage upsampled by a transposed
-/// convolution, a 1×1 fusion of the 5 sides and a sigmoid. He-normal random weights.
-fn vgg16_hed(seed: u64) -> Vec<u8> {
-    let stages: [&[i64]; 5] = [
-        &[64, 64],
-        &[128, 128],
-        &[256, 256, 256],
-        &[512, 512, 512],
-        &[512, 512, 512],
-    ];
-    let draws = Stream::new(seed, 0x4ed);
-    let mut counter = 0u64;
-    let mut random = |n: usize, std: f64| -> Vec<f32> {
-        (0..n)
-            .map(|_| {
-                counter += 1;
-                (draws.normal(counter) * std) as f32
-            })
-            .collect()
-    };
-    let mut nodes: Vec<Message> = Vec::new();
-    let mut inits: Vec<Message> = Vec::new();
-    let mut input = "image".to_string();
-    let mut channels = 3i64;
-    let mut sides = Vec::new();
-    for (s, widths) in stages.iter().enumerate() {
-        if s > 0 {
-            let pooled = format!("pool{s}");
-            nodes.push(node(
-                "MaxPool",
-                &pooled,
-                &[&input],
-                &[&pooled],
-                &[
-                    ("kernel_shape", Attr::Ints(vec![2, 2])),
-                    ("strides", Attr::Ints(vec![2, 2])),
-                ],
-            ));
-            input = pooled;
-        }
-        for (l, &out) in widths.iter().enumerate() {
-            let name = format!("conv{}_{}", s + 1, l + 1);
-            let std = (2.0 / (9 * channels) as f64).sqrt();
-            inits.push(float_tensor(
-                &format!("{name}_w"),
-                &[out, channels, 3, 3],
-                &random((out * channels * 9) as usize, std),
-            ));
-            inits.push(float_tensor(
-                &format!("{name}_b"),
-                &[out],
-                &vec![0.0; out as usize],
-            ));
-            nodes.push(node(
-                "Conv",
-                &name,
-                &[&input, &format!("{name}_w"), &format!("{name}_b")],
-                &[&format!("{name}_z")],
-                &[
-                    ("kernel_shape", Attr::Ints(vec![3, 3])),
-                    ("pads", Attr::Ints(vec![1, 1, 1, 1])),
-                ],
-            ));
-            nodes.push(node(
-                "Relu",
-                &format!("{name}_relu"),
-                &[&format!("{name}_z")],
-                &[&name],
-                &[],
-            ));
-            input = name;
-            channels = out;
-        }
-        let side = format!("side{}", s + 1);
-        inits.push(float_tensor(
-            &format!("{side}_w"),
-            &[1, channels, 1, 1],
-            &random(channels as usize, (1.0 / channels as f64).sqrt()),
-        ));
-        inits.push(float_tensor(&format!("{side}_b"), &[1], &[0.0]));
-        let score = format!("{side}_score");
-        nodes.push(node(
-            "Conv",
-            &score,
-            &[&input, &format!("{side}_w"), &format!("{side}_b")],
-            &[&score],
-            &[("kernel_shape", Attr::Ints(vec![1, 1]))],
-        ));
-        if s == 0 {
-            sides.push(score);
-        } else {
-            let f = 1i64 << s;
-            inits.push(float_tensor(
-                &format!("{side}_up"),
-                &[1, 1, f, f],
-                &vec![1.0; (f * f) as usize],
-            ));
-            nodes.push(node(
-                "ConvTranspose",
-                &format!("{side}_upsample"),
-                &[&score, &format!("{side}_up")],
-                &[&side],
-                &[
-                    ("kernel_shape", Attr::Ints(vec![f, f])),
-                    ("strides", Attr::Ints(vec![f, f])),
-                ],
-            ));
-            sides.push(side);
-        }
-    }
-    let refs: Vec<&str> = sides.iter().map(String::as_str).collect();
-    nodes.push(node(
-        "Concat",
-        "sides",
-        &refs,
-        &["stack"],
-        &[("axis", Attr::Int(1))],
-    ));
-    inits.push(float_tensor("fuse_w", &[1, 5, 1, 1], &[0.2; 5]));
-    inits.push(float_tensor("fuse_b", &[1], &[0.0]));
-    nodes.push(node(
-        "Conv",
-        "fuse",
-        &["stack", "fuse_w", "fuse_b"],
-        &["fuse_score"],
-        &[("kernel_shape", Attr::Ints(vec![1, 1]))],
-    ));
-    nodes.push(node(
-        "Sigmoid",
-        "fuse_sigmoid",
-        &["fuse_score"],
-        &["fused"],
-        &[],
-    ));
-    let dims = |c: i64| {
-        [
-            Dim::Named("N"),
-            Dim::Fixed(c),
-            Dim::Named("H"),
-            Dim::Named("W"),
-        ]
-    };
-    let g = graph(
-        "vgg16_hed_random",
-        nodes,
-        inits,
-        vec![float_value("image", &dims(3))],
-        vec![float_value("fused", &dims(1))],
-    );
-    model(g, 17, "hedpf-bench", "VGG16-shaped HED, random weights")
-}
+use hedpf::vision::edges::{CropBatch, EdgeModel, Registry};
 
 /// Seconds per run of `batch` crops of `h`×`w`, best of `reps` after a warm-up.
 fn time_model(model: &dyn EdgeModel, count: usize, h: usize, w: usize, reps: usize) -> f64 {
@@ -206,62 +59,159 @@ impl FrameSource for InMemory {
     }
 }
 
+/// The ROIs a user draws on the cantilever: 15 wide, 16 tall, centred on the top edge.
+fn user_rois(beam: &Cantilever) -> Vec<(usize, usize, usize, usize)> {
+    beam.truth()
+        .rois
+        .iter()
+        .map(|r| {
+            let (cx, cy) = (r.x + r.width / 2, r.y + r.height / 2);
+            (cx as usize - 7, cy as usize - 8, 15, 16)
+        })
+        .collect()
+}
+
+/// One crop of `frame` from (x0, y0), `w` × `h`, edge pixels repeated past the frame.
+fn crop(frame: &GrayImage, x0: i64, y0: i64, w: usize, h: usize) -> CropBatch {
+    let mut pixels = Vec::with_capacity(w * h);
+    for v in 0..h {
+        let y = (y0 + v as i64).clamp(0, frame.height as i64 - 1) as usize;
+        for u in 0..w {
+            let x = (x0 + u as i64).clamp(0, frame.width as i64 - 1) as usize;
+            pixels.push(frame.pixels[y * frame.width + x]);
+        }
+    }
+    CropBatch {
+        count: 1,
+        height: h,
+        width: w,
+        pixels,
+    }
+}
+
+/// Inside the ROIs, crop maps against the full frame's: the largest and the mean absolute
+/// difference, and the largest shift of a column's map centroid (px). Each crop has at
+/// least `pad` px of context; `grid` > 1 puts its corners on the frame's multiples of
+/// `grid` (HED pools 4 times: its map shifts with the crop's phase on a 16-px grid).
+fn context_error(
+    full: &CropBatch,
+    model: &dyn EdgeModel,
+    frame: &GrayImage,
+    rois: &[(usize, usize, usize, usize)],
+    pad: usize,
+    grid: i64,
+) -> (f32, f32, f64) {
+    let (mut worst, mut sum, mut n, mut shift) = (0f32, 0f32, 0usize, 0f64);
+    for &(x0, y0, w, h) in rois {
+        let down = |v: i64| v.div_euclid(grid) * grid;
+        let up = |v: i64| -(-v).div_euclid(grid) * grid;
+        let (cx, cy) = (down(x0 as i64 - pad as i64), down(y0 as i64 - pad as i64));
+        let (cw, ch) = (
+            (up((x0 + w + pad) as i64) - cx) as usize,
+            (up((y0 + h + pad) as i64) - cy) as usize,
+        );
+        let maps = model
+            .edges(&crop(frame, cx, cy, cw, ch))
+            .expect("the model runs");
+        let map = maps.crop(0);
+        let (ox, oy) = ((x0 as i64 - cx) as usize, (y0 as i64 - cy) as usize);
+        for u in 0..w {
+            let (mut m_full, mut m_crop, mut s_full, mut s_crop) = (0.0, 0.0, 0.0, 0.0);
+            for v in 0..h {
+                let a = full.pixels[(y0 + v) * full.width + x0 + u];
+                let b = map[(v + oy) * maps.width + u + ox];
+                worst = worst.max((a - b).abs());
+                sum += (a - b).abs();
+                n += 1;
+                m_full += a as f64;
+                m_crop += b as f64;
+                s_full += a as f64 * v as f64;
+                s_crop += b as f64 * v as f64;
+            }
+            if m_full > 0.0 && m_crop > 0.0 {
+                shift = shift.max((s_full / m_full - s_crop / m_crop).abs());
+            }
+        }
+    }
+    (worst, sum / n as f32, shift)
+}
+
 fn main() -> anyhow::Result<()> {
     let threads: usize = std::env::var("HEDPF_THREADS")
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(2);
-    let builtin = OnnxEdgeModel::load(&builtin_manifest_path(), threads)?;
-    let dir = tempfile::tempdir()?;
-    std::fs::write(dir.path().join("vgg16-hed.onnx"), vgg16_hed(7))?;
-    let manifest = dir.path().join("vgg16-hed.json");
-    std::fs::write(
-        &manifest,
-        serde_json::json!({
-            "name": "vgg16-hed-random", "file": "vgg16-hed.onnx", "input": "image",
-            "layout": "NCHW", "channels": "bgr", "scale": 1.0,
-            "mean": [104.00698793, 116.66876762, 122.67891434],
-            "output": "fused", "crop_padding": 0,
-        })
-        .to_string(),
-    )?;
-    let hed = OnnxEdgeModel::load(&manifest, threads)?;
+    let registry = Registry::new(&[], threads)?;
+    let names = ["builtin", "hed-student", "hed-bsds-3", "hed-bsds"];
+    let loaded = names
+        .iter()
+        .map(|n| registry.get(n))
+        .collect::<Result<Vec<_>, _>>()?;
+    let models: Vec<(&str, &dyn EdgeModel)> = names
+        .iter()
+        .copied()
+        .zip(loaded.iter().map(|m| m.as_ref()))
+        .collect();
+    let hed = &loaded[3];
 
     println!("ONNX Runtime threads: {threads}\n");
-    println!("| model | crops | crop size | ms per crop | crops/s |");
-    println!("|---|---:|---:|---:|---:|");
-    for (name, model, cases) in [
-        (
-            "builtin",
-            &builtin as &dyn EdgeModel,
-            &[
-                (1usize, 128usize, 50usize),
-                (1, 400, 20),
-                (16, 48, 200),
-                (256, 56, 10),
-            ][..],
-        ),
-        (
-            "VGG16 HED (random weights)",
-            &hed,
-            &[(1, 128, 5), (1, 400, 2), (16, 48, 5)][..],
-        ),
-    ] {
-        for &(count, side, reps) in cases {
-            // The cantilever's crop is 72×56 (a 48×32 ROI with 12 px of context).
-            let (h, w) = if side == 56 { (56, 72) } else { (side, side) };
+    println!("| model | run | input | ms per run | ms per crop |");
+    println!("|---|---|---:|---:|---:|");
+    for &(name, model) in &models {
+        let pad = model.crop_padding() as usize;
+        let (w, h) = (15 + 2 * pad, 16 + 2 * pad);
+        for (what, count, w, h, reps) in [
+            ("one ROI crop", 1, w, h, 10),
+            ("16 ROI crops, one batch", 16, w, h, 3),
+            ("a full frame", 1, 1024, 192, 2),
+        ] {
             let secs = time_model(model, count, h, w, reps);
             println!(
-                "| {name} | {count} | {w}×{h} | {:.3} | {:.0} |",
-                1e3 * secs / count as f64,
-                count as f64 / secs
+                "| {name} | {what} | {count} × {w}×{h} | {:.1} | {:.2} |",
+                1e3 * secs,
+                1e3 * secs / count as f64
             );
         }
     }
 
-    // Tracking: 16 ROIs of 16×15 px centred on the beam's top edge.
+    // Context: the map inside each ROI from crops with more and more padding, against
+    // the map of the whole frame.
+    println!(
+        "\n| hed-bsds: padding px | scene | max abs diff in ROI | mean abs diff | ridge centroid shift px | same, crop on the 16-px grid: max | mean | shift px |"
+    );
+    println!("|---:|---|---:|---:|---:|---:|---:|---:|");
+    for (scene, beam) in scenes::scenes(2).into_iter().filter(|(n, _)| {
+        ["clean", "occluders", "distractor"]
+            .iter()
+            .any(|w| n.contains(w))
+    }) {
+        let frame = pipeline::SceneSource(&beam).frame(0)?;
+        let full = hed.edges(&CropBatch {
+            count: 1,
+            height: frame.height,
+            width: frame.width,
+            pixels: frame.pixels.clone(),
+        })?;
+        let rois = user_rois(&beam);
+        for pad in [0, 4, 8, 16, 24, 32, 48, 64, 96] {
+            let mut row = format!("| {pad} | {scene} |");
+            for grid in [1, 16] {
+                let (worst, mean, shift) =
+                    context_error(&full, hed.as_ref(), &frame, &rois, pad, grid);
+                row += &format!(" {worst:.4} | {mean:.5} | {shift:.4} |");
+            }
+            println!("{row}");
+        }
+    }
+
+    // Tracking: 16 ROIs of 16×15 px centred on the beam's top edge, each model on the
+    // same frames.
+    let frames_n: usize = std::env::var("HEDPF_BENCH_FRAMES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(300);
     let beam = Cantilever {
-        frames: 600,
+        frames: frames_n,
         ..Cantilever::default()
     };
     let truth = beam.truth();
@@ -273,51 +223,42 @@ fn main() -> anyhow::Result<()> {
                 "y": r.y + r.height / 2 - 7, "width": 16, "height": 15 })
         })
         .collect();
-    let spec: JobSpec =
-        serde_json::from_value(serde_json::json!({ "rois": rois, "particles": 1000 }))?;
-    let job = Job::parse(
-        &spec,
-        truth.recording(),
-        |m| m == "builtin",
-        &JobLimits::default(),
-    )?;
     let frames = InMemory(
         (0..beam.frames)
             .map(|i| pipeline::SceneSource(&beam).frame(i))
             .collect::<Result<_, _>>()?,
     );
-    let (out, times) = pipeline::run_timed(&job, &frames, &builtin, &pipeline::Quiet)?;
-    let point_frames = (job.rois.len() * beam.frames) as f64;
-    let (edges, track) = (times.edges.as_secs_f64(), times.track.as_secs_f64());
-    let mut tracs: Vec<f64> = out
-        .displacements
-        .series
-        .iter()
-        .zip(&truth.rois)
-        .map(|(s, t)| trac(&s.dy, &t.dy))
-        .collect();
-    tracs.sort_by(f64::total_cmp);
     println!(
-        "\n| tracking, 16 ROIs of 16×15 px, M = 1000, {} frames | value |",
+        "\n| tracking, 16 ROIs of 16×15 px, M = 1000, {} frames | edges µs per point-frame | filter µs per point-frame | edges + filter s | × builtin | median dy TRAC |",
         beam.frames
     );
-    println!("|---|---:|");
-    println!(
-        "| edges | {:.1} µs per point-frame |",
-        1e6 * edges / point_frames
-    );
-    println!(
-        "| particle filter | {:.1} µs per point-frame |",
-        1e6 * track / point_frames
-    );
-    println!(
-        "| edges + filter | {:.0} point-frames/s ({:.1} µs each) |",
-        point_frames / (edges + track),
-        1e6 * (edges + track) / point_frames
-    );
-    println!(
-        "| median dy TRAC vs truth | {:.4} |",
-        (tracs[7] + tracs[8]) / 2.0
-    );
+    println!("|---|---:|---:|---:|---:|---:|");
+    let mut base = None;
+    for &(name, model) in &models {
+        let spec: JobSpec = serde_json::from_value(
+            serde_json::json!({ "rois": rois, "particles": 1000, "edge_model": name }),
+        )?;
+        let job = Job::parse(&spec, truth.recording(), |_| true, &JobLimits::default())?;
+        let (out, times) = pipeline::run_timed(&job, &frames, model, &pipeline::Quiet)?;
+        let point_frames = (job.rois.len() * beam.frames) as f64;
+        let (edges, track) = (times.edges.as_secs_f64(), times.track.as_secs_f64());
+        let mut tracs: Vec<f64> = out
+            .displacements
+            .series
+            .iter()
+            .zip(&truth.rois)
+            .map(|(s, t)| trac(&s.dy, &t.dy))
+            .collect();
+        tracs.sort_by(f64::total_cmp);
+        let total = edges + track;
+        let base_total = *base.get_or_insert(total);
+        println!(
+            "| {name} | {:.1} | {:.1} | {total:.2} | {:.2} | {:.4} |",
+            1e6 * edges / point_frames,
+            1e6 * track / point_frames,
+            total / base_total,
+            (tracs[7] + tracs[8]) / 2.0
+        );
+    }
     Ok(())
 }

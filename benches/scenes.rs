@@ -6,15 +6,18 @@
 //! median TRAC, ROIs left out.
 //!
 //! `cargo bench --bench scenes` (`HEDPF_BENCH_SCENES=occluders,hot` for some scenes, by
-//! substring; `HEDPF_BENCH_METHODS=hed-pf` for some methods).
+//! substring; `HEDPF_BENCH_METHODS=hed-pf` for some methods; `HEDPF_BENCH_EDGE_MODEL`
+//! for another edge model than `builtin`).
 
 #[path = "../tests/common/scenes.rs"]
 mod scenes;
 
-use hedpf::vision::edges::{OnnxEdgeModel, builtin_manifest_path};
-
 fn main() {
-    let model = OnnxEdgeModel::load(&builtin_manifest_path(), 2).expect("the built-in model loads");
+    let name = std::env::var("HEDPF_BENCH_EDGE_MODEL").unwrap_or_else(|_| "builtin".into());
+    let registry = hedpf::vision::edges::Registry::new(&[], 2).expect("the registry");
+    let model = registry.get(&name).expect("the edge model loads");
+    let model = model.as_ref();
+    eprintln!("edge model {name}");
     let wanted = |var: &str, name: &str| {
         std::env::var(var).map_or(true, |v| v.split(',').any(|w| name.contains(w.trim())))
     };
@@ -31,7 +34,7 @@ fn main() {
                 continue;
             }
             let clock = std::time::Instant::now();
-            let s = scenes::score(&beam, method, 5000, &model);
+            let s = scenes::score(&beam, method, 5000, model);
             println!("{}", s.row(name, method));
             if s.non_finite {
                 println!("|  | ↑ a NaN or infinity in the documents |  |  |  |  |  |");

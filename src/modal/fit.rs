@@ -81,7 +81,7 @@ pub fn tones(v: &[f64], frequencies_hz: &[f64], fps: f64, trend: bool) -> Vec<Co
 
 /// Solves the square system `m·x = r` by Gaussian elimination with partial pivoting; an
 /// unknown whose pivot vanishes (a singular system) is taken as 0.
-fn solve(mut m: Vec<Vec<f64>>, mut r: Vec<f64>) -> Vec<f64> {
+pub(crate) fn solve(mut m: Vec<Vec<f64>>, mut r: Vec<f64>) -> Vec<f64> {
     let p = r.len();
     let size: f64 = m.iter().flatten().fold(0.0, |a, v| a.max(v.abs()));
     for col in 0..p {
