@@ -4,7 +4,9 @@
 //! and `hedpf run` once more with the filter on the edge map (`"reading": "map"`), the
 //! tracker as it was before the sub-pixel reading, for its cost and accuracy beside it.
 //!
-//! `cargo bench --bench jobs` (`HEDPF_BENCH_CASES=square` or `=cantilever` for one).
+//! `cargo bench --bench jobs` (`HEDPF_BENCH_CASES=square` or `=cantilever` for one;
+//! `HEDPF_BENCH_EDGE_MODELS=hed-student,hed-bsds` for the learned models run on the
+//! cantilever beside builtin, default `hed-student`).
 
 mod common;
 
@@ -200,6 +202,14 @@ fn main() -> anyhow::Result<()> {
         "| case | frames | ROIs | M | `hedpf run` wall | decode | edges | track | edges+track | run peak RSS | median TRAC | track, map reading | median TRAC, map reading | upload | service POST→succeeded | server peak RSS |"
     );
     println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    // The learned edge models on the same frames, `hedpf run` wall time against builtin's.
+    let learned: Vec<String> = std::env::var("HEDPF_BENCH_EDGE_MODELS")
+        .unwrap_or_else(|_| "hed-student".into())
+        .split(',')
+        .map(|m| m.trim().to_owned())
+        .filter(|m| !m.is_empty())
+        .collect();
+    let mut by_model = Vec::new();
     for case in cases
         .iter()
         .filter(|c| only.is_empty() || only.contains(c.name))
@@ -244,6 +254,23 @@ fn main() -> anyhow::Result<()> {
         let (_, _, stdout, stderr) = run("job-map.json")?;
         let (_, _, track_map) = stage_times(&stderr);
         let accuracy_map = median_trac(&serde_json::from_str(&stdout)?, &truth);
+        if case.name.starts_with("cantilever") {
+            for model in &learned {
+                let mut spec = job.clone();
+                spec["edge_model"] = json!(model);
+                let file = format!("job-{model}.json");
+                std::fs::write(video.join(&file), spec.to_string())?;
+                let (model_wall, _, stdout, stderr) = run(&file)?;
+                let (_, model_edges, model_track) = stage_times(&stderr);
+                by_model.push(format!(
+                    "| {} | {model} | {:.2} s | {:.2} | {model_edges:.2} s | {model_track:.2} s | {:.4} | {accuracy:.4} |",
+                    case.name,
+                    model_wall.as_secs_f64(),
+                    model_wall.as_secs_f64() / wall.as_secs_f64(),
+                    median_trac(&serde_json::from_str(&stdout)?, &truth),
+                ));
+            }
+        }
 
         let (mut server, base) = common::spawn_server(&work.path().join("data"))?;
         let runtime = tokio::runtime::Builder::new_current_thread()
@@ -273,6 +300,15 @@ fn main() -> anyhow::Result<()> {
             service.as_secs_f64(),
             server_rss as f64 / 1024.0,
         );
+    }
+    if !by_model.is_empty() {
+        println!(
+            "\n| case | edge model | `hedpf run` wall | × builtin's wall | edges | track | median TRAC | builtin's median TRAC |"
+        );
+        println!("|---|---|---:|---:|---:|---:|---:|---:|");
+        for row in by_model {
+            println!("{row}");
+        }
     }
     Ok(())
 }

@@ -31,8 +31,9 @@ enum Command {
     /// Fetch and check the ONNX Runtime library and the FFmpeg program (done
     /// automatically when missing), and with `--edge-model` make that model ready.
     Setup {
-        /// A model hedpf provisions itself (`hed-bsds`: fetches the pinned weights, checks
-        /// them and converts them to ONNX); may be given more than once.
+        /// An edge model to make ready: `hed-bsds` and `hed-bsds-3` are fetched (the pinned
+        /// weights, checked) and converted to ONNX; any model is loaded once to check it.
+        /// May be given more than once.
         #[arg(long = "edge-model")]
         edge_models: Vec<String>,
     },
@@ -274,13 +275,11 @@ async fn main() -> anyhow::Result<()> {
             );
             for name in edge_models {
                 let registry = Config::load(None)?.edges.registry()?;
-                let manifest = tokio::task::spawn_blocking(move || {
-                    let manifest = registry.provision(&name)?;
-                    // Loading it checks that ONNX Runtime accepts the converted graph.
-                    registry.get(&name).map(|_| manifest)
-                })
-                .await??;
-                println!("edge model ready: {}", manifest.display());
+                // Fetches and converts a provisioned model if needed; loading it checks that
+                // ONNX Runtime accepts the graph.
+                let name = tokio::task::spawn_blocking(move || registry.get(&name).map(|_| name))
+                    .await??;
+                println!("edge model {name} ready");
             }
         }
     }
