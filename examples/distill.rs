@@ -18,7 +18,7 @@ use std::path::Path;
 use hedpf::pipeline::{FrameSource, GrayImage, SceneSource};
 use hedpf::rng::Stream;
 use hedpf::synth::{Cantilever, Square};
-use hedpf::vision::edges::student::{self, Layer, Student};
+use hedpf::vision::edges::student::{self, Conv, Student};
 use hedpf::vision::edges::{CropBatch, Registry, hed_bsds};
 use rayon::prelude::*;
 
@@ -136,7 +136,7 @@ fn patch(e: &Example, x0: usize, y0: usize, sym: u64) -> (Vec<f32>, Vec<f32>) {
 
 /// One layer's gradients, given its input and the gradient at its output.
 fn backward(
-    layer: &Layer,
+    layer: &Conv,
     input: &[f32],
     grad_out: &[f32],
     gw: &mut [f32],

@@ -913,8 +913,9 @@ fn the_learned_hed_runs_its_own_forward_pass_and_peaks_on_the_true_edges() {
         .map(|&(x, y)| at(x, y))
         .fold(0f32, f32::max);
     eprintln!("peak offset {worst_offset} px, weakest peak {weakest_peak}, flat {flat}");
+    // The step lies between two columns: the peak must be on one of them.
     assert!(
-        worst_offset <= 1.0,
+        worst_offset <= 0.5,
         "the ridge strays {worst_offset} px from the edge"
     );
     assert!(
@@ -924,7 +925,7 @@ fn the_learned_hed_runs_its_own_forward_pass_and_peaks_on_the_true_edges() {
 
     // The graph against the forward pass, on a 20×24 crop over the square's corner.
     let weights =
-        hed_bsds::Weights::read_keras(&hed_bsds::weights_path(&registry.model_dir("hed-bsds")))
+        hed_bsds::Weights::read_keras(&hed_bsds::weights_path(&registry.provisioned_dir()))
             .unwrap();
     let (h, w, x0, y0) = (20, 24, 22, 8);
     let crop: Vec<f32> = (0..h * w)

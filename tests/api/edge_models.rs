@@ -110,6 +110,8 @@ async fn a_job_on_the_learned_hed_gets_it_and_follows_the_true_motion() {
             &roi.dy
         };
         let t = trac(&got, want);
-        assert!(t > 0.99, "{}: TRAC {t}", roi.name);
+        // 1 px of motion (variance 0.5 px²) read to about 0.01 px: 1 − TRAC ≈ 2e-4, so
+        // 1e-3 leaves room for the Monte Carlo of M = 1000 (measured 0.99997).
+        assert!(t > 0.999, "{}: TRAC {t}", roi.name);
     }
 }

@@ -12,7 +12,9 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::onnx_writer::{Attr, Dim, float_tensor, float_value, graph, model, node};
+use super::conv::push_node;
+pub use super::conv::{Conv, convolve};
+use super::onnx_writer::{Dim, float_value, graph, model, node};
 
 pub const NAME: &str = "hed-student";
 /// Input scaling: pixel · SCALE − MEAN.
@@ -23,23 +25,12 @@ pub const DILATIONS: [usize; 4] = [1, 2, 4, 8];
 /// Half the receptive field (1 + 2·(1 + 2 + 4 + 8) = 31 px), plus one.
 pub const CROP_PADDING: u32 = 16;
 
-/// One convolution: weights (out, in, k, k), biases, dilation.
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
-pub struct Layer {
-    pub outputs: usize,
-    pub inputs: usize,
-    pub size: usize,
-    pub dilation: usize,
-    pub weight: Vec<f32>,
-    pub bias: Vec<f32>,
-}
-
 /// The student's layers, first to last; the last is the 1×1 to one logit.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct Student {
     /// How the weights were made (the distillation's figures and command).
     pub recipe: String,
-    pub layers: Vec<Layer>,
+    pub layers: Vec<Conv>,
 }
 
 impl Student {
@@ -55,7 +46,7 @@ impl Student {
                     (stream.normal(counter) * scale) as f32
                 })
                 .collect();
-            Layer {
+            Conv {
                 outputs,
                 inputs,
                 size,
@@ -100,44 +91,6 @@ impl Student {
     }
 }
 
-/// One layer over `input` (its `inputs` planes of `height × width`), zero padding.
-pub fn convolve(layer: &Layer, input: &[f32], height: usize, width: usize) -> Vec<f32> {
-    let plane = height * width;
-    let mut out = vec![0f32; layer.outputs * plane];
-    let r = (layer.size / 2) as isize;
-    for o in 0..layer.outputs {
-        let dst = &mut out[o * plane..(o + 1) * plane];
-        dst.fill(layer.bias[o]);
-        for i in 0..layer.inputs {
-            let src = &input[i * plane..(i + 1) * plane];
-            for ky in 0..layer.size {
-                for kx in 0..layer.size {
-                    let k =
-                        layer.weight[((o * layer.inputs + i) * layer.size + ky) * layer.size + kx];
-                    let dy = (ky as isize - r) * layer.dilation as isize;
-                    let dx = (kx as isize - r) * layer.dilation as isize;
-                    let (x_lo, x_hi) = (
-                        (-dx).max(0) as usize,
-                        (width as isize - dx.max(0)).max(0) as usize,
-                    );
-                    for y in 0..height {
-                        let sy = y as isize + dy;
-                        if sy < 0 || sy >= height as isize || x_lo >= x_hi {
-                            continue;
-                        }
-                        let row = &src[sy as usize * width..(sy as usize + 1) * width];
-                        let d = &mut dst[y * width..(y + 1) * width];
-                        for x in x_lo..x_hi {
-                            d[x] += k * row[(x as isize + dx) as usize];
-                        }
-                    }
-                }
-            }
-        }
-    }
-    out
-}
-
 /// The ONNX graph: input `image` (N, 1, H, W), pixel · SCALE − MEAN; output `fused`
 /// (N, 1, H, W), probabilities.
 pub fn onnx_bytes(student: &Student) -> Vec<u8> {
@@ -147,27 +100,7 @@ pub fn onnx_bytes(student: &Student) -> Vec<u8> {
     let last = student.layers.len() - 1;
     for (l, layer) in student.layers.iter().enumerate() {
         let name = format!("conv{}", l + 1);
-        let (w, b) = (format!("{name}.w"), format!("{name}.b"));
-        let k = layer.size as i64;
-        inits.push(float_tensor(
-            &w,
-            &[layer.outputs as i64, layer.inputs as i64, k, k],
-            &layer.weight,
-        ));
-        inits.push(float_tensor(&b, &[layer.outputs as i64], &layer.bias));
-        let d = layer.dilation as i64;
-        let pad = (k - 1) / 2 * d;
-        nodes.push(node(
-            "Conv",
-            &name,
-            &[&x, &w, &b],
-            &[&name],
-            &[
-                ("kernel_shape", Attr::Ints(vec![k, k])),
-                ("dilations", Attr::Ints(vec![d, d])),
-                ("pads", Attr::Ints(vec![pad, pad, pad, pad])),
-            ],
-        ));
+        push_node(&mut nodes, &mut inits, &name, &x, layer);
         x = name;
         if l < last {
             let relu = format!("{x}.relu");
