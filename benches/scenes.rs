@@ -7,7 +7,8 @@
 //!
 //! `cargo bench --bench scenes` (`HEDPF_BENCH_SCENES=occluders,hot` for some scenes, by
 //! substring; `HEDPF_BENCH_METHODS=hed-pf` for some methods; `HEDPF_BENCH_EDGE_MODEL`
-//! for another edge model than `builtin`).
+//! for another edge model than `builtin`; `HEDPF_BENCH_SEED=N` for a scene the tests
+//! have not seen: other clutter, occluders, hot spot and noise).
 
 #[path = "../tests/common/scenes.rs"]
 mod scenes;
@@ -25,9 +26,15 @@ fn main() {
         "| scene | method | modes within 0.05 % | spurious | ODS MAC, worst mode | median TRAC | ROIs left out |"
     );
     println!("|---|---|---|---|---|---|---|");
-    for (name, beam) in scenes::scenes(1200) {
+    let seed: Option<u64> = std::env::var("HEDPF_BENCH_SEED")
+        .ok()
+        .map(|v| v.parse().expect("HEDPF_BENCH_SEED is an integer"));
+    for (name, mut beam) in scenes::scenes(1200) {
         if !wanted("HEDPF_BENCH_SCENES", name) {
             continue;
+        }
+        if let Some(seed) = seed {
+            beam.seed = seed;
         }
         for method in ["hed-pf", "pme", "template"] {
             if !wanted("HEDPF_BENCH_METHODS", method) {

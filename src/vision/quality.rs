@@ -241,6 +241,13 @@ impl Meter {
                 Severity::Unusable,
                 "the first frame's edge map shows no edge in the ROI".into(),
             ),
+            Some(Unreadable::Hidden { lines, along }) => add(
+                "occluded",
+                Severity::Unusable,
+                format!(
+                    "the edge is seen on only {lines} of the ROI's {along} lines across it: something in front hides the rest, and what is left cannot be read as well as the ROIs beside it; draw the ROI where more of the edge shows"
+                ),
+            ),
             Some(Unreadable::TooFewLines { clipped, faint }) if clipped > faint => add(
                 "saturated",
                 Severity::Unusable,
@@ -258,7 +265,9 @@ impl Meter {
                             "fewer than {MIN_LINES} lines across the edge with an unclipped window and a step of {MIN_CONTRAST} gray levels; {faint} too faint"
                         ),
                         Unreadable::Ambiguous(a) => a.to_string(),
-                        Unreadable::NoEdge => unreachable!("matched above"),
+                        Unreadable::NoEdge | Unreadable::Hidden { .. } => {
+                            unreachable!("matched above")
+                        }
                     }
                 ),
             ),
@@ -301,6 +310,17 @@ impl Meter {
             );
         }
         if let Some(r) = &setup.reading
+            && 2 * r.lines < r.along
+        {
+            add(
+                "occluded",
+                Severity::Degraded,
+                format!(
+                    "the edge is read on {} of the ROI's {} lines across it (something in front of the rest, or the edge ends there): the series rests on a short stretch of the edge",
+                    r.lines, r.along
+                ),
+            );
+        } else if let Some(r) = &setup.reading
             && r.crossed > 0
         {
             add(
@@ -440,6 +460,7 @@ mod tests {
                 crossing: Vec::new(),
                 contrast: 140.0,
                 lines: 15,
+                along: 15,
             }),
             particles: Some(1000),
             measures: Some(Direction::Y),

@@ -136,6 +136,12 @@ pub enum Unreadable {
         clipped: usize,
         faint: usize,
     },
+    /// The edge is seen, and readable, on only `lines` of the ROI's `along` lines (fewer
+    /// than a quarter): something static hides the rest.
+    Hidden {
+        lines: usize,
+        along: usize,
+    },
 }
 
 /// The reading of one ROI, set up on its first frame.
@@ -282,6 +288,13 @@ const BRIGHT: f32 = 254.5;
 /// points: on the sharp square's 0.7 px motion a slack of 0.1 px read the amplitude
 /// 0.2 % large, 0.25 px 0.07 %, 0.4 px 0.01–0.02 % (and RMSE 0.0031 / 0.0030 px).
 const SLACK_PX: f64 = 0.4;
+/// A window whose mean profile misses the best blurred step by more than this many times
+/// the profile's noise variance holds a second, static step (see [`EdgeReading::new`]).
+/// In low light (σ 3 on a step of 32) noise alone passed 4×, and narrowed windows that
+/// needed no narrowing: 10×, and at least a mean squared misfit of 0.004 (a 1-pixel step
+/// of a third of the contrast on a third of the lines of a 9-pixel window).
+const STATIC_STEP_NOISES: f64 = 10.0;
+const STATIC_STEP_MISFIT: f64 = 0.004;
 /// Floor of the robust scale of the lines' residuals, px.
 const SCALE_FLOOR: f64 = 0.005;
 /// How far beyond its reach and its fit's error an edge may be from the frame's first fit
@@ -369,7 +382,7 @@ impl EdgeReading {
                 (a as f64 + 0.5 - mid, r as f64, strength * strength)
             })
             .collect();
-        let trend = robust_line(&rough);
+        let trend = robust_line(&rough, 0.0);
         let ridges: Vec<usize> = (0..n_along)
             .map(|a| {
                 let u = a as f64 + 0.5 - mid;
@@ -393,152 +406,255 @@ impl EdgeReading {
             Across::Y => gray.data[c * gray.width + a],
             Across::X => gray.data[a * gray.width + c],
         };
-        let len = lo + hi + 1;
         // An edge seen on fewer than a quarter of the ROI's lines is mostly hidden (an
-        // occluder over the ROI): what is left of it is not read.
+        // occluder over the ROI): what is left of it is not read, and the series is
+        // unusable (`Hidden`). Read, 3 lines of 15 beside a bar gave TRAC 0.88 where its
+        // neighbours read 0.99, and cost the weakest mode's shape more than it gave;
+        // read on the map instead, the cloud slid along the bar's edges, 3.5 px in a
+        // second on a beam that moved 0.1 px.
         let fewest = MIN_LINES.max(n_along.div_ceil(4));
-        let mut lines = Vec::new();
-        let (mut clipped_lines, mut faint_lines) = (0, 0);
-        for a in 0..n_along {
-            // A line whose ridge is much weaker than the median one does not see the edge.
-            if peaks[a] - floor < 0.5 * (median - floor) {
-                continue;
+        let too_few = |lines: usize, clipped: usize, faint: usize| {
+            if lines >= MIN_LINES {
+                Unreadable::Hidden {
+                    lines,
+                    along: n_along,
+                }
+            } else {
+                Unreadable::TooFewLines { clipped, faint }
             }
-            let centre = ridges[a] + across_off;
-            let Some(start) = centre.checked_sub(lo + level_lo) else {
-                continue;
-            };
-            if centre + hi + level_hi >= crop_across {
-                continue;
+        };
+        // The lines that see the edge, each with its window (`lo` before its centre pixel,
+        // `hi` after; the centre `shift` px from the line's ridge) and the levels beside
+        // it; and how many were clipped or faint.
+        let build = |shift: isize, lo: usize, hi: usize| -> (Vec<Line>, usize, usize) {
+            let len = lo + hi + 1;
+            let mut lines = Vec::new();
+            let (mut clipped_lines, mut faint_lines) = (0, 0);
+            for a in 0..n_along {
+                // A line whose ridge is much weaker than the median one does not see the edge.
+                if peaks[a] - floor < 0.5 * (median - floor) {
+                    continue;
+                }
+                let Some(centre) = (ridges[a] + across_off).checked_add_signed(shift) else {
+                    continue;
+                };
+                let Some(start) = centre.checked_sub(lo + level_lo) else {
+                    continue;
+                };
+                if centre + hi + level_hi >= crop_across {
+                    continue;
+                }
+                let along_px = a + along_off;
+                let mean = |from: usize, count: usize| {
+                    (from..from + count)
+                        .map(|c| px(along_px, c) as f64)
+                        .sum::<f64>()
+                        / count as f64
+                };
+                let (low, high) = (mean(start, level_lo), mean(centre + hi + 1, level_hi));
+                let clipped = (start..=centre + hi + level_hi)
+                    .any(|c| !(DARK..BRIGHT).contains(&px(along_px, c)));
+                if clipped {
+                    clipped_lines += 1;
+                    continue;
+                }
+                if (high - low).abs() < MIN_CONTRAST {
+                    faint_lines += 1;
+                    continue;
+                }
+                let mut line = Line {
+                    along: a as f64 + 0.5,
+                    along_px,
+                    start: centre - lo,
+                    low,
+                    high,
+                    level_sums: (0.0, 0.0),
+                    level_frames: 0,
+                    plateau: vec![[(0.0, 0); 2]; crop_across],
+                    first: 0.0,
+                    first_start: centre - lo,
+                    first_pixels: (centre - lo..centre - lo + len)
+                        .map(|c| px(along_px, c))
+                        .collect(),
+                    first_about: 0.0,
+                    weight: (high - low) * (high - low),
+                };
+                line.first = position(&line, line.start, len, 0.0, f64::INFINITY, |c| {
+                    px(along_px, c)
+                }) - across_off as f64;
+                lines.push(line);
             }
-            let along_px = a + along_off;
-            let mean = |from: usize, count: usize| {
-                (from..from + count)
-                    .map(|c| px(along_px, c) as f64)
-                    .sum::<f64>()
-                    / count as f64
-            };
-            let (low, high) = (mean(start, level_lo), mean(centre + hi + 1, level_hi));
-            let clipped = (start..=centre + hi + level_hi)
-                .any(|c| !(DARK..BRIGHT).contains(&px(along_px, c)));
-            if clipped {
-                clipped_lines += 1;
-                continue;
-            }
-            if (high - low).abs() < MIN_CONTRAST {
-                faint_lines += 1;
-                continue;
-            }
-            let mut line = Line {
-                along: a as f64 + 0.5,
-                along_px,
-                start: centre - lo,
-                low,
-                high,
-                level_sums: (0.0, 0.0),
-                level_frames: 0,
-                plateau: vec![[(0.0, 0); 2]; crop_across],
-                first: 0.0,
-                first_start: centre - lo,
-                first_pixels: (centre - lo..centre - lo + len)
-                    .map(|c| px(along_px, c))
-                    .collect(),
-                first_about: 0.0,
-                weight: (high - low) * (high - low),
-            };
-            line.first = position(&line, line.start, len, 0.0, f64::INFINITY, |c| {
-                px(along_px, c)
-            }) - across_off as f64;
-            lines.push(line);
-        }
-        if lines.len() < fewest {
-            return Err(Unreadable::TooFewLines {
-                clipped: clipped_lines,
-                faint: faint_lines,
-            });
-        }
+            (lines, clipped_lines, faint_lines)
+        };
         // How far the transition reaches from the edge: the lens blur σ whose profile of
         // a step best matches the lines' mean profile (each line's f over its window, at
         // the mean sub-pixel position; the lines' noise averages out), from 0 to 1.5 px by
         // 0.05. A slanted edge's lines mix phases, which reads as more blur: wider, safe.
-        let n = len;
-        let mut mean = vec![0.0; n];
-        let mut at = 0.0;
-        for l in &lines {
-            let span = l.high - l.low;
-            for (k, m) in mean.iter_mut().enumerate() {
-                *m += (px(l.along_px, l.start + k) as f64 - l.low) / span / lines.len() as f64;
+        // With it, the mean squared misfit per pixel.
+        let blur = |lines: &[Line], len: usize| -> (f64, f64) {
+            let mut mean = vec![0.0; len];
+            let mut at = 0.0;
+            for l in lines {
+                let span = l.high - l.low;
+                for (k, m) in mean.iter_mut().enumerate() {
+                    *m += (px(l.along_px, l.start + k) as f64 - l.low) / span / lines.len() as f64;
+                }
+                at += (l.first + across_off as f64 - l.start as f64) / lines.len() as f64;
             }
-            at += (l.first + across_off as f64 - l.start as f64) / lines.len() as f64;
-        }
-        let misfit = |sigma: f64| -> f64 {
-            (0..n)
-                .map(|k| {
-                    let model = blurred_overlap(k as f64, k as f64 + 1.0, at, f64::MAX, sigma);
-                    (mean[k] - model).powi(2)
-                })
-                .sum()
+            let misfit = |sigma: f64| -> f64 {
+                (0..len)
+                    .map(|k| {
+                        let model = blurred_overlap(k as f64, k as f64 + 1.0, at, f64::MAX, sigma);
+                        (mean[k] - model).powi(2)
+                    })
+                    .sum::<f64>()
+                    / len as f64
+            };
+            let sigma = (0..BLUR_STEPS)
+                .map(blur_of)
+                .min_by(|&a, &b| misfit(a).total_cmp(&misfit(b)))
+                .expect("a non-empty grid");
+            (sigma, misfit(sigma))
         };
-        let sigma = (0..BLUR_STEPS)
-            .map(blur_of)
-            .min_by(|&a, &b| misfit(a).total_cmp(&misfit(b)))
-            .expect("a non-empty grid");
-        // A pixel whose centre is 3σ + SLACK_PX beyond the reach of a sharp edge holds
-        // Φ(−3.8) ≈ 7e-5 of the transition: taken for plateau, it moves the reading by
-        // that much as it crosses the margin. Each σ more reads one more pixel's noise
-        // per side: with 4σ the user-drawn lens cantilever's worst ODS MAC was 0.9923
-        // and median TRAC 0.9907, with 3σ 0.9963 and 0.9914 (`cargo bench --bench scenes`).
-        let reach = 0.5 + 3.0 * sigma;
-        // Each line's first position read again with its plateaus taken as such: the
-        // reference every later frame is compared with, and predicted from.
-        for l in &mut lines {
-            l.first_about = l.first + across_off as f64;
-            l.first = position(l, l.start, len, l.first_about, reach + SLACK_PX, |c| {
-                px(l.along_px, c)
-            }) - across_off as f64;
-        }
-        // A line crossed by a static occluder (a wire, a bar's end) holds pixels that are
-        // neither level: the edge passes under them, and the line reads a fraction of its
-        // motion. Plateau pixels (wholly beyond the reach from the first
-        // position, levels included) must lie within 4 noise σ (at least MIN_CONTRAST)
-        // of their level, σ from the median deviation over every line's plateau pixels.
-        let plateau = |l: &Line| -> Vec<f64> {
-            let c = l.first + across_off as f64;
-            (l.start - level_lo..l.start + len + level_hi)
-                .filter_map(|k| {
-                    let d = k as f64 + 0.5 - c;
-                    let level = if d < -(reach + 0.5) {
-                        l.low
-                    } else if d > reach + 0.5 {
-                        l.high
-                    } else {
-                        return None;
-                    };
-                    Some((px(l.along_px, k) as f64 - level).abs())
-                })
-                .collect()
-        };
-        let mut deviations: Vec<f64> = lines.iter().flat_map(plateau).collect();
-        deviations.sort_by(f64::total_cmp);
-        let sigma_n = deviations
-            .get(deviations.len() / 2)
-            .map_or(0.0, |m| 1.4826 * m);
-        let tolerance = (4.0 * sigma_n).max(MIN_CONTRAST);
-        let before = lines.len();
-        lines.retain(|l| plateau(l).iter().all(|&d| d <= tolerance));
-        let crossed = before - lines.len();
+        let (mut lines, clipped_lines, faint_lines) = build(0, lo, hi);
         if lines.len() < fewest {
-            return Err(Unreadable::TooFewLines {
-                clipped: clipped_lines,
-                faint: faint_lines + crossed,
-            });
+            return Err(too_few(lines.len(), clipped_lines, faint_lines));
         }
+        let (mut sigma, misfit) = blur(&lines, lo + hi + 1);
+        // Something static right beside the edge (clutter the beam passes in front of)
+        // makes a second step inside the window that no blurred step fits: the window's
+        // levels are then the far background's, not the pixels the moving edge uncovers,
+        // and the reading's gain is the moving step's share of the whole (0.54 for a
+        // 70-level step on a 130-level window: one ROI of a user's cantilever read 0.70).
+        // The window is then narrowed, each side to the largest reach whose profile a
+        // blurred step fits to the mean profile's noise, so that the levels are the
+        // pixels beside the moving step.
+        let (mut lo, mut hi) = (lo, hi);
+        let first = (lo, hi, lines.clone(), sigma);
+        let noise = {
+            let (mut sum, mut count) = (0.0, 0usize);
+            for l in &lines {
+                for (from, n, level) in [
+                    (l.start - level_lo, level_lo, l.low),
+                    (l.start + lo + hi + 1, level_hi, l.high),
+                ] {
+                    for c in from..from + n {
+                        sum += (px(l.along_px, c) as f64 - level).powi(2);
+                    }
+                    count += n.saturating_sub(1);
+                }
+            }
+            let mut contrasts: Vec<f64> = lines.iter().map(|l| (l.high - l.low).abs()).collect();
+            contrasts.sort_by(f64::total_cmp);
+            let contrast = contrasts[contrasts.len() / 2];
+            // At least an 8-bit camera's quantisation noise, 1/12 gray level².
+            (sum / count.max(1) as f64).max(1.0 / 12.0) / (contrast * contrast * lines.len() as f64)
+        };
+        if misfit > (STATIC_STEP_NOISES * noise).max(STATIC_STEP_MISFIT) {
+            // Every window of at least 3 pixels inside the first one, centred within
+            // 2 px of the ridge (the map's ridge lies between the two steps): of those
+            // that fit about as well as the best (1.5× its misfit, or the noise), the
+            // widest, then the least shifted.
+            let mut candidates: Vec<(isize, usize, usize, Vec<Line>, f64, f64)> = Vec::new();
+            for shift in -2isize..=2 {
+                for l2 in 1..=lo {
+                    for h2 in 1..=hi {
+                        let inside = l2 as isize - shift <= lo as isize
+                            && h2 as isize + shift <= hi as isize;
+                        if !inside {
+                            continue;
+                        }
+                        let (candidate, _, _) = build(shift, l2, h2);
+                        if candidate.len() < fewest {
+                            continue;
+                        }
+                        let (s2, m2) = blur(&candidate, l2 + h2 + 1);
+                        candidates.push((shift, l2, h2, candidate, s2, m2));
+                    }
+                }
+            }
+            let least = candidates.iter().map(|c| c.5).fold(f64::INFINITY, f64::min);
+            let tolerance = (1.5 * least).max(STATIC_STEP_NOISES * noise);
+            if misfit > tolerance
+                && let Some((_, l2, h2, candidate, s2, _)) = candidates
+                    .into_iter()
+                    .filter(|c| c.5 <= tolerance)
+                    .min_by(|a, b| {
+                        (b.1 + b.2)
+                            .cmp(&(a.1 + a.2))
+                            .then(a.0.abs().cmp(&b.0.abs()))
+                            .then(a.5.total_cmp(&b.5))
+                    })
+            {
+                (lo, hi, lines, sigma) = (l2, h2, candidate, s2);
+            }
+        }
+        // Each line's first position read again, and the lines crossed by something
+        // static left out; with the transition's reach.
+        let finish = |lo: usize, hi: usize, mut lines: Vec<Line>, sigma: f64| {
+            let len = lo + hi + 1;
+            // A pixel whose centre is 3σ + SLACK_PX beyond the reach of a sharp edge holds
+            // Φ(−3.8) ≈ 7e-5 of the transition: taken for plateau, it moves the reading by
+            // that much as it crosses the margin. Each σ more reads one more pixel's noise
+            // per side: with 4σ the user-drawn lens cantilever's worst ODS MAC was 0.9923
+            // and median TRAC 0.9907, with 3σ 0.9963 and 0.9914 (`cargo bench --bench scenes`).
+            let reach = 0.5 + 3.0 * sigma;
+            // Each line's first position read again with its plateaus taken as such: the
+            // reference every later frame is compared with, and predicted from.
+            for l in &mut lines {
+                l.first_about = l.first + across_off as f64;
+                l.first = position(l, l.start, len, l.first_about, reach + SLACK_PX, |c| {
+                    px(l.along_px, c)
+                }) - across_off as f64;
+            }
+            // A line crossed by a static occluder (a wire, a bar's end) holds pixels that are
+            // neither level: the edge passes under them, and the line reads a fraction of its
+            // motion. Plateau pixels (wholly beyond the reach from the first
+            // position, levels included) must lie within 4 noise σ (at least MIN_CONTRAST)
+            // of their level, σ from the median deviation over every line's plateau pixels.
+            let plateau = |l: &Line| -> Vec<f64> {
+                let c = l.first + across_off as f64;
+                (l.start - level_lo..l.start + len + level_hi)
+                    .filter_map(|k| {
+                        let d = k as f64 + 0.5 - c;
+                        let level = if d < -(reach + 0.5) {
+                            l.low
+                        } else if d > reach + 0.5 {
+                            l.high
+                        } else {
+                            return None;
+                        };
+                        Some((px(l.along_px, k) as f64 - level).abs())
+                    })
+                    .collect()
+            };
+            let mut deviations: Vec<f64> = lines.iter().flat_map(plateau).collect();
+            deviations.sort_by(f64::total_cmp);
+            let sigma_n = deviations
+                .get(deviations.len() / 2)
+                .map_or(0.0, |m| 1.4826 * m);
+            let tolerance = (4.0 * sigma_n).max(MIN_CONTRAST);
+            let before = lines.len();
+            lines.retain(|l| plateau(l).iter().all(|&d| d <= tolerance));
+            let crossed = before - lines.len();
+            (lines, crossed, reach)
+        };
+        let (mut lines, mut crossed, mut reach) = finish(lo, hi, lines, sigma);
+        if lines.len() < fewest && (lo, hi) != (first.0, first.1) {
+            // The narrowed windows leave too few lines: the first ones, as they were.
+            (lo, hi) = (first.0, first.1);
+            (lines, crossed, reach) = finish(lo, hi, first.2, first.3);
+        }
+        if lines.len() < fewest {
+            return Err(too_few(lines.len(), clipped_lines, faint_lines + crossed));
+        }
+        let len = lo + hi + 1;
         let centre = n_along as f64 / 2.0;
         let points: Vec<(f64, f64, f64)> = lines
             .iter()
             .map(|l| (l.along - centre, l.first, l.weight))
             .collect();
-        let fit = robust_line(&points);
+        let fit = robust_line(&points, 0.0);
         let mut contrasts: Vec<f64> = lines.iter().map(|l| (l.high - l.low).abs()).collect();
         contrasts.sort_by(f64::total_cmp);
         let other_axis = match across {
@@ -552,6 +668,7 @@ impl EdgeReading {
             crossing: strong_peaks(other_axis, 0.2),
             contrast: contrasts[contrasts.len() / 2],
             lines: lines.len(),
+            along: n_along,
         };
         Ok(Self {
             across,
@@ -635,11 +752,11 @@ impl EdgeReading {
         };
         if read.len() > MIN_LINES {
             let first_pass = pass(&read);
-            let (f1, robust) = robust_fit(&first_pass);
+            let (f1, robust) = robust_fit(&first_pass, SLOPE_PRIOR_PX2);
             let margin = self.reach + REREAD_SLACK_PX + 3.0 * f1.std_err;
             // Each line about the fit of the others: a fit that held this line's own
             // noise would choose its pixels by that noise, and read it again.
-            let others = leave_one_out(&first_pass, &robust, &f1);
+            let others = leave_one_out(&first_pass, &robust, &f1, SLOPE_PRIOR_PX2);
             for ((i, u, c), (offset, slope)) in read.iter_mut().zip(others) {
                 let line = &self.lines[*i];
                 let px = line_pixels(gray, across, line.along_px);
@@ -649,7 +766,7 @@ impl EdgeReading {
         }
         let points = pass(&read);
         let fit = if points.len() >= MIN_LINES {
-            robust_line(&points)
+            robust_line(&points, SLOPE_PRIOR_PX2)
         } else {
             // Too few lines this frame (a passing occluder, a clipped highlight): hold the
             // last reading, with the error of knowing only that the edge is in the ROI.
@@ -916,6 +1033,8 @@ pub struct Setup {
     /// The lines' median contrast |B − A|, gray levels, and how many lines see the edge.
     pub contrast: f64,
     pub lines: usize,
+    /// The ROI's lines across the edge, read or not.
+    pub along: usize,
 }
 
 /// The edge an ROI was drawn on, of the strong peaks of its mean profile across.
@@ -991,8 +1110,20 @@ struct Fit {
     used: usize,
 }
 
-/// Weighted least squares of c = offset + slope·u over (u, c, weight).
-fn weighted_line(points: &[(f64, f64, f64)], robust: &[f64]) -> (f64, f64) {
+/// How sure the displacements' fit is that the edge moved as a whole, px²: the slope of
+/// a displacement along the edge is fitted as if `prior` px² of spread along it had shown
+/// none. Within an ROI an edge moves almost rigidly (a beam's slope changes by 1e-4 px/px
+/// at its modes), so what a free slope fits is the lines' noise; and where the lines
+/// that can be read sit at one end (a bar over the rest of the ROI) that noise,
+/// extrapolated to the ROI's centre, was 5× the lines' own (3 lines of 15: 0.16 px a
+/// frame). 15 lines spread 18.7 px²: their slope keeps 82 % of its value, and at their
+/// centre it changes nothing; 3 neighbouring lines (0.67 px²) keep 14 %.
+const SLOPE_PRIOR_PX2: f64 = 4.0;
+
+/// Weighted least squares of c = offset + slope·u over (u, c, weight), the slope shrunk
+/// toward 0 as if `prior` px² of spread along had shown none (see [`SLOPE_PRIOR_PX2`];
+/// 0 for a plain fit).
+fn weighted_line(points: &[(f64, f64, f64)], robust: &[f64], prior: f64) -> (f64, f64) {
     let (mut sw, mut su, mut sc) = (0.0, 0.0, 0.0);
     for (&(u, c, w), &r) in points.iter().zip(robust) {
         let w = w * r;
@@ -1010,6 +1141,7 @@ fn weighted_line(points: &[(f64, f64, f64)], robust: &[f64]) -> (f64, f64) {
         suu += w * (u - mu) * (u - mu);
         suc += w * (u - mu) * (c - mc);
     }
+    let suu = suu + prior * sw;
     let slope = if suu > 1e-12 * sw { suc / suu } else { 0.0 };
     (mc - slope * mu, slope)
 }
@@ -1017,14 +1149,19 @@ fn weighted_line(points: &[(f64, f64, f64)], robust: &[f64]) -> (f64, f64) {
 /// A straight line through (u, c, weight) by iteratively reweighted least squares with
 /// Tukey's biweight (c = 4.685 robust scales, the scale 1.4826 × the median absolute
 /// residual, at least [`SCALE_FLOOR`]), from the plain weighted fit.
-fn robust_line(points: &[(f64, f64, f64)]) -> Fit {
-    robust_fit(points).0
+fn robust_line(points: &[(f64, f64, f64)], prior: f64) -> Fit {
+    robust_fit(points, prior).0
 }
 
 /// Each point's line without it: the weighted fit of the others, with the robust
 /// weights of the fit of all (a downdate of its sums, not a new robust fit: cheap for
 /// every line of a 48-line ROI). Where the others cannot fix a line, the fit of all.
-fn leave_one_out(points: &[(f64, f64, f64)], robust: &[f64], all: &Fit) -> Vec<(f64, f64)> {
+fn leave_one_out(
+    points: &[(f64, f64, f64)],
+    robust: &[f64],
+    all: &Fit,
+    prior: f64,
+) -> Vec<(f64, f64)> {
     let terms = |&(u, c, w): &(f64, f64, f64), r: f64| {
         let w = w * r;
         [w, w * u, w * c, w * u * u, w * u * c]
@@ -1048,7 +1185,7 @@ fn leave_one_out(points: &[(f64, f64, f64)], robust: &[f64], all: &Fit) -> Vec<(
                 return (all.offset, all.slope);
             }
             let (mu, mc) = (su / sw, sc / sw);
-            let (vuu, vuc) = (suu - sw * mu * mu, suc - sw * mu * mc);
+            let (vuu, vuc) = (suu - sw * mu * mu + prior * sw, suc - sw * mu * mc);
             if vuu <= 1e-9 * sw {
                 return (all.offset, all.slope);
             }
@@ -1059,9 +1196,9 @@ fn leave_one_out(points: &[(f64, f64, f64)], robust: &[f64], all: &Fit) -> Vec<(
 }
 
 /// [`robust_line`] and the robust weights it ended with.
-fn robust_fit(points: &[(f64, f64, f64)]) -> (Fit, Vec<f64>) {
+fn robust_fit(points: &[(f64, f64, f64)], prior: f64) -> (Fit, Vec<f64>) {
     let mut robust = vec![1.0; points.len()];
-    let (mut offset, mut slope) = weighted_line(points, &robust);
+    let (mut offset, mut slope) = weighted_line(points, &robust, prior);
     let mut scale = SCALE_FLOOR;
     for _ in 0..4 {
         let mut res: Vec<f64> = points
@@ -1079,7 +1216,7 @@ fn robust_fit(points: &[(f64, f64, f64)]) -> (Fit, Vec<f64>) {
                 0.0
             };
         }
-        (offset, slope) = weighted_line(points, &robust);
+        (offset, slope) = weighted_line(points, &robust, prior);
     }
     // Standard error of the offset: the weighted residual scatter over the effective
     // number of lines.
@@ -1154,11 +1291,13 @@ mod tests {
     }
 
     fn reading_with(edge: f64, psf: f64, half: usize) -> EdgeReading {
-        let g = crop(edge, psf);
-        let m = map(edge);
-        let gray = gray(&g);
+        read(&crop(edge, psf), &map(edge), half)
+    }
+
+    /// The 20 × 20 ROI of a 22 × 22 crop `g` read on the map `m`, windows of ± `half` px.
+    fn read(g: &[f32], m: &[f32], half: usize) -> EdgeReading {
         let view = EdgeView {
-            data: &m,
+            data: m,
             width: 22,
             height: 22,
             roi_x: 1,
@@ -1168,7 +1307,7 @@ mod tests {
             window_px: half as u32,
             ..FilterParams::default()
         };
-        EdgeReading::new(&gray, &view, 20, 20, &params, None).expect("an edge")
+        EdgeReading::new(&gray(g), &view, 20, 20, &params, None).expect("an edge")
     }
 
     #[test]
@@ -1235,6 +1374,90 @@ mod tests {
         assert!((at(10.3 + s) - params.target as f64 - params.sigma_rgb as f64).abs() < 1e-2);
     }
 
+    /// The reading's gain and its rms error, from a ±`amp` px sinusoid of the edge over
+    /// 120 frames of `frame(shift)`.
+    fn gain_of(mut r: EdgeReading, amp: f64, frame: impl Fn(f64) -> Vec<f32>) -> (f64, f64) {
+        let (mut sxy, mut sxx, mut err) = (0.0, 0.0, 0.0);
+        for k in 0..120 {
+            let shift = amp * (std::f64::consts::TAU * k as f64 / 40.0).sin();
+            let g = frame(shift);
+            let (loc, _) = r.read(&gray(&g));
+            sxy += shift * loc.offset;
+            sxx += shift * shift;
+            err += (loc.offset - shift).powi(2);
+        }
+        (sxy / sxx, (err / 120.0).sqrt())
+    }
+
+    #[test]
+    fn a_static_step_beside_the_edge_does_not_shrink_the_reading() {
+        // A beam's sharp edge (200 below) at 19.37 passing in front of clutter (110) that
+        // begins 4 px above it on a background of 40: the moving step is 90 levels, the
+        // window's far level 160 below the beam. Read with the far level the motion
+        // comes out at 90/160 of itself.
+        let (start, psf) = (19.37, 0.0);
+        let frame = |shift: f64| -> Vec<f32> {
+            let (w, h) = (40usize, 40usize);
+            let mut v = vec![0f32; w * h];
+            for y in 0..h {
+                let cover = blurred_overlap(y as f64, y as f64 + 1.0, start + shift, 1e9, psf);
+                let behind = if y >= 15 { 110.0 } else { 40.0 };
+                for x in 0..w {
+                    v[y * w + x] = (behind + (200.0 - behind) * cover) as f32;
+                }
+            }
+            v
+        };
+        let g = frame(0.0);
+        let m = map(start);
+        let r = read(&g, &m, 4);
+        assert!(
+            (r.setup.contrast - 90.0).abs() < 1.0,
+            "{}",
+            r.setup.contrast
+        );
+        let (gain, rms) = gain_of(r, 0.2, frame);
+        assert!(
+            (gain - 1.0).abs() < 1e-3 && rms < 1e-3,
+            "gain {gain}, rms {rms}"
+        );
+    }
+
+    #[test]
+    fn lines_at_one_end_of_the_roi_read_the_edge_without_extrapolating_their_noise() {
+        // The edge seen on 5 lines at one end of a 20-line ROI (a bar over the rest),
+        // each line's pixels with noise σ 2.5 on a step of 160: a line reads about
+        // 0.04 px rms, the five together 0.018 at their centre. At the ROI's centre,
+        // 7.5 px away, with the slope kept to a third (their 2 px² of spread against
+        // the prior's 4) it measured 0.038; with a free slope 0.13.
+        let start = 19.37;
+        let noise = crate::rng::Stream::new(7, 1);
+        let frame = |shift: f64, k: u64| -> Vec<f32> {
+            let mut v = crop(start + shift, 0.0);
+            let n = noise.child(k);
+            for (i, p) in v.iter_mut().enumerate() {
+                if i % 40 >= 15 {
+                    *p = 20.0; // the bar
+                } else {
+                    *p += 2.5 * n.normal(i as u64) as f32;
+                }
+            }
+            v
+        };
+        // The default windows (± 4 px).
+        let mut r = read(&frame(0.0, 0), &map(start), 4);
+        assert_eq!(r.setup.lines, 5);
+        let mut err = 0.0;
+        for k in 1..=200u64 {
+            let shift = 0.2 * (std::f64::consts::TAU * k as f64 / 40.0).sin();
+            let g = frame(shift, k);
+            let (loc, _) = r.read(&gray(&g));
+            err += (loc.offset - shift).powi(2);
+        }
+        let rms = (err / 200.0).sqrt();
+        assert!(rms < 0.05, "rms {rms}");
+    }
+
     #[test]
     fn the_robust_line_ignores_lines_that_disagree_with_most() {
         let mut points: Vec<(f64, f64, f64)> = (0..20)
@@ -1242,7 +1465,7 @@ mod tests {
             .collect();
         points[3].1 = 2.0;
         points[11].1 = -1.5;
-        let fit = robust_line(&points);
+        let fit = robust_line(&points, 0.0);
         assert!((fit.offset - 0.1).abs() < 1e-9 && (fit.slope - 0.01).abs() < 1e-9);
         assert_eq!(fit.used, 18);
     }
