@@ -291,7 +291,7 @@ impl MagnificationReport {
             .collect();
         let warning = (!clipped.is_empty()).then(|| {
             format!(
-                "α = {} is more than these levels can carry; the share of their amplitude clipped at α·δ = λ/2: {}. Their detail lags the magnified motion (ghosting); lower α or the band's motion",
+                "α = {} is more than these levels can carry; the share of their amplitude clipped at α·δ = λ/2: {}. Their detail lags the magnified motion (ghosting); lower α, or leave those levels out (magnification.min_wavelength_px, e.g. 2·α·δ)",
                 b.alpha,
                 clipped.join(", ")
             )

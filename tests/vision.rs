@@ -622,11 +622,13 @@ fn widened_rois(truth: &Truth, before: u32, across: u32) -> Vec<serde_json::Valu
 }
 
 /// The paper's magnified comparison (Fig. 5 case, 2 px peak to peak, α = 20): each
-/// method's band series against the true motion; asserts that every method reads the
-/// unmagnified motion and sees the magnified one grown. Heavy, so ignored
+/// method's band series against the true motion and against the ideal magnification of
+/// it, with every level kept and with the levels that would clip left out
+/// (`min_wavelength_px` 2·α·δ = 40); asserts that every method reads the unmagnified
+/// motion and sees the magnified one grown. Heavy, so ignored
 /// (`cargo test --release --test vision -- --ignored --nocapture magnified_methods`).
 #[test]
-#[ignore = "eight magnified 250-frame runs"]
+#[ignore = "sixteen magnified 250-frame runs"]
 fn magnified_methods_compared_on_the_papers_square() {
     let square = Square {
         seed: 12,
@@ -635,11 +637,29 @@ fn magnified_methods_compared_on_the_papers_square() {
     let truth = square.truth();
     // ±21 px of magnified motion: 80 px across the edge.
     let rois = widened_rois(&truth, 20, 80);
-    for method in ["hed-pf", "pme", "threshold", "template"] {
+    // What an ideal magnifier would put in the frames: δ + α·(band-passed δ), through the
+    // same causal Butterworth band-pass, settling over the record's first ~0.4 s.
+    let ideal = |want: &[f64]| -> Vec<f64> {
+        let filter = hedpf::vision::pmm::temporal::BandPass::butterworth(3.0, 7.0, 250.0, 4);
+        let c = filter.coefficients_f32();
+        let mut state = vec![0f32; 2 * c.len()];
+        want.iter()
+            .map(|&d| {
+                let passed =
+                    hedpf::vision::pmm::temporal::step(&c, &mut state, (d - want[0]) as f32);
+                d + 20.0 * passed as f64
+            })
+            .collect()
+    };
+    for (method, min_wavelength) in ["hed-pf", "pme", "threshold", "template"]
+        .into_iter()
+        .flat_map(|m| [(m, 0.0), (m, 40.0)])
+    {
         let mut extra = serde_json::json!({
             "rois": rois,
             "method": method,
             "bands": [{ "low_hz": 3.0, "high_hz": 7.0, "alpha": 20.0 }],
+            "magnification": { "min_wavelength_px": min_wavelength },
         });
         if method == "template" {
             extra["template"] = serde_json::json!({ "search_px": 24 });
@@ -655,10 +675,25 @@ fn magnified_methods_compared_on_the_papers_square() {
                 (&s.dy, &truth.rois[1].dy)
             };
             let (t, amplitude) = (trac(got, want), amplitude_at(got, 5.0, 250.0));
+            let ideal = ideal(want);
+            let to_ideal = trac(got, &ideal);
             eprintln!(
-                "{method:9} {:11} band {:?}: TRAC {t:.4}, 5 Hz amplitude {amplitude:.2} px",
-                s.roi, s.band
+                "{method:9} λ ≥ {min_wavelength:2} {:11} band {:?}: TRAC {t:.4} (to the ideal magnification {to_ideal:.4}; the ideal's own {:.4}), 5 Hz amplitude {amplitude:.2} px (ideal {:.2})",
+                s.roi,
+                s.band,
+                trac(&ideal, want),
+                amplitude_at(&ideal, 5.0, 250.0)
             );
+            // Over one second the band-pass settles for most of the record: even the ideal
+            // magnification is a poor copy of the sinusoid (TRAC 0.673), the ceiling of
+            // any tracker's TRAC against the true motion.
+            assert!((trac(&ideal, want) - 0.673).abs() < 0.01);
+            if s.band.is_some() && min_wavelength > 0.0 && method != "hed-pf" {
+                // With the levels that would clip left out, the magnified frames hold a
+                // blurred edge moving as the ideal does, and the area-based trackers read
+                // it (measured ≥ 0.9991).
+                assert!(to_ideal >= 0.995, "{method}: {to_ideal}");
+            }
             if s.band.is_none() {
                 // Unmagnified, every method reads the 1 px motion (measured ≥ 0.9986,
                 // amplitude within 2 %).

@@ -48,6 +48,17 @@ pub struct Options {
     pub attenuate: bool,
     /// Sections of the Butterworth band-pass (its order); default 4.
     pub filter_order: usize,
+    /// Levels of a shorter wavelength (px) are left out of the magnified frames instead
+    /// of clipped: their detail is blurred away, and what remains moves without the
+    /// fine levels' ghosts. 2·α·δ (δ the band's largest motion) leaves out the levels
+    /// whose bound the motion exceeds (a kept one may still clip a little where the
+    /// band-pass overshoots as it settles: it is reported); default 0 (every level kept).
+    #[serde(skip_serializing_if = "is_zero")]
+    pub min_wavelength_px: f64,
+}
+
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
 }
 
 impl Default for Options {
@@ -59,6 +70,7 @@ impl Default for Options {
             sigma: 0.0,
             attenuate: false,
             filter_order: 4,
+            min_wavelength_px: 0.0,
         }
     }
 }
@@ -72,10 +84,14 @@ pub struct LevelReport {
     /// The largest in-band motion the level can magnify by α without wrapping:
     /// λ / (2 α), px (null when α = 0).
     pub max_motion_px: Option<f64>,
-    /// Amplitude-weighted RMS of the band-passed motion the level saw, px.
+    /// Amplitude-weighted RMS of the band-passed motion the level saw, px (0 for a level
+    /// left out: it is not computed).
     pub motion_rms_px: f64,
     /// Amplitude-weighted share of coefficient-frames whose magnified phase hit the bound.
     pub clipped_fraction: f64,
+    /// The level was left out of the magnified frames (`min_wavelength_px`).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub left_out: bool,
 }
 
 #[derive(Default, Clone, Copy)]
@@ -175,6 +191,11 @@ impl Magnifier {
             .par_iter_mut()
             .enumerate()
             .for_each(|(b, state)| {
+                if t.pyramid.bands[b].wavelength_px < options.min_wavelength_px {
+                    // Left out: the band adds nothing to the frame.
+                    state.share.clear();
+                    return;
+                }
                 let mut c = std::mem::take(&mut state.coefficients);
                 t.band(b, spectrum, &mut c, &mut state.scratch);
                 let band = &t.pyramid.bands[b];
@@ -220,6 +241,7 @@ impl Magnifier {
                         .then(|| wavelength_px / (2.0 * self.alpha as f64)),
                     motion_rms_px: (s.phase_sq / w).sqrt() * wavelength_px / std::f64::consts::TAU,
                     clipped_fraction: s.clipped / w,
+                    left_out: wavelength_px < self.options.min_wavelength_px,
                 }
             })
             .collect()
@@ -476,6 +498,47 @@ mod tests {
         assert!((r[0].max_motion_px.unwrap() - 0.1).abs() < 1e-9);
         assert!(r[0].clipped_fraction > 0.2, "{:?}", r[0]);
         assert!(r[0].motion_rms_px > 0.3, "{:?}", r[0]);
+    }
+
+    #[test]
+    fn levels_below_the_minimum_wavelength_are_left_out_and_do_not_clip() {
+        // The 1 px motion at α = 20 needs λ ≥ 2·α·δ = 40 px: of λ 4…64 only 64 is kept.
+        let (h, w, fps) = (96, 128, 50.0);
+        let options = Options {
+            min_wavelength_px: 40.0,
+            ..Options::default()
+        };
+        let mut m = Magnifier::new(h, w, fps, (4.0, 6.0, 20.0), &options);
+        let mut out = Vec::new();
+        // A fine grating (λ 4 px, ±10) over the edge: level 0's detail.
+        let fine = grating(h, w, 4.0, 0.0);
+        let fine_amplitude = |img: &[f32]| {
+            let (mut s, mut c) = (0.0, 0.0);
+            for x in 0..w {
+                let ph = std::f64::consts::TAU * x as f64 / 4.0;
+                s += img[(h / 2) * w + x] as f64 * ph.sin();
+                c += img[(h / 2) * w + x] as f64 * ph.cos();
+            }
+            2.0 * (s * s + c * c).sqrt() / w as f64
+        };
+        for i in 0..100 {
+            let ph = std::f64::consts::TAU * 5.0 * i as f64 / fps;
+            let mut frame = edge(h, w, 60.0, ph.sin());
+            for (v, g) in frame.iter_mut().zip(&fine) {
+                *v += 0.2 * (g - 100.0);
+            }
+            m.push(&frame, &mut out);
+        }
+        let r = m.report();
+        assert_eq!(r.len(), 5);
+        for l in &r {
+            assert_eq!(l.left_out, l.wavelength_px < 40.0, "{l:?}");
+            if l.left_out {
+                assert_eq!((l.clipped_fraction, l.motion_rms_px), (0.0, 0.0), "{l:?}");
+            }
+        }
+        // The grating (±10 in, measured on the frame before) is gone from the output.
+        assert!(fine_amplitude(&out) < 0.5, "{}", fine_amplitude(&out));
     }
 
     #[test]
