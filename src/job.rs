@@ -16,6 +16,54 @@ use crate::vision::track::pme::PmeOptions;
 use crate::vision::track::template::TemplateOptions;
 use crate::vision::track::threshold::ThresholdOptions;
 
+/// The `filter` object as given: the tuning, and M where the object named it too (it is
+/// `particles`' to set; a different value here is an error, not overwritten).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct FilterGiven {
+    pub params: FilterParams,
+    pub particles: Option<usize>,
+}
+
+impl From<FilterParams> for FilterGiven {
+    fn from(params: FilterParams) -> Self {
+        Self {
+            params,
+            particles: None,
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for FilterGiven {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        use serde::de::Error;
+        let object = serde_json::Map::<String, serde_json::Value>::deserialize(d)?;
+        let particles = match object.get("particles") {
+            None => None,
+            Some(v) => Some(
+                v.as_u64()
+                    .and_then(|m| usize::try_from(m).ok())
+                    .ok_or_else(|| D::Error::custom("filter.particles: an integer ≥ 0"))?,
+            ),
+        };
+        let params =
+            serde_json::from_value(serde_json::Value::Object(object)).map_err(D::Error::custom)?;
+        Ok(Self { params, particles })
+    }
+}
+
+impl Serialize for FilterGiven {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::Error;
+        let mut v = serde_json::to_value(self.params).map_err(S::Error::custom)?;
+        if self.particles.is_none()
+            && let Some(o) = v.as_object_mut()
+        {
+            o.remove("particles");
+        }
+        v.serialize(s)
+    }
+}
+
 /// A region of interest, in frame pixels (origin top-left).
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema, PartialEq, Eq)]
 #[serde(deny_unknown_fields)]
@@ -127,7 +175,7 @@ pub struct JobSpec {
     /// the built-in edge model.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     #[schema(value_type = Option<Object>)]
-    pub filter: Option<FilterParams>,
+    pub filter: Option<FilterGiven>,
     /// How `bands` are magnified: pyramid spacing and orientations, phase smoothing,
     /// attenuation of other frequencies, band-pass order.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -461,14 +509,20 @@ impl Job {
                 "the recording needs at least 2 frames",
             ));
         }
-        let mut filter = spec.filter.unwrap_or_default();
+        let given = spec.filter.unwrap_or_default();
+        if let Some(m) = given.particles
+            && m as i64 != particles
+        {
+            return Err(reject(
+                "filter.particles",
+                format!(
+                    "{m} differs from particles ({particles}, 5000 when absent): M is set once, by particles; leave filter.particles out"
+                ),
+            ));
+        }
+        let mut filter = given.params;
         filter.particles = particles as usize;
-        if !(filter.sigma_rgb > 0.0 && filter.sigma_rgb.is_finite()) {
-            return Err(reject("filter.sigma_rgb", "must be > 0"));
-        }
-        if !(filter.position_noise() >= 0.0 && filter.velocity_noise_px >= 0.0) {
-            return Err(reject("filter", "process noise must be ≥ 0"));
-        }
+        check_filter(&filter)?;
         let modal = modal_spec(spec)?;
         // What only the recording can tell: one reference value per frame.
         let series = spec.reference.iter().flat_map(|r| r.series.iter());
@@ -503,6 +557,39 @@ impl Job {
     }
 }
 
+/// The particle filter's tuning, each value in its range.
+fn check_filter(f: &FilterParams) -> Result<(), SpecError> {
+    let within = |name: &str, v: f32, lo: f32, hi: f32, open_lo: bool| {
+        let above = if open_lo { v > lo } else { v >= lo };
+        if v.is_finite() && above && v <= hi {
+            Ok(())
+        } else {
+            let bracket = if open_lo { "(" } else { "[" };
+            Err(reject(
+                format!("filter.{name}"),
+                format!("{v} is outside {bracket}{lo}, {hi}]"),
+            ))
+        }
+    };
+    within("target", f.target, 0.0, 255.0, false)?;
+    within("mu", f.mu, -255.0, 255.0, false)?;
+    within("sigma_rgb", f.sigma_rgb, 0.0, 1000.0, true)?;
+    if let Some(p) = f.position_noise_px {
+        within("position_noise_px", p, 0.0, 100.0, false)?;
+    }
+    within("velocity_noise_px", f.velocity_noise_px, 0.0, 100.0, false)?;
+    within("resample_below", f.resample_below, 0.0, 1.0, false)?;
+    within("along_edge_pull", f.along_edge_pull, 0.0, 1.0, false)?;
+    within("edge_sigma_px", f.edge_sigma_px, 0.0, 10.0, true)?;
+    if !(1..=32).contains(&f.window_px) {
+        return Err(reject(
+            "filter.window_px",
+            format!("{} is outside 1..=32", f.window_px),
+        ));
+    }
+    Ok(())
+}
+
 /// The `magnification` options, checked.
 fn magnification_options(spec: &JobSpec) -> Result<pmm::Options, SpecError> {
     let o = spec.magnification.unwrap_or_default();
@@ -520,6 +607,9 @@ fn magnification_options(spec: &JobSpec) -> Result<pmm::Options, SpecError> {
     }
     if !(1..=8).contains(&o.filter_order) {
         return Err(reject(field("filter_order"), "must be 1 to 8"));
+    }
+    if !(o.min_wavelength_px.is_finite() && (0.0..=4096.0).contains(&o.min_wavelength_px)) {
+        return Err(reject(field("min_wavelength_px"), "must be 0 to 4096 px"));
     }
     Ok(o)
 }
@@ -759,6 +849,43 @@ mod tests {
     }
 
     #[test]
+    fn m_is_set_once_and_a_stored_spec_reads_back_as_it_was_given() {
+        let with = |filter: serde_json::Value| -> JobSpec {
+            serde_json::from_value(serde_json::json!({
+                "rois": [{ "name": "a", "x": 10, "y": 10, "width": 40, "height": 40 }],
+                "particles": 2000,
+                "filter": filter,
+            }))
+            .unwrap()
+        };
+        // The same M in both places is the same value given twice: accepted.
+        let same = with(serde_json::json!({ "particles": 2000, "sigma_rgb": 50.0 }));
+        let job = parse(&same).unwrap();
+        assert_eq!((job.filter.particles, job.filter.sigma_rgb), (2000, 50.0));
+        // Another is an error naming the field, not a silent choice of one.
+        let other = with(serde_json::json!({ "particles": 9000 }));
+        assert_eq!(parse(&other).unwrap_err().field, "filter.particles");
+        // The stored form (the spec serialised) parses to the same spec, and names M in
+        // `filter` only where the request did.
+        for spec in [same, with(serde_json::json!({ "reading": "map" }))] {
+            let text = serde_json::to_string(&spec).unwrap();
+            let back: JobSpec = serde_json::from_str(&text).unwrap();
+            assert_eq!(back.filter, spec.filter);
+            let stored: serde_json::Value = serde_json::from_str(&text).unwrap();
+            assert_eq!(
+                stored["filter"].get("particles").is_some(),
+                spec.filter.unwrap().particles.is_some(),
+                "{text}"
+            );
+        }
+        // A filter field of the wrong kind is still refused when deserialising.
+        let bad: Result<JobSpec, _> = serde_json::from_value(serde_json::json!({
+            "rois": [], "filter": { "nope": 1 }
+        }));
+        assert!(bad.unwrap_err().to_string().contains("nope"));
+    }
+
+    #[test]
     fn a_band_preview_spans_one_period_of_its_centre_from_mid_recording() {
         let mut s = spec();
         // Centre √(4·9) = 6 Hz at 100 fps: 16.7 frames a period, 8 frames 2 apart.
@@ -838,6 +965,49 @@ mod tests {
                     })
                 }),
                 "magnification.filter_order",
+            ),
+            (
+                Box::new(|s| {
+                    s.filter = Some(FilterGiven {
+                        params: FilterParams::default(),
+                        particles: Some(2000),
+                    })
+                }),
+                "filter.particles",
+            ),
+            (
+                Box::new(|s| {
+                    s.filter = Some(
+                        FilterParams {
+                            resample_below: 2.0,
+                            ..FilterParams::default()
+                        }
+                        .into(),
+                    )
+                }),
+                "filter.resample_below",
+            ),
+            (
+                Box::new(|s| {
+                    s.filter = Some(
+                        FilterParams {
+                            along_edge_pull: f32::NAN,
+                            ..FilterParams::default()
+                        }
+                        .into(),
+                    )
+                }),
+                "filter.along_edge_pull",
+            ),
+            (
+                Box::new(|s| {
+                    s.bands = band(1.0, 2.0, 5.0);
+                    s.magnification = Some(pmm::Options {
+                        min_wavelength_px: f64::NAN,
+                        ..pmm::Options::default()
+                    })
+                }),
+                "magnification.min_wavelength_px",
             ),
             (
                 Box::new(|s| {

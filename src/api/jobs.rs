@@ -213,10 +213,9 @@ pub async fn create(
                 .to_owned(),
         ),
     };
-    let mut spec = parse_spec(&body)?;
+    let spec = parse_spec(&body)?;
     let prepared = state.queue.prepare(&spec, true).await.map_err(refusal)?;
     // Stored with its defaults filled in: the spec a worker runs is the one shown.
-    spec.particles = prepared.job.filter.particles as i64;
     let text = serde_json::to_string(&spec).map_err(ApiError::internal)?;
     let (row, created) = state
         .store
