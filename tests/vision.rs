@@ -651,6 +651,14 @@ fn magnified_methods_compared_on_the_papers_square() {
             })
             .collect()
     };
+    // The x series of the first ROI, the y series of the second.
+    let ideals = [ideal(&truth.rois[0].dx), ideal(&truth.rois[1].dy)];
+    for (ideal, want) in ideals.iter().zip([&truth.rois[0].dx, &truth.rois[1].dy]) {
+        // Over one second the band-pass settles for most of the record: even the ideal
+        // magnification is a poor copy of the sinusoid (TRAC 0.673), the ceiling of any
+        // tracker's TRAC against the true motion.
+        assert!((trac(ideal, want) - 0.673).abs() < 0.01);
+    }
     for (method, min_wavelength) in ["hed-pf", "pme", "threshold", "template"]
         .into_iter()
         .flat_map(|m| [(m, 0.0), (m, 40.0)])
@@ -675,19 +683,15 @@ fn magnified_methods_compared_on_the_papers_square() {
                 (&s.dy, &truth.rois[1].dy)
             };
             let (t, amplitude) = (trac(got, want), amplitude_at(got, 5.0, 250.0));
-            let ideal = ideal(want);
-            let to_ideal = trac(got, &ideal);
+            let ideal = &ideals[k % 2];
+            let to_ideal = trac(got, ideal);
             eprintln!(
                 "{method:9} λ ≥ {min_wavelength:2} {:11} band {:?}: TRAC {t:.4} (to the ideal magnification {to_ideal:.4}; the ideal's own {:.4}), 5 Hz amplitude {amplitude:.2} px (ideal {:.2})",
                 s.roi,
                 s.band,
-                trac(&ideal, want),
-                amplitude_at(&ideal, 5.0, 250.0)
+                trac(ideal, want),
+                amplitude_at(ideal, 5.0, 250.0)
             );
-            // Over one second the band-pass settles for most of the record: even the ideal
-            // magnification is a poor copy of the sinusoid (TRAC 0.673), the ceiling of
-            // any tracker's TRAC against the true motion.
-            assert!((trac(&ideal, want) - 0.673).abs() < 0.01);
             if s.band.is_some() && min_wavelength > 0.0 && method != "hed-pf" {
                 // With the levels that would clip left out, the magnified frames hold a
                 // blurred edge moving as the ideal does, and the area-based trackers read

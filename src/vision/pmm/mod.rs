@@ -61,6 +61,13 @@ fn is_zero(x: &f64) -> bool {
     *x == 0.0
 }
 
+impl Options {
+    /// Whether a level of this wavelength is left out (`min_wavelength_px`).
+    pub fn leaves_out(&self, wavelength_px: f64) -> bool {
+        wavelength_px < self.min_wavelength_px
+    }
+}
+
 impl Default for Options {
     fn default() -> Self {
         Self {
@@ -147,21 +154,29 @@ impl Magnifier {
         let bands = pyramid
             .bands
             .iter()
-            .map(|b| BandState {
-                prev: vec![Complex32::default(); b.len()],
-                phase: vec![0.0; b.len()],
-                iir: vec![0.0; 2 * order * b.len()],
-                reference: if options.attenuate {
-                    vec![Complex32::default(); b.len()]
+            .map(|b| {
+                // A band left out holds no state.
+                let n = if options.leaves_out(b.wavelength_px) {
+                    0
                 } else {
-                    Vec::new()
-                },
-                coefficients: Vec::with_capacity(b.len()),
-                passed: vec![0.0; b.len()],
-                amplitude: vec![0.0; b.len()],
-                share: Vec::new(),
-                scratch: Scratch::default(),
-                stats: Stats::default(),
+                    b.len()
+                };
+                BandState {
+                    prev: vec![Complex32::default(); n],
+                    phase: vec![0.0; n],
+                    iir: vec![0.0; 2 * order * n],
+                    reference: if options.attenuate {
+                        vec![Complex32::default(); n]
+                    } else {
+                        Vec::new()
+                    },
+                    coefficients: Vec::with_capacity(n),
+                    passed: vec![0.0; n],
+                    amplitude: vec![0.0; n],
+                    share: Vec::new(),
+                    scratch: Scratch::default(),
+                    stats: Stats::default(),
+                }
             })
             .collect();
         Self {
@@ -191,7 +206,7 @@ impl Magnifier {
             .par_iter_mut()
             .enumerate()
             .for_each(|(b, state)| {
-                if t.pyramid.bands[b].wavelength_px < options.min_wavelength_px {
+                if options.leaves_out(t.pyramid.bands[b].wavelength_px) {
                     // Left out: the band adds nothing to the frame.
                     state.share.clear();
                     return;
@@ -241,7 +256,7 @@ impl Magnifier {
                         .then(|| wavelength_px / (2.0 * self.alpha as f64)),
                     motion_rms_px: (s.phase_sq / w).sqrt() * wavelength_px / std::f64::consts::TAU,
                     clipped_fraction: s.clipped / w,
-                    left_out: wavelength_px < self.options.min_wavelength_px,
+                    left_out: self.options.leaves_out(wavelength_px),
                 }
             })
             .collect()

@@ -516,11 +516,11 @@ impl EdgeReading {
                 .expect("a non-empty grid");
             (sigma, misfit(sigma))
         };
-        let (mut lines, clipped_lines, faint_lines) = build(0, lo, hi);
+        let (lines, clipped_lines, faint_lines) = build(0, lo, hi);
         if lines.len() < fewest {
             return Err(too_few(lines.len(), clipped_lines, faint_lines));
         }
-        let (mut sigma, misfit) = blur(&lines, lo + hi + 1);
+        let (sigma, misfit) = blur(&lines, lo + hi + 1);
         // Something static right beside the edge (clutter the beam passes in front of)
         // makes a second step inside the window that no blurred step fits: the window's
         // levels are then the far background's, not the pixels the moving edge uncovers,
@@ -529,8 +529,6 @@ impl EdgeReading {
         // The window is then narrowed, each side to the largest reach whose profile a
         // blurred step fits to the mean profile's noise, so that the levels are the
         // pixels beside the moving step.
-        let (mut lo, mut hi) = (lo, hi);
-        let first = (lo, hi, lines.clone(), sigma);
         let noise = {
             let (mut sum, mut count) = (0.0, 0usize);
             for l in &lines {
@@ -544,18 +542,18 @@ impl EdgeReading {
                     count += n.saturating_sub(1);
                 }
             }
-            let mut contrasts: Vec<f64> = lines.iter().map(|l| (l.high - l.low).abs()).collect();
-            contrasts.sort_by(f64::total_cmp);
-            let contrast = contrasts[contrasts.len() / 2];
+            let contrast = median_contrast(&lines);
             // At least an 8-bit camera's quantisation noise, 1/12 gray level².
             (sum / count.max(1) as f64).max(1.0 / 12.0) / (contrast * contrast * lines.len() as f64)
         };
+        // The narrowed window (shift, lo, hi) and its blur, where one is needed.
+        let mut narrowed = None;
         if misfit > (STATIC_STEP_NOISES * noise).max(STATIC_STEP_MISFIT) {
             // Every window of at least 3 pixels inside the first one, centred within
             // 2 px of the ridge (the map's ridge lies between the two steps): of those
             // that fit about as well as the best (1.5× its misfit, or the noise), the
             // widest, then the least shifted.
-            let mut candidates: Vec<(isize, usize, usize, Vec<Line>, f64, f64)> = Vec::new();
+            let mut candidates: Vec<(isize, usize, usize, f64, f64)> = Vec::new();
             for shift in -2isize..=2 {
                 for l2 in 1..=lo {
                     for h2 in 1..=hi {
@@ -569,24 +567,22 @@ impl EdgeReading {
                             continue;
                         }
                         let (s2, m2) = blur(&candidate, l2 + h2 + 1);
-                        candidates.push((shift, l2, h2, candidate, s2, m2));
+                        candidates.push((shift, l2, h2, s2, m2));
                     }
                 }
             }
-            let least = candidates.iter().map(|c| c.5).fold(f64::INFINITY, f64::min);
+            let least = candidates.iter().map(|c| c.4).fold(f64::INFINITY, f64::min);
             let tolerance = (1.5 * least).max(STATIC_STEP_NOISES * noise);
-            if misfit > tolerance
-                && let Some((_, l2, h2, candidate, s2, _)) = candidates
+            if misfit > tolerance {
+                narrowed = candidates
                     .into_iter()
-                    .filter(|c| c.5 <= tolerance)
+                    .filter(|c| c.4 <= tolerance)
                     .min_by(|a, b| {
                         (b.1 + b.2)
                             .cmp(&(a.1 + a.2))
                             .then(a.0.abs().cmp(&b.0.abs()))
-                            .then(a.5.total_cmp(&b.5))
-                    })
-            {
-                (lo, hi, lines, sigma) = (l2, h2, candidate, s2);
+                            .then(a.4.total_cmp(&b.4))
+                    });
             }
         }
         // Each line's first position read again, and the lines crossed by something
@@ -639,12 +635,18 @@ impl EdgeReading {
             let crossed = before - lines.len();
             (lines, crossed, reach)
         };
-        let (mut lines, mut crossed, mut reach) = finish(lo, hi, lines, sigma);
-        if lines.len() < fewest && (lo, hi) != (first.0, first.1) {
-            // The narrowed windows leave too few lines: the first ones, as they were.
-            (lo, hi) = (first.0, first.1);
-            (lines, crossed, reach) = finish(lo, hi, first.2, first.3);
-        }
+        // The narrowed windows, unless they leave too few lines: then the first ones.
+        let narrowed = narrowed.and_then(|(shift, l2, h2, s2, _)| {
+            let (lines, crossed, reach) = finish(l2, h2, build(shift, l2, h2).0, s2);
+            (lines.len() >= fewest).then_some((l2, h2, lines, crossed, reach))
+        });
+        let (lo, hi, lines, crossed, reach) = match narrowed {
+            Some(n) => n,
+            None => {
+                let (lines, crossed, reach) = finish(lo, hi, lines, sigma);
+                (lo, hi, lines, crossed, reach)
+            }
+        };
         if lines.len() < fewest {
             return Err(too_few(lines.len(), clipped_lines, faint_lines + crossed));
         }
@@ -655,8 +657,6 @@ impl EdgeReading {
             .map(|l| (l.along - centre, l.first, l.weight))
             .collect();
         let fit = robust_line(&points, 0.0);
-        let mut contrasts: Vec<f64> = lines.iter().map(|l| (l.high - l.low).abs()).collect();
-        contrasts.sort_by(f64::total_cmp);
         let other_axis = match across {
             Across::Y => &cols,
             Across::X => &rows,
@@ -666,7 +666,7 @@ impl EdgeReading {
             crossed,
             others: choice.others,
             crossing: strong_peaks(other_axis, 0.2),
-            contrast: contrasts[contrasts.len() / 2],
+            contrast: median_contrast(&lines),
             lines: lines.len(),
             along: n_along,
         };
@@ -1035,6 +1035,13 @@ pub struct Setup {
     pub lines: usize,
     /// The ROI's lines across the edge, read or not.
     pub along: usize,
+}
+
+/// The lines' median contrast |B − A|, gray levels (`lines` is not empty).
+fn median_contrast(lines: &[Line]) -> f64 {
+    let mut contrasts: Vec<f64> = lines.iter().map(|l| (l.high - l.low).abs()).collect();
+    contrasts.sort_by(f64::total_cmp);
+    contrasts[contrasts.len() / 2]
 }
 
 /// The edge an ROI was drawn on, of the strong peaks of its mean profile across.
