@@ -13,14 +13,15 @@ mod scenes;
 
 use std::path::Path;
 
-use hedpf::config::Limits;
+use hedpf::edges::{EdgeModel, OnnxEdgeModel, builtin_manifest_path};
+use hedpf::ingest::Limits;
 use hedpf::ingest::video;
+use hedpf::ingest::{FolderSource, FrameSource};
+use hedpf::ingest::{FrameFiles, NewFrame};
 use hedpf::job::{Job, JobLimits, JobSpec};
 use hedpf::modal::trac::trac;
-use hedpf::pipeline::{self, FolderSource, FrameSource};
-use hedpf::store::{FrameFiles, NewFrame};
+use hedpf::pipeline;
 use hedpf::synth::{self, Scene, Square};
-use hedpf::vision::edges::{EdgeModel, OnnxEdgeModel, builtin_manifest_path};
 
 const CODECS: &[(&str, &str, &[&str])] = &[
     ("PNG frames", "", &[]),
@@ -126,8 +127,10 @@ fn main() {
     let beam_dir = tempfile::tempdir().unwrap();
     synth::write_video(&beam, beam_dir.path()).unwrap();
 
-    let (rendered_square, rendered_beam) =
-        (pipeline::SceneSource(&square), pipeline::SceneSource(&beam));
+    let (rendered_square, rendered_beam) = (
+        hedpf::synth::SceneSource(&square),
+        hedpf::synth::SceneSource(&beam),
+    );
     println!(
         "| codec | size vs PNG | method | square: TRAC right / bottom | square: RMSE right / bottom, px | cantilever: modes (worst error) | ODS MAC, worst mode | median TRAC |"
     );

@@ -18,12 +18,13 @@ mod scenes;
 
 use std::time::Instant;
 
+use hedpf::edges::{CropBatch, EdgeModel, Registry};
+use hedpf::ingest::{FrameError, FrameSource, GrayImage};
 use hedpf::job::{Job, JobLimits, JobSpec};
 use hedpf::modal::trac::trac;
-use hedpf::pipeline::{self, FrameSource, GrayImage, PipelineError};
+use hedpf::pipeline;
 use hedpf::rng::Stream;
 use hedpf::synth::{Cantilever, Scene};
-use hedpf::vision::edges::{CropBatch, EdgeModel, Registry};
 
 /// Seconds per run of `batch` crops of `h`×`w`, best of `reps` after a warm-up.
 fn time_model(model: &dyn EdgeModel, count: usize, h: usize, w: usize, reps: usize) -> f64 {
@@ -54,7 +55,7 @@ impl FrameSource for InMemory {
     fn len(&self) -> usize {
         self.0.len()
     }
-    fn frame(&self, index: usize) -> Result<GrayImage, PipelineError> {
+    fn frame(&self, index: usize) -> Result<GrayImage, FrameError> {
         Ok(self.0[index].clone())
     }
 }
@@ -185,7 +186,7 @@ fn main() -> anyhow::Result<()> {
             .iter()
             .any(|w| n.contains(w))
     }) {
-        let frame = pipeline::SceneSource(&beam).frame(0)?;
+        let frame = hedpf::synth::SceneSource(&beam).frame(0)?;
         let full = hed.edges(&CropBatch {
             count: 1,
             height: frame.height,
@@ -225,7 +226,7 @@ fn main() -> anyhow::Result<()> {
         .collect();
     let frames = InMemory(
         (0..beam.frames)
-            .map(|i| pipeline::SceneSource(&beam).frame(i))
+            .map(|i| hedpf::synth::SceneSource(&beam).frame(i))
             .collect::<Result<_, _>>()?,
     );
     println!(

@@ -11,7 +11,7 @@ use std::io::Write;
 
 use std::time::{Duration, Instant};
 
-use hedpf::config::Limits;
+use hedpf::ingest::Limits;
 use hedpf::ingest::{Label, decode};
 
 const WIDTH: u32 = 1024;

@@ -26,7 +26,7 @@ struct Case {
 }
 
 /// Median over ROIs of the TRAC along the direction each ROI's edge measures.
-fn median_trac(out: &hedpf::pipeline::Displacements, truth: &hedpf::synth::Truth) -> f64 {
+fn median_trac(out: &hedpf::track::Displacements, truth: &hedpf::synth::Truth) -> f64 {
     let mut tracs: Vec<f64> = out
         .series
         .iter()

@@ -5,10 +5,11 @@
 //!
 //! `cargo bench --bench methods`
 
+use hedpf::edges::{OnnxEdgeModel, builtin_manifest_path};
 use hedpf::job::{Job, JobLimits, JobSpec};
-use hedpf::pipeline::{self, SceneSource};
+use hedpf::pipeline;
+use hedpf::synth::SceneSource;
 use hedpf::synth::{Scene, Square};
-use hedpf::vision::edges::{OnnxEdgeModel, builtin_manifest_path};
 
 fn main() {
     let square = Square {

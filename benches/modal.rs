@@ -9,9 +9,9 @@ use std::time::Instant;
 
 use hedpf::job::{JobSpec, modal_spec};
 use hedpf::modal;
-use hedpf::pipeline::{Displacements, Series};
 use hedpf::rng::Stream;
 use hedpf::synth::{Cantilever, Scene};
+use hedpf::track::{Displacements, Series};
 
 fn median_ms(runs: usize, mut f: impl FnMut()) -> f64 {
     let mut t: Vec<f64> = (0..runs)

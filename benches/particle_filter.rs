@@ -1,7 +1,8 @@
 //! Particle updates per second (predict + weigh + estimate, resampling included) on one
 //! ROI, at M = 500, 5000 and 30 000, on 1 and 2 threads, for every kernel level the CPU
-//! runs (portable, AVX2, AVX-512), beside the scalar reference (one particle at a time,
-//! the same arithmetic) in the same process.
+//! runs (portable, AVX2, AVX-512), beside the naive reference (`particle_filter::reference`:
+//! the method written again in f64, one particle at a time, a plain pointer-walk
+//! resampler) in the same process.
 //!
 //! `cargo bench --bench particle_filter`
 
@@ -11,7 +12,7 @@ use std::sync::Arc;
 
 use hedpf::rng::{NormalTable, Stream};
 use hedpf::simd::Level;
-use hedpf::vision::track::particle_filter::{self, EdgeView, FilterParams, ParticleFilter};
+use hedpf::track::particle_filter::{self, EdgeView, FilterParams, ParticleFilter};
 
 fn main() {
     let (w, h) = (40usize, 100usize);
@@ -91,7 +92,7 @@ fn main() {
             .filter(|e| e.ess < params.resample_below as f64 * m as f64)
             .count();
         println!(
-            "| {m} | scalar reference (resamples on {resampled} of {frames} frames) | {reference:.1} M/s | | 1× |"
+            "| {m} | naive reference (resamples on {resampled} of {frames} frames) | {reference:.1} M/s | | 1× |"
         );
         for &level in &levels {
             let filter = || {

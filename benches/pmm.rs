@@ -11,9 +11,9 @@ mod common;
 
 use std::time::Instant;
 
+use hedpf::magnify::pyramid::Spacing;
+use hedpf::magnify::{Magnifier, Options};
 use hedpf::synth::{Scene, Square};
-use hedpf::vision::pmm::pyramid::Spacing;
-use hedpf::vision::pmm::{Magnifier, Options};
 
 const SIDE: usize = 400;
 
@@ -65,7 +65,7 @@ fn main() {
             ..Options::default()
         };
         let (ms, coefficients) = run(&options, 100);
-        let levels = hedpf::vision::pmm::pyramid::Pyramid::levels_for(SIDE, SIDE, pyramid);
+        let levels = hedpf::magnify::pyramid::Pyramid::levels_for(SIDE, SIDE, pyramid);
         println!("| {pyramid:?} | {orientations} | {levels} | {coefficients} | {ms:.1} |");
     }
     println!();

@@ -15,11 +15,12 @@ mod scenes;
 
 use std::path::Path;
 
-use hedpf::pipeline::{FrameSource, GrayImage, SceneSource};
+use hedpf::edges::student::{self, Conv, Student};
+use hedpf::edges::{CropBatch, Registry, hed_bsds};
+use hedpf::ingest::{FrameSource, GrayImage};
 use hedpf::rng::Stream;
+use hedpf::synth::SceneSource;
 use hedpf::synth::{Cantilever, Square};
-use hedpf::vision::edges::student::{self, Conv, Student};
-use hedpf::vision::edges::{CropBatch, Registry, hed_bsds};
 use rayon::prelude::*;
 
 const PATCH: usize = 96;

@@ -4,10 +4,13 @@ use std::path::Path;
 
 use anyhow::Context;
 
-use crate::config::Limits;
 use crate::ingest;
-use crate::job::{Job, JobLimits, JobSpec, Recording};
-use crate::pipeline::{self, FolderSource, Observer};
+use crate::ingest::FolderSource;
+use crate::ingest::Limits;
+use crate::ingest::RecordingInfo;
+use crate::job::{Job, JobLimits, JobSpec};
+use crate::pipeline::{self, Observer};
+use crate::report::Documents;
 use crate::synth::{Cantilever, Mode, Scene, Square, Truth};
 
 /// Progress on stderr, one line per stage change or tenth of the work.
@@ -29,20 +32,13 @@ impl Observer for StderrProgress {
     }
 }
 
-/// What `hedpf run` produces: the displacements document and the modal stage's.
-pub struct RunOutput {
-    pub displacements: String,
-    pub modal: crate::store::ModalDocuments,
-    pub previews: Vec<pipeline::Preview>,
-}
-
 /// Where `hedpf run` takes its frames from: a folder of image files, or a `.cine` or video
 /// file decoded (one frame at a time) into a scratch folder that is removed afterwards.
 pub struct RunFrames {
     pub source: FolderSource,
     pub fps: f64,
     /// The decoded frames' files and their folder, kept until the run ends.
-    _decoded: Option<(Vec<crate::store::NewFrame>, ScratchDir)>,
+    _decoded: Option<(Vec<crate::ingest::NewFrame>, ScratchDir)>,
 }
 
 /// A folder removed when dropped.
@@ -65,7 +61,7 @@ impl RunFrames {
                 .with_context(|| format!("reading {}", path.display()))?;
             source.bit_depth16 = bit_depth;
             anyhow::ensure!(
-                !pipeline::FrameSource::is_empty(&source),
+                !crate::ingest::FrameSource::is_empty(&source),
                 "no frames (PNG, TIFF, BMP, JPEG) in {}",
                 path.display()
             );
@@ -85,7 +81,7 @@ impl RunFrames {
         let scratch = ScratchDir(
             std::env::temp_dir().join(format!("hedpf-run-{}", uuid::Uuid::now_v7().simple())),
         );
-        let files = crate::store::FrameFiles::open(&scratch.0)?;
+        let files = crate::ingest::FrameFiles::open(&scratch.0)?;
         let is_cine = path
             .extension()
             .is_some_and(|e| e.eq_ignore_ascii_case("cine"));
@@ -127,13 +123,14 @@ impl RunFrames {
 }
 
 /// Parses `spec_json`, runs it over the frames in `frames` (see [`RunFrames::open`]),
-/// returns the results' JSON; stage times and the resonances go to stderr.
+/// returns the documents the service would store; stage times and the resonances go to
+/// stderr.
 pub fn run_job(
     spec_json: &str,
     frames: &Path,
     fps: Option<f64>,
     bit_depth: u8,
-) -> anyhow::Result<RunOutput> {
+) -> anyhow::Result<Documents> {
     let spec: JobSpec =
         serde_json::from_str(spec_json).context("the job spec is not valid JSON for a JobSpec")?;
     let RunFrames {
@@ -143,11 +140,11 @@ pub fn run_job(
     } = RunFrames::open(frames, fps, bit_depth)?;
     let (width, height) = source.dimensions()?;
     let models = crate::config::Config::load(None)?.edges.registry()?;
-    let recording = Recording {
+    let recording = RecordingInfo {
         width,
         height,
         fps,
-        frame_count: pipeline::FrameSource::len(&source),
+        frame_count: crate::ingest::FrameSource::len(&source),
     };
     let job = Job::parse(
         &spec,
@@ -160,7 +157,8 @@ pub fn run_job(
     let progress = StderrProgress {
         last: Default::default(),
     };
-    let (out, times) = pipeline::run_timed(&job, &source, model.as_ref(), &progress)?;
+    let finished = pipeline::run_job(&job, &source, model.as_ref(), &progress)?;
+    let times = finished.times;
     eprintln!(
         "stage times: decode {:.2} s, magnify {:.2} s, edges {:.2} s, track {:.2} s",
         times.decode.as_secs_f64(),
@@ -168,25 +166,19 @@ pub fn run_job(
         times.edges.as_secs_f64(),
         times.track.as_secs_f64()
     );
-    let clock = std::time::Instant::now();
-    for m in &out.displacements.magnification {
+    for m in &finished.displacements.magnification {
         if let Some(w) = &m.warning {
             eprintln!("band {} ROI {}: {w}", m.band, m.roi);
         }
     }
-    let modal = crate::modal::analyse(&job.modal, &out.displacements);
-    eprintln!("modal: {:.3} s", clock.elapsed().as_secs_f64());
-    for p in &modal.frequencies.peaks {
+    eprintln!("modal: {:.3} s", times.modal.as_secs_f64());
+    for p in &finished.modal.frequencies.peaks {
         eprintln!(
             "resonance {:.4} Hz, amplitude {:.4} px, {:.0}× the noise floor",
             p.frequency_hz, p.amplitude, p.snr
         );
     }
-    Ok(RunOutput {
-        displacements: serde_json::to_string(&out.displacements)?,
-        modal: crate::queue::documents(&modal)?,
-        previews: out.previews,
-    })
+    Ok(finished.documents)
 }
 
 /// The analytic and finite-element frequencies of the paper's Table 2 beam, as a table.

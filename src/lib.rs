@@ -5,12 +5,33 @@
 //! that decodes video uploads, both fetched from the package index by `wheel` when the
 //! machine lacks them.
 
+// The flow of a job: ingest → magnify → edges → track → modal → report, run by
+// `pipeline` as `job` (the validated spec) says; `synth` makes videos with known motion.
+pub mod edges;
+pub mod ingest;
+pub mod job;
+pub mod magnify;
+pub mod modal;
+pub mod pipeline;
+pub mod report;
+pub mod synth;
+pub mod track;
+
+// Shared: the stable error codes, and maths.
+pub mod error_code;
+pub mod raster;
+pub mod rng;
+pub mod simd;
+
+// The shell: configuration, persistence, the job queue, the HTTP API, the service and
+// the no-server commands; the native parts fetched when missing.
 pub mod api;
 pub mod app;
+pub mod cli;
 pub mod config;
 pub mod ffmpeg;
-pub mod ingest;
 pub mod onnxruntime;
+pub mod queue;
 pub mod store;
 pub mod wheel;
 
@@ -20,12 +41,3 @@ pub fn time_now() -> String {
         .format(&time::format_description::well_known::Rfc3339)
         .expect("the current time formats as RFC 3339")
 }
-pub mod cli;
-pub mod job;
-pub mod modal;
-pub mod pipeline;
-pub mod queue;
-pub mod rng;
-pub mod simd;
-pub mod synth;
-pub mod vision;

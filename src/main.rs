@@ -255,7 +255,7 @@ async fn main() -> anyhow::Result<()> {
         Command::EdgeModel {
             command: EdgeModelCommand::WriteBuiltin { out },
         } => {
-            std::fs::write(&out, hedpf::vision::edges::builtin::onnx_bytes())?;
+            std::fs::write(&out, hedpf::edges::builtin::onnx_bytes())?;
             eprintln!("wrote {}", out.display());
         }
         Command::Setup { edge_models } => {

@@ -4,8 +4,8 @@
 use std::process::Command;
 
 use hedpf::modal::trac::trac;
-use hedpf::pipeline::Displacements;
 use hedpf::synth::Truth;
+use hedpf::track::Displacements;
 
 #[test]
 fn synth_then_run_reproduces_the_true_motion() {

@@ -2,12 +2,14 @@
 //! modes, 1500 fps, 1 s, 16 ROIs along the beam's top edge): resonances, deflection
 //! shapes and series against the truth the scene was rendered from.
 
+use hedpf::edges::{OnnxEdgeModel, builtin_manifest_path};
 use hedpf::job::{Job, JobLimits, JobSpec};
+use hedpf::modal;
 use hedpf::modal::shapes::{OdsMethod, mac_present};
-use hedpf::modal::{self, Direction};
-use hedpf::pipeline::{self, SceneSource};
+use hedpf::pipeline;
+use hedpf::synth::SceneSource;
 use hedpf::synth::{Cantilever, Scene, Truth};
-use hedpf::vision::edges::{OnnxEdgeModel, builtin_manifest_path};
+use hedpf::track::Direction;
 
 /// The true shape at each ROI: the mode's mean deflection over the ROI's columns.
 fn true_shapes(beam: &Cantilever, truth: &Truth) -> Vec<Vec<f64>> {
@@ -153,12 +155,12 @@ fn the_cantilever_s_modes_are_found_to_a_hundredth_of_a_percent_with_their_shape
     }
 
     // The modal stage itself, on the true series: shapes and frequencies as rendered.
-    let exact = pipeline::Displacements {
+    let exact = hedpf::track::Displacements {
         series: displacements
             .series
             .iter()
             .zip(&truth.rois)
-            .map(|(s, t)| pipeline::Series {
+            .map(|(s, t)| hedpf::track::Series {
                 dy: t.dy.clone(),
                 ..s.clone()
             })

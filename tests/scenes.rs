@@ -8,7 +8,7 @@ mod common;
 
 use common::scenes::{self, Score};
 use hedpf::cli::{Hazard, with_hazards};
-use hedpf::vision::edges::{OnnxEdgeModel, builtin_manifest_path};
+use hedpf::edges::{OnnxEdgeModel, builtin_manifest_path};
 
 fn builtin() -> OnnxEdgeModel {
     OnnxEdgeModel::load(&builtin_manifest_path(), 2).expect("the built-in model loads")

@@ -1,11 +1,13 @@
 //! Accuracy of the vision core against synthetic videos whose motion is known exactly.
 
+use hedpf::edges::{OnnxEdgeModel, builtin_manifest_path};
 use hedpf::job::{Job, JobLimits, JobSpec};
 use hedpf::modal::fit::{amplitude_at, rmse};
 use hedpf::modal::trac::trac;
-use hedpf::pipeline::{self, Displacements, SceneSource};
+use hedpf::pipeline;
+use hedpf::synth::SceneSource;
 use hedpf::synth::{Cantilever, Scene, Square, Truth};
-use hedpf::vision::edges::{OnnxEdgeModel, builtin_manifest_path};
+use hedpf::track::Displacements;
 
 fn builtin() -> OnnxEdgeModel {
     OnnxEdgeModel::load(&builtin_manifest_path(), 2).expect("the built-in model loads")
@@ -472,8 +474,8 @@ fn magnifying_a_band_multiplies_its_tone_by_one_plus_alpha_and_leaves_the_other(
 
 #[test]
 fn alpha_zero_leaves_the_square_unchanged_to_rounding() {
-    use hedpf::vision::pmm::pyramid::Spacing;
-    use hedpf::vision::pmm::{Magnifier, Options};
+    use hedpf::magnify::pyramid::Spacing;
+    use hedpf::magnify::{Magnifier, Options};
     let square = Square {
         width: 160,
         height: 120,
@@ -640,13 +642,12 @@ fn magnified_methods_compared_on_the_papers_square() {
     // What an ideal magnifier would put in the frames: δ + α·(band-passed δ), through the
     // same causal Butterworth band-pass, settling over the record's first ~0.4 s.
     let ideal = |want: &[f64]| -> Vec<f64> {
-        let filter = hedpf::vision::pmm::temporal::BandPass::butterworth(3.0, 7.0, 250.0, 4);
+        let filter = hedpf::magnify::temporal::BandPass::butterworth(3.0, 7.0, 250.0, 4);
         let c = filter.coefficients_f32();
         let mut state = vec![0f32; 2 * c.len()];
         want.iter()
             .map(|&d| {
-                let passed =
-                    hedpf::vision::pmm::temporal::step(&c, &mut state, (d - want[0]) as f32);
+                let passed = hedpf::magnify::temporal::step(&c, &mut state, (d - want[0]) as f32);
                 d + 20.0 * passed as f64
             })
             .collect()
@@ -912,8 +913,8 @@ fn two_tone_in_band_gain() {
 /// true edges and stays low on the flat inside and outside.
 #[test]
 fn the_learned_hed_runs_its_own_forward_pass_and_peaks_on_the_true_edges() {
-    use hedpf::pipeline::FrameSource;
-    use hedpf::vision::edges::{CropBatch, Registry, hed_bsds};
+    use hedpf::edges::{CropBatch, Registry, hed_bsds};
+    use hedpf::ingest::FrameSource;
     let registry = Registry::new(&[], 2).expect("the registry");
     let model = registry
         .get(hed_bsds::NAME)

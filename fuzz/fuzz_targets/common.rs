@@ -3,8 +3,7 @@
 
 use std::sync::OnceLock;
 
-use hedpf::config::Limits;
-use hedpf::store::FrameFiles;
+use hedpf::ingest::{FrameFiles, Limits};
 
 pub fn files() -> &'static FrameFiles {
     static FILES: OnceLock<(tempfile::TempDir, FrameFiles)> = OnceLock::new();

@@ -2,13 +2,14 @@
 //! against a 400 × 300 recording of 500 frames.
 #![no_main]
 
-use hedpf::job::{Job, JobLimits, JobSpec, Recording};
+use hedpf::ingest::RecordingInfo;
+use hedpf::job::{Job, JobLimits, JobSpec};
 
 libfuzzer_sys::fuzz_target!(|data: &[u8]| {
     let Ok(spec) = serde_json::from_slice::<JobSpec>(data) else {
         return;
     };
-    let recording = Recording {
+    let recording = RecordingInfo {
         width: 400,
         height: 300,
         fps: 1500.0,

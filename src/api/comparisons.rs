@@ -11,9 +11,9 @@ use utoipa::ToSchema;
 use super::AppState;
 use super::error::{ApiError, ApiResult, Problem};
 use super::extract::ApiJson;
-use crate::job::JobSpec;
+use crate::error_code::ErrorCode;
 use crate::modal::TracEntry;
-use crate::pipeline::Displacements;
+use crate::track::Displacements;
 
 #[derive(Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
@@ -61,17 +61,13 @@ pub async fn create(
     if a.recording_id != b.recording_id {
         return Err(ApiError::new(
             StatusCode::UNPROCESSABLE_ENTITY,
-            "recordings_differ",
+            ErrorCode::RecordingsDiffer,
             format!(
                 "job {} measured recording {} and job {} recording {}; compare jobs on one recording",
                 a.id, a.recording_id, b.id, b.recording_id
             ),
         ));
     }
-    let method = |spec: &str| -> Result<String, ApiError> {
-        let spec: JobSpec = serde_json::from_str(spec).map_err(ApiError::internal)?;
-        Ok(spec.method)
-    };
     // Two displacement documents (megabytes for a long recording) are parsed and compared
     // on the blocking pool, not on the runtime's threads.
     let entries = tokio::task::spawn_blocking(move || {
@@ -84,13 +80,13 @@ pub async fn create(
     if entries.is_empty() {
         return Err(ApiError::new(
             StatusCode::UNPROCESSABLE_ENTITY,
-            "nothing_in_common",
+            ErrorCode::NothingInCommon,
             "the jobs share no ROI name and band with series of equal length",
         ));
     }
     Ok(Json(Comparison {
-        method_a: method(&a.spec)?,
-        method_b: method(&b.spec)?,
+        method_a: a.method,
+        method_b: b.method,
         job_a: a.id,
         job_b: b.id,
         recording_id: a.recording_id,

@@ -7,7 +7,7 @@ use utoipa::ToSchema;
 
 use super::AppState;
 use super::error::{ApiError, ApiResult};
-use crate::vision::edges::ModelInfo;
+use crate::edges::ModelInfo;
 
 #[derive(Debug, Serialize, ToSchema)]
 pub struct EdgeModelList {

@@ -6,6 +6,7 @@ use axum::response::{IntoResponse, Response};
 use serde::Serialize;
 use utoipa::ToSchema;
 
+use crate::error_code::ErrorCode;
 use crate::ingest::IngestError;
 use crate::store::StoreError;
 
@@ -19,7 +20,7 @@ pub struct Problem {
     pub status: u16,
     pub detail: String,
     /// Stable machine-readable code, e.g. `recording_not_found`.
-    pub code: String,
+    pub code: ErrorCode,
     /// The request field the problem is about, as a path (`rois[0].x`), when there is one.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub field: Option<String>,
@@ -28,13 +29,13 @@ pub struct Problem {
 #[derive(Debug)]
 pub struct ApiError {
     pub status: StatusCode,
-    pub code: &'static str,
+    pub code: ErrorCode,
     pub detail: String,
     pub field: Option<String>,
 }
 
 impl ApiError {
-    pub fn new(status: StatusCode, code: &'static str, detail: impl Into<String>) -> Self {
+    pub fn new(status: StatusCode, code: ErrorCode, detail: impl Into<String>) -> Self {
         Self {
             status,
             code,
@@ -50,7 +51,7 @@ impl ApiError {
             field: Some(field.clone()),
             ..Self::new(
                 StatusCode::UNPROCESSABLE_ENTITY,
-                "invalid_job_spec",
+                ErrorCode::InvalidJobSpec,
                 format!("{field}: {}", detail.into()),
             )
         }
@@ -61,7 +62,7 @@ impl ApiError {
         tracing::error!(error_id = %id, "internal error: {cause}");
         Self::new(
             StatusCode::INTERNAL_SERVER_ERROR,
-            "internal_error",
+            ErrorCode::InternalError,
             format!("the server failed; the log names this failure {id}"),
         )
     }
@@ -69,7 +70,7 @@ impl ApiError {
     pub fn payload_too_large(limit: u64) -> Self {
         Self::new(
             StatusCode::PAYLOAD_TOO_LARGE,
-            "payload_too_large",
+            ErrorCode::PayloadTooLarge,
             format!("the request body is larger than the limit of {limit} bytes"),
         )
     }
@@ -82,7 +83,7 @@ impl IntoResponse for ApiError {
             title: self.status.canonical_reason().unwrap_or("Error").to_owned(),
             status: self.status.as_u16(),
             detail: self.detail,
-            code: self.code.to_owned(),
+            code: self.code,
             field: self.field,
         };
         let mut response = (self.status, axum::Json(problem)).into_response();
@@ -100,26 +101,42 @@ impl From<StoreError> for ApiError {
         let detail = e.to_string();
         match e {
             StoreError::RecordingNotFound(_) => {
-                Self::new(S::NOT_FOUND, "recording_not_found", detail)
+                Self::new(S::NOT_FOUND, ErrorCode::RecordingNotFound, detail)
             }
-            StoreError::FrameNotFound { .. } => Self::new(S::NOT_FOUND, "frame_not_found", detail),
-            StoreError::Sealed(_) => Self::new(S::CONFLICT, "recording_sealed", detail),
-            StoreError::FrameConflict { .. } => Self::new(S::CONFLICT, "frame_conflict", detail),
-            StoreError::SizeMismatch { .. } => {
-                Self::new(S::UNPROCESSABLE_ENTITY, "frame_size_mismatch", detail)
+            StoreError::FrameNotFound { .. } => {
+                Self::new(S::NOT_FOUND, ErrorCode::FrameNotFound, detail)
             }
+            StoreError::Sealed(_) => Self::new(S::CONFLICT, ErrorCode::RecordingSealed, detail),
+            StoreError::FrameConflict { .. } => {
+                Self::new(S::CONFLICT, ErrorCode::FrameConflict, detail)
+            }
+            StoreError::SizeMismatch { .. } => Self::new(
+                S::UNPROCESSABLE_ENTITY,
+                ErrorCode::FrameSizeMismatch,
+                detail,
+            ),
             StoreError::TooManyFrames { .. } => {
-                Self::new(S::PAYLOAD_TOO_LARGE, "too_many_frames", detail)
+                Self::new(S::PAYLOAD_TOO_LARGE, ErrorCode::TooManyFrames, detail)
             }
-            StoreError::Empty => Self::new(S::CONFLICT, "recording_empty", detail),
-            StoreError::FramesMissing { .. } => Self::new(S::CONFLICT, "frames_missing", detail),
-            StoreError::RecordingInUse { .. } => Self::new(S::CONFLICT, "recording_in_use", detail),
-            StoreError::JobNotFound(_) => Self::new(S::NOT_FOUND, "job_not_found", detail),
-            StoreError::JobNotFinished { .. } => Self::new(S::CONFLICT, "job_not_finished", detail),
-            StoreError::JobFinished { .. } => Self::new(S::CONFLICT, "job_finished", detail),
-            StoreError::IdempotencyKeyReused { .. } => {
-                Self::new(S::UNPROCESSABLE_ENTITY, "idempotency_key_reused", detail)
+            StoreError::Empty => Self::new(S::CONFLICT, ErrorCode::RecordingEmpty, detail),
+            StoreError::FramesMissing { .. } => {
+                Self::new(S::CONFLICT, ErrorCode::FramesMissing, detail)
             }
+            StoreError::RecordingInUse { .. } => {
+                Self::new(S::CONFLICT, ErrorCode::RecordingInUse, detail)
+            }
+            StoreError::JobNotFound(_) => Self::new(S::NOT_FOUND, ErrorCode::JobNotFound, detail),
+            StoreError::JobNotFinished { .. } => {
+                Self::new(S::CONFLICT, ErrorCode::JobNotFinished, detail)
+            }
+            StoreError::JobFinished { .. } => {
+                Self::new(S::CONFLICT, ErrorCode::JobFinished, detail)
+            }
+            StoreError::IdempotencyKeyReused { .. } => Self::new(
+                S::UNPROCESSABLE_ENTITY,
+                ErrorCode::IdempotencyKeyReused,
+                detail,
+            ),
             StoreError::Db(e) => Self::internal(e),
             StoreError::Io(e) => Self::internal(e),
         }
@@ -131,33 +148,48 @@ impl From<IngestError> for ApiError {
         use StatusCode as S;
         let detail = e.to_string();
         let (status, code) = match e {
-            IngestError::PayloadTooLarge { .. } => (S::PAYLOAD_TOO_LARGE, "payload_too_large"),
+            IngestError::PayloadTooLarge { .. } => {
+                (S::PAYLOAD_TOO_LARGE, ErrorCode::PayloadTooLarge)
+            }
             IngestError::FrameTooLarge { .. }
             | IngestError::DecoderLimit { .. }
-            | IngestError::DecodeBudget { .. } => (S::PAYLOAD_TOO_LARGE, "frame_too_large"),
-            IngestError::TooManyEntries { .. } => (S::PAYLOAD_TOO_LARGE, "too_many_entries"),
-            IngestError::UnpackedTooLarge { .. } => (S::PAYLOAD_TOO_LARGE, "unpacked_too_large"),
-            IngestError::TooManyFrames { .. } => (S::PAYLOAD_TOO_LARGE, "too_many_frames"),
-            IngestError::Undecodable { .. } => (S::UNPROCESSABLE_ENTITY, "frame_undecodable"),
-            IngestError::UnsupportedPixels { .. } => {
-                (S::UNPROCESSABLE_ENTITY, "frame_pixel_type_unsupported")
+            | IngestError::DecodeBudget { .. } => (S::PAYLOAD_TOO_LARGE, ErrorCode::FrameTooLarge),
+            IngestError::TooManyEntries { .. } => (S::PAYLOAD_TOO_LARGE, ErrorCode::TooManyEntries),
+            IngestError::UnpackedTooLarge { .. } => {
+                (S::PAYLOAD_TOO_LARGE, ErrorCode::UnpackedTooLarge)
             }
-            IngestError::TarInvalid(_) => (S::UNPROCESSABLE_ENTITY, "tar_invalid"),
-            IngestError::TarEntryRejected(..) => (S::UNPROCESSABLE_ENTITY, "tar_entry_rejected"),
-            IngestError::Photron(_) => (S::UNPROCESSABLE_ENTITY, "photron_invalid"),
+            IngestError::TooManyFrames { .. } => (S::PAYLOAD_TOO_LARGE, ErrorCode::TooManyFrames),
+            IngestError::Undecodable { .. } => {
+                (S::UNPROCESSABLE_ENTITY, ErrorCode::FrameUndecodable)
+            }
+            IngestError::UnsupportedPixels { .. } => (
+                S::UNPROCESSABLE_ENTITY,
+                ErrorCode::FramePixelTypeUnsupported,
+            ),
+            IngestError::TarInvalid(_) => (S::UNPROCESSABLE_ENTITY, ErrorCode::TarInvalid),
+            IngestError::TarEntryRejected(..) => {
+                (S::UNPROCESSABLE_ENTITY, ErrorCode::TarEntryRejected)
+            }
+            IngestError::Photron(_) => (S::UNPROCESSABLE_ENTITY, ErrorCode::PhotronInvalid),
             IngestError::PhotronFpsMismatch { .. } => {
-                (S::UNPROCESSABLE_ENTITY, "photron_fps_mismatch")
+                (S::UNPROCESSABLE_ENTITY, ErrorCode::PhotronFpsMismatch)
             }
-            IngestError::Cine(_) => (S::UNPROCESSABLE_ENTITY, "cine_invalid"),
-            IngestError::CineUnsupported(_) => (S::UNPROCESSABLE_ENTITY, "cine_unsupported"),
-            IngestError::CineFpsMismatch { .. } => (S::UNPROCESSABLE_ENTITY, "cine_fps_mismatch"),
-            IngestError::Video(_) => (S::UNPROCESSABLE_ENTITY, "video_invalid"),
+            IngestError::Cine(_) => (S::UNPROCESSABLE_ENTITY, ErrorCode::CineInvalid),
+            IngestError::CineUnsupported(_) => {
+                (S::UNPROCESSABLE_ENTITY, ErrorCode::CineUnsupported)
+            }
+            IngestError::CineFpsMismatch { .. } => {
+                (S::UNPROCESSABLE_ENTITY, ErrorCode::CineFpsMismatch)
+            }
+            IngestError::Video(_) => (S::UNPROCESSABLE_ENTITY, ErrorCode::VideoInvalid),
             IngestError::VideoUnavailable(_) => {
-                (S::SERVICE_UNAVAILABLE, "video_decoder_unavailable")
+                (S::SERVICE_UNAVAILABLE, ErrorCode::VideoDecoderUnavailable)
             }
-            IngestError::VideoFpsMismatch { .. } => (S::UNPROCESSABLE_ENTITY, "video_fps_mismatch"),
-            IngestError::NoFrames => (S::UNPROCESSABLE_ENTITY, "no_frames"),
-            IngestError::Multipart(_) => (S::BAD_REQUEST, "multipart_invalid"),
+            IngestError::VideoFpsMismatch { .. } => {
+                (S::UNPROCESSABLE_ENTITY, ErrorCode::VideoFpsMismatch)
+            }
+            IngestError::NoFrames => (S::UNPROCESSABLE_ENTITY, ErrorCode::NoFrames),
+            IngestError::Multipart(_) => (S::BAD_REQUEST, ErrorCode::MultipartInvalid),
             IngestError::Io(e) => return Self::internal(e),
         };
         Self::new(status, code, detail)

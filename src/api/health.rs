@@ -8,6 +8,7 @@ use utoipa::ToSchema;
 
 use super::AppState;
 use super::error::{ApiError, ApiResult, Problem};
+use crate::error_code::ErrorCode;
 
 #[derive(Debug, Serialize, ToSchema)]
 pub struct Health {
@@ -38,8 +39,9 @@ pub async fn healthz() -> Json<Health> {
         (status = 503, description = "Not ready; `detail` says why", body = Problem, content_type = "application/problem+json"),
     ))]
 pub async fn readyz(State(state): State<AppState>) -> ApiResult<Json<Readiness>> {
-    let not_ready =
-        |detail: String| ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "not_ready", detail);
+    let not_ready = |detail: String| {
+        ApiError::new(StatusCode::SERVICE_UNAVAILABLE, ErrorCode::NotReady, detail)
+    };
     let database = state
         .store
         .integrity_check()

@@ -17,6 +17,7 @@ use utoipa::{IntoParams, ToSchema};
 use super::AppState;
 use super::error::{ApiError, ApiResult, Problem};
 use super::extract::{ApiPath, ApiQuery};
+use crate::error_code::ErrorCode;
 use crate::job::JobSpec;
 use crate::queue::Refusal;
 use crate::store::{JobRow, JobState, NewJob};
@@ -56,7 +57,7 @@ pub struct JobProgress {
 pub struct JobError {
     /// Stable code: `invalid_job_spec`, `roi_rejected`, `frame_undecodable`,
     /// `frame_unreadable`, `edge_model_failed`, `worker_lost`, `internal_error`.
-    pub code: String,
+    pub code: ErrorCode,
     pub detail: String,
 }
 
@@ -88,19 +89,36 @@ impl TryFrom<JobRow> for Job {
 
     fn try_from(r: JobRow) -> Result<Self, ApiError> {
         let spec = serde_json::from_str(&r.spec).map_err(ApiError::internal)?;
-        Ok(Self {
+        Ok(Self::with_spec(r, spec))
+    }
+}
+
+/// Where the job of row `r` stands: what its event stream compares.
+fn progress_of(r: &JobRow) -> JobProgress {
+    JobProgress {
+        stage: r.progress_stage.clone(),
+        done: r.progress_done as u64,
+        total: r.progress_total as u64,
+    }
+}
+
+impl Job {
+    /// The job of row `r`, whose stored spec is `spec` (already read: an event stream
+    /// reads it once, not on every change).
+    fn with_spec(r: JobRow, spec: JobSpec) -> Self {
+        let progress = progress_of(&r);
+        Self {
             state: r.state().into(),
             error: r.error_code.map(|code| JobError {
-                code,
+                code: ErrorCode::parse(&code).unwrap_or_else(|| {
+                    tracing::warn!(job = %r.id, "stored error code {code:?} is not one of ours");
+                    ErrorCode::InternalError
+                }),
                 detail: r.error_detail.unwrap_or_default(),
             }),
+            progress,
             id: r.id,
             recording_id: r.recording_id,
-            progress: JobProgress {
-                stage: r.progress_stage,
-                done: r.progress_done as u64,
-                total: r.progress_total as u64,
-            },
             spec,
             attempts: r.attempts as u32,
             max_attempts: r.max_attempts as u32,
@@ -108,7 +126,7 @@ impl TryFrom<JobRow> for Job {
             created_at: r.created_at,
             started_at: r.started_at,
             finished_at: r.finished_at,
-        })
+        }
     }
 }
 
@@ -142,7 +160,7 @@ fn refusal(e: Refusal) -> ApiError {
         Refusal::Store(e) => e.into(),
         Refusal::EdgeModel(detail) => ApiError::new(
             StatusCode::SERVICE_UNAVAILABLE,
-            "edge_model_unavailable",
+            ErrorCode::EdgeModelUnavailable,
             detail,
         ),
         Refusal::Internal(e) => ApiError::internal(e),
@@ -160,7 +178,7 @@ fn parse_spec(body: &[u8]) -> Result<JobSpec, ApiError> {
             // Not JSON at all: the same answer as every other JSON body gets.
             Category::Syntax | Category::Eof | Category::Io => ApiError::new(
                 StatusCode::BAD_REQUEST,
-                "malformed_json",
+                ErrorCode::MalformedJson,
                 format!("the body is not valid JSON: {inner}"),
             ),
             Category::Data => {
@@ -193,7 +211,11 @@ pub async fn create(
         if e.status() == StatusCode::PAYLOAD_TOO_LARGE {
             ApiError::payload_too_large(state.config.limits.max_job_spec_bytes)
         } else {
-            ApiError::new(StatusCode::BAD_REQUEST, "unreadable_body", e.body_text())
+            ApiError::new(
+                StatusCode::BAD_REQUEST,
+                ErrorCode::UnreadableBody,
+                e.body_text(),
+            )
         }
     })?;
     let key = match headers.get("idempotency-key") {
@@ -206,7 +228,7 @@ pub async fn create(
                 .ok_or_else(|| {
                     ApiError::new(
                         StatusCode::BAD_REQUEST,
-                        "invalid_header",
+                        ErrorCode::InvalidHeader,
                         "Idempotency-Key must be 1 to 255 visible ASCII characters",
                     )
                 })?
@@ -222,6 +244,7 @@ pub async fn create(
         .create_job(NewJob {
             recording_id: prepared.recording_id,
             spec: text,
+            method: spec.method.clone(),
             idempotency_key: key,
             max_attempts: state.config.jobs.max_attempts,
             frames: prepared.job.frame_count as u64,
@@ -285,7 +308,8 @@ pub async fn list(
     ApiQuery(q): ApiQuery<JobQuery>,
 ) -> ApiResult<Json<JobPage>> {
     let (limit, offset) = super::page_bounds(q.limit, q.offset)?;
-    let bad = |detail: String| ApiError::new(StatusCode::BAD_REQUEST, "invalid_query", detail);
+    let bad =
+        |detail: String| ApiError::new(StatusCode::BAD_REQUEST, ErrorCode::InvalidQuery, detail);
     let filter = match q.state.as_deref() {
         None | Some("") => None,
         Some(s) => Some(JobState::parse(s).ok_or_else(|| {
@@ -344,6 +368,7 @@ pub async fn events(
 ) -> ApiResult<Sse<impl Stream<Item = Result<Event, Infallible>>>> {
     let first: Job = state.store.job(&id).await?.try_into()?;
     let follower = Follower {
+        spec: first.spec.clone(),
         rx: state.queue.subscribe(),
         state,
         id,
@@ -363,7 +388,10 @@ struct Follower {
     state: AppState,
     rx: tokio::sync::broadcast::Receiver<String>,
     id: String,
-    last: Option<Job>,
+    /// The job's spec, read when the stream opened (it never changes).
+    spec: JobSpec,
+    /// The state and progress of the last event sent.
+    last: Option<(JobStateName, JobProgress)>,
     pending: Option<Job>,
     ended: bool,
 }
@@ -376,12 +404,7 @@ impl Follower {
             }
             if let Some(job) = self.pending.take() {
                 let kind = match &self.last {
-                    Some(last) if last.state == job.state => {
-                        if last.progress == job.progress {
-                            continue;
-                        }
-                        "progress"
-                    }
+                    Some((state, _)) if *state == job.state => "progress",
                     _ => "state",
                 };
                 self.ended = matches!(
@@ -389,7 +412,7 @@ impl Follower {
                     JobStateName::Succeeded | JobStateName::Failed | JobStateName::Cancelled
                 );
                 let data = serde_json::to_string(&job).unwrap_or_default();
-                self.last = Some(job);
+                self.last = Some((job.state, job.progress));
                 return Some(Event::default().event(kind).data(data));
             }
             tokio::select! {
@@ -402,10 +425,15 @@ impl Follower {
                 _ = tokio::time::sleep(Duration::from_secs(1)) => {}
             }
             match self.state.store.job(&self.id).await {
-                Ok(row) => match Job::try_from(row) {
-                    Ok(job) => self.pending = Some(job),
-                    Err(_) => return None,
-                },
+                // The Job (and its spec) is built only for an event to send.
+                Ok(row) => {
+                    let unchanged = self.last.as_ref().is_some_and(|(state, progress)| {
+                        *state == row.state().into() && *progress == progress_of(&row)
+                    });
+                    if !unchanged {
+                        self.pending = Some(Job::with_spec(row, self.spec.clone()));
+                    }
+                }
                 // Deleted with its recording, or the store is closing.
                 Err(_) => return None,
             }

@@ -24,6 +24,7 @@ use utoipa::OpenApi;
 use utoipa::openapi::security::{HttpAuthScheme, HttpBuilder, SecurityScheme};
 
 use crate::config::Config;
+use crate::error_code::ErrorCode;
 use crate::store::Store;
 use error::ApiError;
 
@@ -257,7 +258,7 @@ pub(crate) fn page_bounds(limit: Option<u32>, offset: Option<u64>) -> Result<(u3
     if !(1..=500).contains(&limit) {
         return Err(ApiError::new(
             StatusCode::BAD_REQUEST,
-            "invalid_query",
+            ErrorCode::InvalidQuery,
             "limit: must be 1 to 500",
         ));
     }
@@ -265,7 +266,7 @@ pub(crate) fn page_bounds(limit: Option<u32>, offset: Option<u64>) -> Result<(u3
     if offset > i64::MAX as u64 {
         return Err(ApiError::new(
             StatusCode::BAD_REQUEST,
-            "invalid_query",
+            ErrorCode::InvalidQuery,
             format!("offset: must be 0 to {}", i64::MAX),
         ));
     }
@@ -283,13 +284,17 @@ async fn docs() -> Html<&'static str> {
 }
 
 async fn not_found() -> ApiError {
-    ApiError::new(StatusCode::NOT_FOUND, "not_found", "no such resource")
+    ApiError::new(
+        StatusCode::NOT_FOUND,
+        ErrorCode::NotFound,
+        "no such resource",
+    )
 }
 
 async fn method_not_allowed() -> ApiError {
     ApiError::new(
         StatusCode::METHOD_NOT_ALLOWED,
-        "method_not_allowed",
+        ErrorCode::MethodNotAllowed,
         "this resource does not answer that method",
     )
 }

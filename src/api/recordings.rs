@@ -13,11 +13,11 @@ use utoipa::{IntoParams, ToSchema};
 use super::AppState;
 use super::error::{ApiError, ApiResult, Problem};
 use super::extract::{ApiJson, ApiPath, ApiQuery};
+use crate::error_code::ErrorCode;
 use crate::ingest::spool::{broken_body, limited_reader, spool};
 use crate::ingest::{self, IngestError, Label, cine, decode, photron, tar_archive, video};
-use crate::store::{
-    FrameRow, NewFrame, NewRecording, PutOutcome, RecordingRow, SourceWarning, TempFile,
-};
+use crate::ingest::{NewFrame, TempFile};
+use crate::store::{FrameRow, NewRecording, PutOutcome, RecordingRow, SourceWarning};
 
 /// What a lab station says about a new recording.
 #[derive(Debug, Deserialize, ToSchema)]
@@ -216,7 +216,7 @@ fn validate_new(body: CreateRecording) -> ApiResult<NewRecording> {
     let invalid = |detail: &str| {
         ApiError::new(
             StatusCode::UNPROCESSABLE_ENTITY,
-            "invalid_recording",
+            ErrorCode::InvalidRecording,
             detail,
         )
     };
@@ -483,7 +483,7 @@ pub async fn post_frames(
     } else {
         return Err(ApiError::new(
             StatusCode::UNSUPPORTED_MEDIA_TYPE,
-            "unsupported_media_type",
+            ErrorCode::UnsupportedMediaType,
             "send multipart/form-data (one part per frame; a Photron .cih/.cihx with its .mraw; one part named cine or video) or application/x-tar",
         ));
     };
@@ -507,8 +507,8 @@ pub async fn post_frames(
 pub async fn read_multipart(
     request: Request,
     fps: f64,
-    files: crate::store::FrameFiles,
-    limits: crate::config::Limits,
+    files: crate::ingest::FrameFiles,
+    limits: crate::ingest::Limits,
 ) -> ApiResult<Ingested> {
     let multipart = axum::extract::Multipart::from_request(request, &())
         .await
@@ -591,8 +591,8 @@ struct Part {
 
 async fn spool_parts(
     mut multipart: axum::extract::Multipart,
-    files: &crate::store::FrameFiles,
-    limits: &crate::config::Limits,
+    files: &crate::ingest::FrameFiles,
+    limits: &crate::ingest::Limits,
 ) -> ApiResult<Vec<Part>> {
     let mut parts = Vec::new();
     loop {
@@ -642,8 +642,8 @@ fn has_extension(name: &str, ext: &str) -> bool {
 async fn frames_from_parts(
     mut parts: Vec<Part>,
     fps: f64,
-    files: crate::store::FrameFiles,
-    limits: crate::config::Limits,
+    files: crate::ingest::FrameFiles,
+    limits: crate::ingest::Limits,
 ) -> ApiResult<Ingested> {
     let named = |p: &Part, kind: &str| {
         p.field

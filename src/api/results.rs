@@ -13,10 +13,11 @@ use utoipa::IntoParams;
 use super::AppState;
 use super::error::{ApiError, ApiResult, Problem};
 use super::extract::{ApiPath, ApiQuery};
+use crate::error_code::ErrorCode;
 use crate::job::JobSpec;
 use crate::modal::{Frequencies, Report, SeriesSpectrum};
-use crate::pipeline::Displacements;
 use crate::store::ModalPart;
+use crate::track::Displacements;
 
 fn json(text: String) -> Response {
     ([(header::CONTENT_TYPE, "application/json")], text).into_response()
@@ -55,7 +56,7 @@ async fn modal(state: &AppState, id: &str, part: ModalPart) -> Result<String, Ap
                 let modal_spec = crate::job::modal_spec(&spec).map_err(|e| e.to_string())?;
                 let displacements: Displacements = serde_json::from_str(&stored.displacements)
                     .map_err(|e| format!("the stored displacements cannot be read: {e}"))?;
-                crate::queue::modal_documents(&modal_spec, &displacements)
+                crate::report::ModalDocuments::analyse(&modal_spec, &displacements)
                     .map_err(|e| e.to_string())
             })
             .await
@@ -148,24 +149,21 @@ pub async fn magnified(
     ApiQuery(q): ApiQuery<MagnifiedQuery>,
 ) -> ApiResult<Response> {
     let band = q.band.unwrap_or(0);
-    let roi = match q.roi {
-        Some(roi) => roi,
-        None => {
-            let job = state.store.job(&id).await?;
-            let spec: JobSpec = serde_json::from_str(&job.spec).map_err(ApiError::internal)?;
-            spec.rois
-                .first()
-                .map(|r| r.name.clone())
-                .unwrap_or_default()
-        }
-    };
-    let preview = state.store.preview(&id, band, &roi).await?.ok_or_else(|| {
-        ApiError::new(
-            StatusCode::NOT_FOUND,
-            "preview_not_found",
-            format!("job {id} has no magnified preview for band {band} and ROI {roi:?}"),
-        )
-    })?;
+    let preview = state
+        .store
+        .preview(&id, band, q.roi.as_deref())
+        .await?
+        .ok_or_else(|| {
+            let roi = q
+                .roi
+                .as_ref()
+                .map_or("any ROI".into(), |r| format!("ROI {r:?}"));
+            ApiError::new(
+                StatusCode::NOT_FOUND,
+                ErrorCode::PreviewNotFound,
+                format!("job {id} has no magnified preview for band {band} and {roi}"),
+            )
+        })?;
     let frames = preview
         .frames
         .iter()

@@ -21,6 +21,7 @@ use tokio::time::{Instant, Sleep};
 
 use super::error::ApiError;
 use crate::config::HttpConfig;
+use crate::error_code::ErrorCode;
 
 /// Why a body was cut off.
 #[derive(Debug, thiserror::Error)]
@@ -59,7 +60,7 @@ pub async fn watch_body(State(http): State<HttpConfig>, request: Request, next: 
     }
     let mut response = ApiError::new(
         StatusCode::REQUEST_TIMEOUT,
-        "request_timeout",
+        ErrorCode::RequestTimeout,
         format!(
             "the request body stalled: the server waits at most {} s between chunks and needs at least {} bytes/s (http.body_idle_timeout_secs, http.min_body_bytes_per_sec); nothing from this request was stored",
             http.body_idle_timeout_secs, http.min_body_bytes_per_sec

@@ -16,7 +16,7 @@
 //!
 //! Pixels: 8-bit; 16-bit little-endian words (`RealBPP` significant bits); packed 10-bit
 //! (four pixels in five bytes, high bits first) expanded to 12 bits through Vision
-//! Research's table ([`super::cine_lut`]); packed 12-bit (two pixels in three bytes, high
+//! Research's table (`cine_lut`); packed 12-bit (two pixels in three bytes, high
 //! bits first). Rows are kept in the order the file stores them, as pyidi's reader
 //! returns them. Colour files are refused: their pixels are a Bayer mosaic or BGR, and
 //! turning them into the gray frames a tracker wants is a choice the lab should make.
@@ -27,10 +27,10 @@ use std::path::Path;
 
 use serde::Serialize;
 
+use super::Limits;
 use super::cine_lut::LUT_10_TO_12;
+use super::{FrameFiles, NewFrame};
 use super::{IngestError, Label, decode, gray_frame};
-use crate::config::Limits;
-use crate::store::{FrameFiles, NewFrame};
 
 const FILE_HEADER_BYTES: u64 = 44;
 const BITMAP_HEADER_BYTES: u64 = 40;

@@ -7,8 +7,8 @@ use std::path::Path;
 
 use image::{ColorType, ImageDecoder, ImageFormat, ImageReader};
 
+use super::Limits;
 use super::{IngestError, Label};
-use crate::config::Limits;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum FrameFormat {
@@ -221,7 +221,7 @@ pub mod budget {
     }
 
     static STATE: Mutex<State> = Mutex::new(State {
-        capacity: crate::config::DEFAULT_MAX_DECODE_BYTES,
+        capacity: crate::ingest::DEFAULT_MAX_DECODE_BYTES,
         used: 0,
     });
     static FREED: Condvar = Condvar::new();

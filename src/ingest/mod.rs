@@ -7,16 +7,19 @@
 pub mod cine;
 mod cine_lut;
 pub mod decode;
+pub mod files;
+mod frames;
+mod limits;
 pub mod natural_order;
 pub mod photron;
 pub mod spool;
 pub mod tar_archive;
 pub mod video;
 
-use crate::config::Limits;
-use crate::store::{NewFrame, TempFile};
-
 pub use decode::{FrameFormat, FrameInfo};
+pub use files::{FrameFiles, NewFrame, TempFile};
+pub use frames::{FolderSource, FrameError, FrameSource, GrayImage, RecordingInfo};
+pub use limits::{DEFAULT_MAX_DECODE_BYTES, Limits};
 
 #[derive(Debug, thiserror::Error)]
 pub enum IngestError {
@@ -132,7 +135,7 @@ pub fn frame_from_temp(
 
 /// Writes already-checked frame bytes to a temporary file and describes them.
 pub fn frame_from_bytes(
-    files: &crate::store::FrameFiles,
+    files: &crate::ingest::FrameFiles,
     bytes: &[u8],
     info: FrameInfo,
 ) -> Result<NewFrame, IngestError> {
@@ -154,7 +157,7 @@ pub fn frame_from_bytes(
 /// One camera or video frame's gray samples, stored as a PNG (8- or 16-bit samples) whose
 /// index entry records `significant_bits` (8, 10, 12 or 16).
 pub fn gray_frame(
-    files: &crate::store::FrameFiles,
+    files: &crate::ingest::FrameFiles,
     width: u32,
     height: u32,
     samples: &decode::Pixels,

@@ -6,9 +6,9 @@
 use std::io::{BufReader, Read};
 use std::path::Path;
 
+use super::Limits;
+use super::{FrameFiles, NewFrame};
 use super::{IngestError, decode, gray_frame};
-use crate::config::Limits;
-use crate::store::{FrameFiles, NewFrame};
 
 /// What the header says about the frames in the `.mraw`.
 #[derive(Debug, Clone, PartialEq)]

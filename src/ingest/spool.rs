@@ -6,7 +6,7 @@ use bytes::Bytes;
 use futures_util::{Stream, StreamExt};
 
 use super::IngestError;
-use crate::store::{FrameFiles, TempFile};
+use super::{FrameFiles, TempFile};
 
 /// Writes `body` to a new temporary file; fails with `PayloadTooLarge` past `limit` bytes.
 /// The stream's own errors arrive already classified by the caller, who knows what they

@@ -9,9 +9,9 @@ use std::path::{Component, Path};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Mutex, mpsc};
 
+use super::Limits;
+use super::{FrameFiles, NewFrame, TempFile};
 use super::{IngestError, Label, natural_order};
-use crate::config::Limits;
-use crate::store::{FrameFiles, NewFrame, TempFile};
 
 /// One regular file of the archive, spooled: its place in the archive, name and bytes.
 struct Spooled {

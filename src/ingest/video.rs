@@ -13,9 +13,9 @@ use std::process::{Child, Command, Stdio};
 
 use serde::Serialize;
 
+use super::Limits;
+use super::{FrameFiles, NewFrame};
 use super::{IngestError, Label, decode, gray_frame};
-use crate::config::Limits;
-use crate::store::{FrameFiles, NewFrame};
 
 /// Codecs that give back exactly the pixels they were given. Every other codec is taken
 /// for lossy (H.264 can be run lossless, but the stream does not say so).

@@ -16,35 +16,10 @@ use rustfft::num_complex::Complex64;
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
-use crate::job::ReferenceShape;
-use crate::pipeline::{Displacements, Series};
-use crate::vision::quality::{Severity, Verdict};
+use crate::track::quality::{Severity, Verdict};
+use crate::track::{Direction, Displacements, Series};
 use shapes::OdsMethod;
 use spectrum::{Prepared, SpectrumOptions};
-
-/// An axis of the image.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, ToSchema)]
-#[serde(rename_all = "lowercase")]
-pub enum Direction {
-    X,
-    Y,
-}
-
-impl Direction {
-    fn of(self, s: &Series) -> &[f64] {
-        match self {
-            Direction::X => &s.dx,
-            Direction::Y => &s.dy,
-        }
-    }
-
-    fn std_of(self, s: &Series) -> &[f64] {
-        match self {
-            Direction::X => &s.std_x,
-            Direction::Y => &s.std_y,
-        }
-    }
-}
 
 /// A reference series for one ROI (one value per frame).
 #[derive(Debug, Clone, PartialEq)]
@@ -52,6 +27,16 @@ pub struct ReferenceSeries {
     pub roi: String,
     pub direction: Direction,
     pub values: Vec<f64>,
+}
+
+// A reference mode shape as a job gives it: one value per ROI, and the mode's frequency
+// when known.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ReferenceShape {
+    #[serde(default)]
+    pub frequency_hz: Option<f64>,
+    pub shape: Vec<f64>,
 }
 
 /// A reference shape: one value per ROI.
@@ -145,7 +130,7 @@ pub struct RejectedPeak {
 pub struct LeftOut {
     pub roi: String,
     pub band: Option<u32>,
-    pub verdict: crate::vision::quality::Verdict,
+    pub verdict: crate::track::quality::Verdict,
     /// The assessment's finding codes, worst first (`edge_lost`, `no_edge`, …), or
     /// `silent`.
     pub reasons: Vec<String>,

@@ -115,7 +115,7 @@ impl Prepared {
     }
 
     /// The discrete-time Fourier transform at `frequency_hz` (any frequency, not only a
-    /// bin): Σ x[n]·e^(−iωn), by a rotating phasor re-anchored every 64 samples.
+    /// bin): Σ x\[n\]·e^(−iωn), by a rotating phasor re-anchored every 64 samples.
     pub fn at(&self, frequency_hz: f64) -> Complex64 {
         let w = -TAU * frequency_hz / self.fps;
         let step = Complex64::from_polar(1.0, w);

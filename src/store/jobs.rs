@@ -5,6 +5,8 @@
 use sqlx::FromRow;
 
 use super::{Store, StoreError};
+use crate::error_code::ErrorCode;
+use crate::report::Documents;
 
 /// The states of a job; the database's CHECK constraint holds the same list.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -66,6 +68,8 @@ pub struct JobRow {
     pub created_at: String,
     pub started_at: Option<String>,
     pub finished_at: Option<String>,
+    /// The spec's method (`hed-pf`, `pme`, `threshold`, `template`).
+    pub method: String,
 }
 
 impl JobRow {
@@ -78,53 +82,12 @@ pub struct NewJob {
     pub recording_id: String,
     /// The accepted spec, as JSON.
     pub spec: String,
+    /// Its method.
+    pub method: String,
     pub idempotency_key: Option<String>,
     pub max_attempts: u32,
     /// Frames the job will walk (the progress total before it starts).
     pub frames: u64,
-}
-
-/// The JSON documents a succeeded job keeps: displacements, and the modal stage's; and
-/// the PNG preview strips of its magnified bands.
-#[derive(Debug, Clone, PartialEq)]
-pub struct ResultDocuments {
-    pub displacements: String,
-    pub modal: ModalDocuments,
-    pub previews: Vec<StoredPreview>,
-}
-
-/// One band's preview strip for one ROI.
-#[derive(Debug, Clone, PartialEq)]
-pub struct StoredPreview {
-    pub band: u32,
-    pub roi: String,
-    /// The frame indices shown, left to right.
-    pub frames: Vec<usize>,
-    pub png: Vec<u8>,
-}
-
-/// Which of the modal documents.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum ModalPart {
-    Spectra,
-    Frequencies,
-    Report,
-}
-
-/// The modal stage's documents of a job.
-#[derive(Debug, Clone, PartialEq)]
-pub struct ModalDocuments {
-    pub spectra: String,
-    pub frequencies: String,
-    pub report: String,
-}
-
-/// What a succeeded job has stored, with the spec it ran.
-#[derive(Debug, Clone)]
-pub struct StoredResults {
-    pub spec: String,
-    pub displacements: String,
-    pub modal: Option<ModalDocuments>,
 }
 
 #[derive(Debug, Clone, PartialEq, Eq, Default)]
@@ -156,7 +119,7 @@ macro_rules! select_jobs {
             "SELECT id, recording_id, spec, idempotency_key, state, attempts, max_attempts, \
              not_before_ms, worker_id, lease_until_ms, heartbeat_ms, cancel_requested, \
              progress_stage, progress_done, progress_total, error_code, error_detail, \
-             created_at, started_at, finished_at FROM jobs ",
+             created_at, started_at, finished_at, method FROM jobs ",
             $tail
         )
     };
@@ -178,8 +141,8 @@ impl Store {
         // concurrent delete of the recording either sees this job (and refuses) or came
         // first (and this insert does nothing).
         let inserted = sqlx::query(
-            "INSERT INTO jobs (id, recording_id, spec, idempotency_key, max_attempts, progress_total, created_at) \
-             SELECT ?1, ?2, ?3, ?4, ?5, ?6, ?7 WHERE EXISTS (SELECT 1 FROM recordings WHERE id = ?2) \
+            "INSERT INTO jobs (id, recording_id, spec, idempotency_key, max_attempts, progress_total, created_at, method) \
+             SELECT ?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8 WHERE EXISTS (SELECT 1 FROM recordings WHERE id = ?2) \
              ON CONFLICT (idempotency_key) DO NOTHING",
         )
         .bind(&id)
@@ -189,6 +152,7 @@ impl Store {
         .bind(new.max_attempts as i64)
         .bind(new.frames as i64)
         .bind(crate::time_now())
+        .bind(&new.method)
         .execute(&self.pool)
         .await?;
         if inserted.rows_affected() == 1 {
@@ -309,7 +273,7 @@ impl Store {
         &self,
         id: &str,
         worker: &str,
-        results: &ResultDocuments,
+        results: &Documents,
         progress: &Progress,
     ) -> Result<bool, StoreError> {
         let mut tx = self.pool.begin().await?;
@@ -364,7 +328,7 @@ impl Store {
         id: &str,
         worker: &str,
         state: JobState,
-        error: Option<(&str, &str)>,
+        error: Option<(ErrorCode, &str)>,
         progress: &Progress,
     ) -> Result<bool, StoreError> {
         debug_assert!(matches!(state, JobState::Failed | JobState::Cancelled));
@@ -375,7 +339,7 @@ impl Store {
         )
         .bind(state.as_str())
         .bind(crate::time_now())
-        .bind(error.map(|e| e.0))
+        .bind(error.map(|e| e.0.as_str()))
         .bind(error.map(|e| e.1))
         .bind(&progress.stage)
         .bind(progress.done as i64)
@@ -395,7 +359,7 @@ impl Store {
         id: &str,
         worker: &str,
         not_before_ms: i64,
-        error: Option<(&str, &str)>,
+        error: Option<(ErrorCode, &str)>,
     ) -> Result<bool, StoreError> {
         let done = sqlx::query(
             "UPDATE jobs SET state = 'queued', worker_id = NULL, lease_until_ms = NULL, \
@@ -405,7 +369,7 @@ impl Store {
              WHERE id = ?4 AND worker_id = ?5 AND state = 'running'",
         )
         .bind(not_before_ms)
-        .bind(error.map(|e| e.0))
+        .bind(error.map(|e| e.0.as_str()))
         .bind(error.map(|e| e.1))
         .bind(id)
         .bind(worker)
@@ -446,7 +410,7 @@ impl Store {
             "UPDATE jobs SET \
                state = CASE WHEN cancel_requested = 1 THEN 'cancelled' \
                             WHEN attempts >= max_attempts THEN 'failed' ELSE 'queued' END, \
-               error_code = CASE WHEN cancel_requested = 0 THEN 'worker_lost' ELSE error_code END, \
+               error_code = CASE WHEN cancel_requested = 0 THEN ?3 ELSE error_code END, \
                error_detail = CASE WHEN cancel_requested = 0 THEN \
                    'the worker running attempt ' || attempts || ' stopped renewing its lease (crash or kill)' \
                    ELSE error_detail END, \
@@ -459,6 +423,7 @@ impl Store {
         )
         .bind(crate::time_now())
         .bind(now_ms())
+        .bind(ErrorCode::WorkerLost.as_str())
         .fetch_all(&self.pool)
         .await?;
         Ok(rows
@@ -468,118 +433,6 @@ impl Store {
                 state: JobState::parse(&state).unwrap_or(JobState::Failed),
             })
             .collect())
-    }
-
-    /// Job `id`, if it has succeeded.
-    async fn succeeded_job(&self, id: &str) -> Result<JobRow, StoreError> {
-        let job = self.job(id).await?;
-        if job.state() != JobState::Succeeded {
-            return Err(StoreError::JobNotFinished {
-                id: id.to_owned(),
-                state: job.state().as_str(),
-            });
-        }
-        Ok(job)
-    }
-
-    /// The stored displacements document of a succeeded job (alone: the spectra beside
-    /// it are far larger).
-    pub async fn displacements(&self, id: &str) -> Result<String, StoreError> {
-        self.succeeded_job(id).await?;
-        let (text,): (String,) =
-            sqlx::query_as("SELECT displacements FROM job_results WHERE job_id = ?")
-                .bind(id)
-                .fetch_one(&self.pool)
-                .await?;
-        Ok(text)
-    }
-
-    /// A succeeded job's preview strip for `band` and `roi`; `None` where it has none.
-    pub async fn preview(
-        &self,
-        id: &str,
-        band: u32,
-        roi: &str,
-    ) -> Result<Option<StoredPreview>, StoreError> {
-        self.succeeded_job(id).await?;
-        let row: Option<(String, Vec<u8>)> = sqlx::query_as(
-            "SELECT frames, png FROM job_previews WHERE job_id = ? AND band = ? AND roi = ?",
-        )
-        .bind(id)
-        .bind(band as i64)
-        .bind(roi)
-        .fetch_optional(&self.pool)
-        .await?;
-        Ok(row.map(|(frames, png)| StoredPreview {
-            band,
-            roi: roi.to_owned(),
-            frames: serde_json::from_str(&frames).unwrap_or_default(),
-            png,
-        }))
-    }
-
-    /// One modal document of a succeeded job, as stored; `None` for a job that succeeded
-    /// before they were kept.
-    pub async fn modal_document(
-        &self,
-        id: &str,
-        part: ModalPart,
-    ) -> Result<Option<String>, StoreError> {
-        self.succeeded_job(id).await?;
-        let query = match part {
-            ModalPart::Spectra => "SELECT spectra FROM job_results WHERE job_id = ?",
-            ModalPart::Frequencies => "SELECT frequencies FROM job_results WHERE job_id = ?",
-            ModalPart::Report => "SELECT report FROM job_results WHERE job_id = ?",
-        };
-        let (text,): (Option<String>,) =
-            sqlx::query_as(query).bind(id).fetch_one(&self.pool).await?;
-        Ok(text)
-    }
-
-    /// A succeeded job's stored documents, and its spec. The modal documents are empty
-    /// for a job that succeeded before they were kept (see [`Store::keep_modal`]).
-    pub async fn results(&self, id: &str) -> Result<StoredResults, StoreError> {
-        let job = self.succeeded_job(id).await?;
-        let (displacements, spectra, frequencies, report): (
-            String,
-            Option<String>,
-            Option<String>,
-            Option<String>,
-        ) = sqlx::query_as(
-            "SELECT displacements, spectra, frequencies, report FROM job_results WHERE job_id = ?",
-        )
-        .bind(id)
-        .fetch_one(&self.pool)
-        .await?;
-        let modal = match (spectra, frequencies, report) {
-            (Some(spectra), Some(frequencies), Some(report)) => Some(ModalDocuments {
-                spectra,
-                frequencies,
-                report,
-            }),
-            _ => None,
-        };
-        Ok(StoredResults {
-            spec: job.spec,
-            displacements,
-            modal,
-        })
-    }
-
-    /// Keeps modal documents computed after the fact for a job that has none; a job
-    /// that has them keeps its own.
-    pub async fn keep_modal(&self, id: &str, modal: &ModalDocuments) -> Result<(), StoreError> {
-        sqlx::query(
-            "UPDATE job_results SET spectra = ?, frequencies = ?, report = ? \
-             WHERE job_id = ? AND (spectra IS NULL OR frequencies IS NULL OR report IS NULL)",
-        )
-        .bind(&modal.spectra)
-        .bind(&modal.frequencies)
-        .bind(&modal.report)
-        .bind(id)
-        .execute(&self.pool)
-        .await?;
-        Ok(())
     }
 
     /// Jobs of a recording that are queued or running.
@@ -608,5 +461,73 @@ impl Store {
             .into_iter()
             .map(|(file, depth)| (self.files.absolute(&file), depth as u8))
             .collect())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::borrow::Cow;
+    use std::str::FromStr;
+
+    use sqlx::sqlite::{SqliteConnectOptions, SqlitePoolOptions};
+
+    /// A database made before the `method` column (the migrations before it, and a job of
+    /// each kind of spec in it) gets the column filled from the stored specs.
+    #[tokio::test]
+    async fn the_method_column_is_filled_from_the_specs_stored_before_it() {
+        const METHOD_COLUMN: i64 = 20261219000006;
+        let pool = SqlitePoolOptions::new()
+            .max_connections(1)
+            .connect_with(SqliteConnectOptions::from_str("sqlite::memory:").unwrap())
+            .await
+            .unwrap();
+        let mut before = sqlx::migrate!("./migrations");
+        before.migrations = Cow::Owned(
+            before
+                .migrations
+                .iter()
+                .filter(|m| m.version < METHOD_COLUMN)
+                .cloned()
+                .collect(),
+        );
+        assert!(before.migrations.len() < sqlx::migrate!("./migrations").migrations.len());
+        before.run(&pool).await.unwrap();
+        sqlx::query(
+            "INSERT INTO recordings (id, name, fps, created_at) VALUES ('r', 'r', 100, 'now')",
+        )
+        .execute(&pool)
+        .await
+        .unwrap();
+        for (id, spec) in [
+            ("pme", r#"{"method":"pme","rois":[]}"#),
+            ("template", r#"{"method":"template","rois":[]}"#),
+            ("default", r#"{"rois":[]}"#),
+        ] {
+            sqlx::query(
+                "INSERT INTO jobs (id, recording_id, spec, max_attempts, created_at) \
+                 VALUES (?, 'r', ?, 3, 'now')",
+            )
+            .bind(id)
+            .bind(spec)
+            .execute(&pool)
+            .await
+            .unwrap();
+        }
+        sqlx::migrate!("./migrations").run(&pool).await.unwrap();
+        let methods: Vec<(String, String)> =
+            sqlx::query_as("SELECT id, method FROM jobs ORDER BY id")
+                .fetch_all(&pool)
+                .await
+                .unwrap();
+        let want = [
+            ("default", "hed-pf"),
+            ("pme", "pme"),
+            ("template", "template"),
+        ];
+        let want: Vec<(String, String)> = want
+            .iter()
+            .map(|(a, b)| (a.to_string(), b.to_string()))
+            .collect();
+        assert_eq!(methods, want);
     }
 }

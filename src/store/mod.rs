@@ -4,9 +4,9 @@
 //! `tmp/` for uploads in flight (emptied at start; files are renamed out of it only once
 //! complete, so no half-written frame is ever visible).
 
-mod frame_files;
 mod jobs;
 mod recordings;
+mod results;
 
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
@@ -15,15 +15,13 @@ use std::time::Duration;
 use sqlx::SqlitePool;
 use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
 
-pub use frame_files::{FrameFiles, TempFile};
-pub use jobs::{
-    JobRow, JobState, Lease, ModalDocuments, ModalPart, NewJob, Progress, ResultDocuments,
-    StoredPreview, StoredResults, Swept, now_ms,
-};
+use crate::ingest::FrameFiles;
+
+pub use jobs::{JobRow, JobState, Lease, NewJob, Progress, Swept, now_ms};
 pub use recordings::{
-    FrameRow, NewFrame, NewRecording, PutOutcome, RecordingRow, RecordingState, SourceWarning,
-    StoreError,
+    FrameRow, NewRecording, PutOutcome, RecordingRow, RecordingState, SourceWarning, StoreError,
 };
+pub use results::{ModalPart, StoredResults};
 
 /// Handle on one data dir: database pool plus frame files.
 #[derive(Clone)]

@@ -2,7 +2,8 @@
 
 use sqlx::FromRow;
 
-use super::{FrameFiles, Store, TempFile};
+use super::Store;
+use crate::ingest::{FrameFiles, NewFrame};
 
 #[derive(Debug, thiserror::Error)]
 pub enum StoreError {
@@ -125,19 +126,6 @@ pub struct NewRecording {
     pub fps: f64,
     pub pixel_size_mm: Option<f64>,
     pub notes: Option<String>,
-}
-
-/// A frame written to a temporary file and decoded once, ready to be committed.
-pub struct NewFrame {
-    pub temp: TempFile,
-    pub sha256: String,
-    pub size: u64,
-    pub width: u32,
-    pub height: u32,
-    pub bit_depth: u8,
-    pub channels: u8,
-    /// `png`, `tiff`, `bmp` or `jpeg`; also the file extension.
-    pub format: &'static str,
 }
 
 impl NewFrame {

@@ -332,7 +332,7 @@ impl TestApp {
         .await
     }
 
-    pub async fn displacements(&self, id: &str) -> hedpf::pipeline::Displacements {
+    pub async fn displacements(&self, id: &str) -> hedpf::track::Displacements {
         let response = self.get(&format!("/v1/jobs/{id}/displacements")).await;
         assert_eq!(response.status(), StatusCode::OK);
         response.json().await.unwrap()

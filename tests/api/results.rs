@@ -282,8 +282,14 @@ async fn the_papers_magnified_square_ghosts_and_the_job_reports_its_trac() {
         "{original} vs {magnified}"
     );
 
+    // Without an ROI, the job's first one's strip.
+    let first = app.get(&format!("/v1/jobs/{id}/magnified?band=0")).await;
+    assert_eq!(first.status(), StatusCode::OK);
+    assert_eq!(first.bytes().await.unwrap(), png, "not right_edge's strip");
+
     for (query, code) in [
         ("band=1&roi=right_edge", "preview_not_found"),
+        ("band=1", "preview_not_found"),
         ("band=0&roi=nowhere", "preview_not_found"),
     ] {
         let r = app.get(&format!("/v1/jobs/{id}/magnified?{query}")).await;

@@ -8,11 +8,12 @@
 #![allow(dead_code)]
 
 use hedpf::cli::{Hazard, with_hazards};
+use hedpf::edges::EdgeModel;
 use hedpf::job::{Job, JobLimits, JobSpec};
 use hedpf::modal;
-use hedpf::pipeline::{self, SceneSource};
+use hedpf::pipeline;
+use hedpf::synth::SceneSource;
 use hedpf::synth::{Cantilever, Mode, Scene};
-use hedpf::vision::edges::EdgeModel;
 
 /// The user's beam: other amplitudes and phases than the default scene's.
 pub fn user_beam(frames: usize) -> Cantilever {
@@ -159,7 +160,7 @@ pub fn score(beam: &Cantilever, method: &str, particles: usize, model: &dyn Edge
 /// it), and scores it against `beam`'s truth.
 pub fn score_on(
     beam: &Cantilever,
-    frames: &dyn pipeline::FrameSource,
+    frames: &dyn hedpf::ingest::FrameSource,
     method: &str,
     particles: usize,
     model: &dyn EdgeModel,

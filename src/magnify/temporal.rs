@@ -106,7 +106,7 @@ impl BandPass {
 
 /// One sample of one coefficient through the cascade (transposed direct form II);
 /// `state` holds two values per section. The reference the magnifier's section-major
-/// passes (`pmm::kernels::section`) are tested against.
+/// passes (`kernels::section`) are tested against.
 #[inline(always)]
 pub fn step(coefficients: &[[f32; 4]], state: &mut [f32], x: f32) -> f32 {
     let mut v = x;

@@ -128,7 +128,7 @@ pub fn onnx_bytes(student: &Student) -> Vec<u8> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::vision::edges::{CropBatch, Registry};
+    use crate::edges::{CropBatch, Registry};
 
     #[test]
     fn the_shipped_student_graph_computes_its_plain_forward_pass() {

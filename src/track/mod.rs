@@ -4,6 +4,8 @@
 
 pub mod particle_filter;
 pub mod pme;
+pub mod quality;
+pub mod series;
 pub mod subpixel;
 pub mod template;
 pub mod threshold;
@@ -13,6 +15,8 @@ use std::sync::Arc;
 use crate::rng::{NormalTable, Stream};
 use particle_filter::{EdgeView, FilterParams, ParticleFilter, Reading};
 use subpixel::{Across, EdgeReading, Setup, Unreadable};
+
+pub use series::{Direction, Displacements, Series};
 
 /// One ROI's gray crop (0–255), with the ROI's top-left corner in it.
 pub struct GrayView<'a> {
@@ -201,15 +205,15 @@ pub enum Tracker {
 
 impl Tracker {
     /// What the tracker set up on the first frame, for the series' assessment.
-    pub fn setup(&self) -> crate::vision::quality::TrackerSetup {
+    pub fn setup(&self) -> crate::track::quality::TrackerSetup {
         match self {
-            Tracker::HedPf(f) => crate::vision::quality::TrackerSetup {
+            Tracker::HedPf(f) => crate::track::quality::TrackerSetup {
                 reading: f.setup().cloned(),
                 unreadable: f.unreadable().cloned(),
                 particles: Some(f.particles()),
                 measures: f.across().map(Across::direction),
             },
-            _ => crate::vision::quality::TrackerSetup::default(),
+            _ => crate::track::quality::TrackerSetup::default(),
         }
     }
 

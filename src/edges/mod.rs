@@ -95,6 +95,8 @@ pub struct Manifest {
     pub layout: String,
     /// Gray frames are replicated into each channel of an RGB/BGR model.
     pub channels: ChannelOrder,
+    // The text is also the API schema's description: `mean[c]` as written, not a link.
+    #[allow(rustdoc::broken_intra_doc_links)]
     /// Applied as (pixel · scale − mean[c]) with pixels in 0..255.
     pub scale: f32,
     pub mean: Vec<f32>,

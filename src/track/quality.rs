@@ -11,9 +11,9 @@
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
-use super::track::subpixel::{MIN_CONTRAST, MIN_LINES, Setup, Unreadable};
-use super::track::{GrayView, Measurement};
-use crate::modal::Direction;
+use super::Direction;
+use super::subpixel::{MIN_CONTRAST, MIN_LINES, Setup, Unreadable};
+use super::{GrayView, Measurement};
 
 /// Of the frames, the share with the edge lost above which a series is unusable, and
 /// above which it is degraded.
@@ -417,7 +417,7 @@ fn median(v: &[f64]) -> Option<f64> {
     Some((s[(n - 1) / 2] + s[n / 2]) / 2.0)
 }
 
-/// White noise's σ from a series: 1.4826 × median |x[i+1] − 2x[i] + x[i−1]| / √6.
+/// White noise's σ from a series: 1.4826 × median |x\[i+1\] − 2x\[i\] + x\[i−1\]| / √6.
 pub fn second_difference_noise(x: &[f64]) -> f64 {
     let d: Vec<f64> = x
         .windows(3)

@@ -110,7 +110,7 @@ mod tests {
 
     #[test]
     fn section_major_passes_filter_each_coefficient_as_the_per_sample_cascade() {
-        let filter = crate::vision::pmm::temporal::BandPass::butterworth(4.0, 6.0, 50.0, 3);
+        let filter = crate::magnify::temporal::BandPass::butterworth(4.0, 6.0, 50.0, 3);
         let c = filter.coefficients_f32();
         let (n, frames) = (37, 60);
         let s = Stream::new(5, 6);
@@ -124,7 +124,7 @@ mod tests {
                 section(&mut v, s0, s1, coefficients);
             }
             for (i, r) in reference.iter_mut().enumerate() {
-                let want = crate::vision::pmm::temporal::step(&c, r, input(t, i));
+                let want = crate::magnify::temporal::step(&c, r, input(t, i));
                 assert_eq!(v[i], want, "frame {t}, coefficient {i}");
             }
         }

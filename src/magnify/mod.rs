@@ -101,6 +101,63 @@ pub struct LevelReport {
     pub left_out: bool,
 }
 
+/// How one band's magnification of one ROI went.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema, PartialEq)]
+pub struct MagnificationReport {
+    pub band: u32,
+    pub roi: String,
+    pub low_hz: f64,
+    pub high_hz: f64,
+    pub alpha: f64,
+    pub levels: Vec<LevelReport>,
+    /// Set when some level could not carry the magnified motion (more than 1 % of its
+    /// amplitude clipped at α·δ = λ/2): that level's detail lags, and ghosts appear.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub warning: Option<String>,
+}
+
+impl MagnificationReport {
+    /// The report of band `band` (its `low_hz`..`high_hz`, magnified by `alpha`) on ROI
+    /// `roi`, from its levels' reports; warns of the levels that clipped.
+    pub fn new(
+        band: u32,
+        roi: &str,
+        (low_hz, high_hz): (f64, f64),
+        alpha: f64,
+        levels: Vec<LevelReport>,
+    ) -> Self {
+        let clipped: Vec<String> = levels
+            .iter()
+            .filter(|l| l.clipped_fraction > 0.01)
+            .map(|l| {
+                format!(
+                    "level {} (λ {} px, carries ≤ {:.3} px) {:.0} %",
+                    l.level,
+                    l.wavelength_px,
+                    l.max_motion_px.unwrap_or(f64::INFINITY),
+                    100.0 * l.clipped_fraction
+                )
+            })
+            .collect();
+        let warning = (!clipped.is_empty()).then(|| {
+            format!(
+                "α = {} is more than these levels can carry; the share of their amplitude clipped at α·δ = λ/2: {}. Their detail lags the magnified motion (ghosting); lower α, or leave those levels out (magnification.min_wavelength_px, e.g. 2·α·δ)",
+                alpha,
+                clipped.join(", ")
+            )
+        });
+        Self {
+            band,
+            roi: roi.to_owned(),
+            low_hz,
+            high_hz,
+            alpha,
+            levels,
+            warning,
+        }
+    }
+}
+
 #[derive(Default, Clone, Copy)]
 struct Stats {
     weight: f64,

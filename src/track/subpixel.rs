@@ -34,10 +34,10 @@
 //! error are small, and without the pixel-centre locking a narrow likelihood gives on
 //! the map itself.
 
+use super::Direction;
 use super::GrayView;
 use super::particle_filter::{EdgeView, FilterParams};
-use crate::modal::Direction;
-use crate::synth::blurred_overlap;
+use crate::raster::blurred_overlap;
 
 impl Across {
     /// The direction of motion an edge across this axis measures.

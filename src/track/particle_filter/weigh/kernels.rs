@@ -11,10 +11,10 @@
 #[cfg(target_arch = "x86_64")]
 macro_rules! kernels {
     ($feature:literal) => {
-        use crate::vision::track::particle_filter::{
-            Anchor, CHUNK, EdgeView, FilterParams, LANES, LaneSums, Sums, Weigh, predict_one,
-            weigh_portable,
+        use crate::track::particle_filter::weigh::{
+            LANES, LaneSums, Weigh, predict_one, weigh_portable,
         };
+        use crate::track::particle_filter::{Anchor, CHUNK, EdgeView, FilterParams, Sums};
 
         /// One chunk's step ([`Weigh::blocks`]) on these kernels.
         #[target_feature(enable = $feature)]

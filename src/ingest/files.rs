@@ -8,6 +8,19 @@ use std::path::{Path, PathBuf};
 
 use sha2::{Digest, Sha256};
 
+/// A frame written to a temporary file and decoded once, ready to be committed.
+pub struct NewFrame {
+    pub temp: TempFile,
+    pub sha256: String,
+    pub size: u64,
+    pub width: u32,
+    pub height: u32,
+    pub bit_depth: u8,
+    pub channels: u8,
+    /// `png`, `tiff`, `bmp` or `jpeg`; also the file extension.
+    pub format: &'static str,
+}
+
 /// The file side of a data dir.
 #[derive(Clone, Debug)]
 pub struct FrameFiles {

@@ -1,0 +1,138 @@
+//! A succeeded job's results as stored: its displacements, modal documents and preview
+//! strips, read one at a time (the spectra are far larger than the rest).
+
+use super::{JobRow, JobState, Store, StoreError};
+use crate::report::{ModalDocuments, Preview};
+
+/// Which of the modal documents.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ModalPart {
+    Spectra,
+    Frequencies,
+    Report,
+}
+
+/// What a succeeded job has stored, with the spec it ran.
+#[derive(Debug, Clone)]
+pub struct StoredResults {
+    pub spec: String,
+    pub displacements: String,
+    pub modal: Option<ModalDocuments>,
+}
+
+impl Store {
+    /// Job `id`, if it has succeeded.
+    async fn succeeded_job(&self, id: &str) -> Result<JobRow, StoreError> {
+        let job = self.job(id).await?;
+        if job.state() != JobState::Succeeded {
+            return Err(StoreError::JobNotFinished {
+                id: id.to_owned(),
+                state: job.state().as_str(),
+            });
+        }
+        Ok(job)
+    }
+
+    /// The stored displacements document of a succeeded job (alone: the spectra beside
+    /// it are far larger).
+    pub async fn displacements(&self, id: &str) -> Result<String, StoreError> {
+        self.succeeded_job(id).await?;
+        let (text,): (String,) =
+            sqlx::query_as("SELECT displacements FROM job_results WHERE job_id = ?")
+                .bind(id)
+                .fetch_one(&self.pool)
+                .await?;
+        Ok(text)
+    }
+
+    /// A succeeded job's preview strip for `band` and `roi` (its first ROI's without one);
+    /// `None` where it has none.
+    pub async fn preview(
+        &self,
+        id: &str,
+        band: u32,
+        roi: Option<&str>,
+    ) -> Result<Option<Preview>, StoreError> {
+        self.succeeded_job(id).await?;
+        // Without an ROI, the job's first: the strips of a band are written in ROI order.
+        let row: Option<(String, String, Vec<u8>)> = sqlx::query_as(
+            "SELECT roi, frames, png FROM job_previews WHERE job_id = ?1 AND band = ?2 \
+             AND (?3 IS NULL OR roi = ?3) ORDER BY rowid LIMIT 1",
+        )
+        .bind(id)
+        .bind(band as i64)
+        .bind(roi)
+        .fetch_optional(&self.pool)
+        .await?;
+        Ok(row.map(|(roi, frames, png)| Preview {
+            band,
+            roi,
+            frames: serde_json::from_str(&frames).unwrap_or_default(),
+            png,
+        }))
+    }
+
+    /// One modal document of a succeeded job, as stored; `None` for a job that succeeded
+    /// before they were kept.
+    pub async fn modal_document(
+        &self,
+        id: &str,
+        part: ModalPart,
+    ) -> Result<Option<String>, StoreError> {
+        self.succeeded_job(id).await?;
+        let query = match part {
+            ModalPart::Spectra => "SELECT spectra FROM job_results WHERE job_id = ?",
+            ModalPart::Frequencies => "SELECT frequencies FROM job_results WHERE job_id = ?",
+            ModalPart::Report => "SELECT report FROM job_results WHERE job_id = ?",
+        };
+        let (text,): (Option<String>,) =
+            sqlx::query_as(query).bind(id).fetch_one(&self.pool).await?;
+        Ok(text)
+    }
+
+    /// A succeeded job's stored documents, and its spec. The modal documents are empty
+    /// for a job that succeeded before they were kept (see [`Store::keep_modal`]).
+    pub async fn results(&self, id: &str) -> Result<StoredResults, StoreError> {
+        let job = self.succeeded_job(id).await?;
+        let (displacements, spectra, frequencies, report): (
+            String,
+            Option<String>,
+            Option<String>,
+            Option<String>,
+        ) = sqlx::query_as(
+            "SELECT displacements, spectra, frequencies, report FROM job_results WHERE job_id = ?",
+        )
+        .bind(id)
+        .fetch_one(&self.pool)
+        .await?;
+        let modal = match (spectra, frequencies, report) {
+            (Some(spectra), Some(frequencies), Some(report)) => Some(ModalDocuments {
+                spectra,
+                frequencies,
+                report,
+            }),
+            _ => None,
+        };
+        Ok(StoredResults {
+            spec: job.spec,
+            displacements,
+            modal,
+        })
+    }
+
+    /// Keeps modal documents computed after the fact for a job that has none; a job
+    /// that has them keeps its own.
+    pub async fn keep_modal(&self, id: &str, modal: &ModalDocuments) -> Result<(), StoreError> {
+        sqlx::query(
+            "UPDATE job_results SET spectra = ?, frequencies = ?, report = ? \
+             WHERE job_id = ? AND (spectra IS NULL OR frequencies IS NULL OR report IS NULL)",
+        )
+        .bind(&modal.spectra)
+        .bind(&modal.frequencies)
+        .bind(&modal.report)
+        .bind(id)
+        .execute(&self.pool)
+        .await?;
+        Ok(())
+    }
+}
