@@ -13,7 +13,7 @@ use tokio_util::sync::CancellationToken;
 use crate::api::{self, AppState};
 use crate::config::{Config, HttpConfig};
 use crate::queue::Queue;
-use crate::store::Store;
+use crate::store::{SqliteStore, Store};
 
 pub struct Application {
     listener: TcpListener,
@@ -25,8 +25,9 @@ impl Application {
     pub async fn build(config: Config) -> anyhow::Result<Self> {
         config.validate()?;
         crate::ingest::decode::budget::set_capacity(config.limits.max_decode_bytes);
-        let mut store = Store::open(&config.data_dir).await?;
-        store.crash_after_rename(config.crash_after_frame_rename);
+        let mut sqlite = SqliteStore::open(&config.data_dir).await?;
+        sqlite.crash_after_rename(config.crash_after_frame_rename);
+        let store: Store = Arc::new(sqlite);
         let edges = config.edges.clone();
         let models = tokio::task::spawn_blocking(move || {
             crate::onnxruntime::init().map_err(anyhow::Error::msg)?;

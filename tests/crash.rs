@@ -4,6 +4,7 @@
 #[path = "common/server.rs"]
 mod server;
 
+use hedpf::store::{Backend, JobStore};
 use hedpf::synth::{Scene, Square};
 use serde_json::Value;
 use server::start;
@@ -60,7 +61,7 @@ async fn a_job_survives_kill_9_and_its_results_are_bit_identical_to_an_uninterru
     assert!(server.terminate().success());
 
     // And the file itself, opened afresh after the server has gone.
-    let store = hedpf::store::Store::open(dir.path()).await.unwrap();
+    let store = hedpf::store::SqliteStore::open(dir.path()).await.unwrap();
     assert_eq!(store.integrity_check().await.unwrap(), "ok");
 }
 
@@ -80,7 +81,7 @@ async fn sigterm_stops_claiming_and_releases_a_job_past_the_grace_period() {
 
     // Nothing was lost: the released job and the waiting one are both queued, and the
     // released attempt was not counted against the job.
-    let store = hedpf::store::Store::open(dir.path()).await.unwrap();
+    let store = hedpf::store::SqliteStore::open(dir.path()).await.unwrap();
     for id in [&first, &waiting] {
         let job = store.job(id).await.unwrap();
         assert_eq!(job.state, "queued", "{job:?}");

@@ -2,9 +2,10 @@
 //! each move one conditional UPDATE (or one transaction) so that two workers, two
 //! processes or a crash can never leave a job in two states or with half a result.
 
+use async_trait::async_trait;
 use sqlx::FromRow;
 
-use super::{Store, StoreError};
+use super::{JobQueue, JobStore, SqliteStore, StoreError};
 use crate::error_code::ErrorCode;
 use crate::report::Documents;
 
@@ -132,10 +133,9 @@ pub fn now_ms() -> i64 {
         .map_or(0, |d| d.as_millis() as i64)
 }
 
-impl Store {
-    /// Inserts a queued job. With an idempotency key already used, returns the job that
-    /// key made (and `false`), provided the spec is the same.
-    pub async fn create_job(&self, new: NewJob) -> Result<(JobRow, bool), StoreError> {
+#[async_trait]
+impl JobStore for SqliteStore {
+    async fn create_job(&self, new: NewJob) -> Result<(JobRow, bool), StoreError> {
         let id = uuid::Uuid::now_v7().to_string();
         // One statement: the job is inserted only while its recording exists, so a
         // concurrent delete of the recording either sees this job (and refuses) or came
@@ -173,7 +173,7 @@ impl Store {
         Ok((first, false))
     }
 
-    pub async fn job(&self, id: &str) -> Result<JobRow, StoreError> {
+    async fn job(&self, id: &str) -> Result<JobRow, StoreError> {
         sqlx::query_as(select_jobs!("WHERE id = ?"))
             .bind(id)
             .fetch_optional(&self.pool)
@@ -181,9 +181,7 @@ impl Store {
             .ok_or_else(|| StoreError::JobNotFound(id.to_owned()))
     }
 
-    /// Newest first, optionally in one state and of one recording. Returns the page and
-    /// the total count.
-    pub async fn list_jobs(
+    async fn list_jobs(
         &self,
         state: Option<JobState>,
         recording: Option<&str>,
@@ -212,12 +210,43 @@ impl Store {
         Ok((rows, total as u64))
     }
 
-    /// Claims the oldest claimable queued job for `worker` under a lease of `lease_ms`.
-    pub async fn claim_job(
-        &self,
-        worker: &str,
-        lease_ms: i64,
-    ) -> Result<Option<JobRow>, StoreError> {
+    async fn request_cancel(&self, id: &str) -> Result<JobRow, StoreError> {
+        // One statement, so it needs no read-then-write transaction.
+        let changed: Option<(String,)> = sqlx::query_as(
+            "UPDATE jobs SET cancel_requested = 1, \
+               finished_at = CASE WHEN state = 'queued' THEN ?1 ELSE finished_at END, \
+               progress_stage = CASE WHEN state = 'queued' THEN 'cancelled' ELSE progress_stage END, \
+               state = CASE WHEN state = 'queued' THEN 'cancelled' ELSE state END \
+             WHERE id = ?2 AND state IN ('queued', 'running', 'cancelled') RETURNING state",
+        )
+        .bind(crate::time_now())
+        .bind(id)
+        .fetch_optional(&self.pool)
+        .await?;
+        let row = self.job(id).await?;
+        if changed.is_none() {
+            return Err(StoreError::JobFinished {
+                id: id.to_owned(),
+                state: row.state().as_str(),
+            });
+        }
+        Ok(row)
+    }
+
+    async fn active_jobs_of(&self, recording: &str) -> Result<u64, StoreError> {
+        let (n,): (i64,) = sqlx::query_as(
+            "SELECT COUNT(*) FROM jobs WHERE recording_id = ? AND state IN ('queued', 'running')",
+        )
+        .bind(recording)
+        .fetch_one(&self.pool)
+        .await?;
+        Ok(n as u64)
+    }
+}
+
+#[async_trait]
+impl JobQueue for SqliteStore {
+    async fn claim_job(&self, worker: &str, lease_ms: i64) -> Result<Option<JobRow>, StoreError> {
         let now = now_ms();
         let claimed: Option<(String,)> = sqlx::query_as(
             "UPDATE jobs SET state = 'running', worker_id = ?1, lease_until_ms = ?2, heartbeat_ms = ?3, \
@@ -238,8 +267,7 @@ impl Store {
         }
     }
 
-    /// Extends `worker`'s lease on `id` and records its progress.
-    pub async fn heartbeat(
+    async fn heartbeat(
         &self,
         id: &str,
         worker: &str,
@@ -267,9 +295,7 @@ impl Store {
         })
     }
 
-    /// Stores the results and moves the job to succeeded, in one transaction. Returns
-    /// false (writing nothing) if the lease is no longer held or a cancel was asked for.
-    pub async fn finish_succeeded(
+    async fn finish_succeeded(
         &self,
         id: &str,
         worker: &str,
@@ -322,8 +348,7 @@ impl Store {
         Ok(true)
     }
 
-    /// Ends a running job of `worker`'s in `state` (failed or cancelled).
-    pub async fn finish_unsuccessful(
+    async fn finish_unsuccessful(
         &self,
         id: &str,
         worker: &str,
@@ -351,10 +376,7 @@ impl Store {
         Ok(done.rows_affected() == 1)
     }
 
-    /// Puts a running job of `worker`'s back in the queue: after a transient failure
-    /// (`error` kept for people, claimable from `not_before_ms`), or released at shutdown
-    /// (`error` none; the attempt is not counted).
-    pub async fn requeue(
+    async fn requeue(
         &self,
         id: &str,
         worker: &str,
@@ -378,34 +400,7 @@ impl Store {
         Ok(done.rows_affected() == 1)
     }
 
-    /// Cancels a job: a queued one at once, a running one by flagging it for its worker
-    /// (which stops at the next frame). Cancelling a cancelled job is a no-op.
-    pub async fn request_cancel(&self, id: &str) -> Result<JobRow, StoreError> {
-        // One statement, so it needs no read-then-write transaction.
-        let changed: Option<(String,)> = sqlx::query_as(
-            "UPDATE jobs SET cancel_requested = 1, \
-               finished_at = CASE WHEN state = 'queued' THEN ?1 ELSE finished_at END, \
-               progress_stage = CASE WHEN state = 'queued' THEN 'cancelled' ELSE progress_stage END, \
-               state = CASE WHEN state = 'queued' THEN 'cancelled' ELSE state END \
-             WHERE id = ?2 AND state IN ('queued', 'running', 'cancelled') RETURNING state",
-        )
-        .bind(crate::time_now())
-        .bind(id)
-        .fetch_optional(&self.pool)
-        .await?;
-        let row = self.job(id).await?;
-        if changed.is_none() {
-            return Err(StoreError::JobFinished {
-                id: id.to_owned(),
-                state: row.state().as_str(),
-            });
-        }
-        Ok(row)
-    }
-
-    /// Requeues running jobs whose lease ran out (their worker died), or fails them when
-    /// they have used all their attempts, or cancels them when a cancel was asked for.
-    pub async fn sweep_expired_leases(&self) -> Result<Vec<Swept>, StoreError> {
+    async fn sweep_expired_leases(&self) -> Result<Vec<Swept>, StoreError> {
         let rows: Vec<(String, String)> = sqlx::query_as(
             "UPDATE jobs SET \
                state = CASE WHEN cancel_requested = 1 THEN 'cancelled' \
@@ -432,34 +427,6 @@ impl Store {
                 id,
                 state: JobState::parse(&state).unwrap_or(JobState::Failed),
             })
-            .collect())
-    }
-
-    /// Jobs of a recording that are queued or running.
-    pub async fn active_jobs_of(&self, recording: &str) -> Result<u64, StoreError> {
-        let (n,): (i64,) = sqlx::query_as(
-            "SELECT COUNT(*) FROM jobs WHERE recording_id = ? AND state IN ('queued', 'running')",
-        )
-        .bind(recording)
-        .fetch_one(&self.pool)
-        .await?;
-        Ok(n as u64)
-    }
-
-    /// The stored files of a sealed recording's frames, in index order, with bit depths.
-    pub async fn frame_files(
-        &self,
-        recording: &str,
-    ) -> Result<Vec<(std::path::PathBuf, u8)>, StoreError> {
-        let rows: Vec<(String, i64)> = sqlx::query_as(
-            "SELECT file, bit_depth FROM frames WHERE recording_id = ? ORDER BY idx",
-        )
-        .bind(recording)
-        .fetch_all(&self.pool)
-        .await?;
-        Ok(rows
-            .into_iter()
-            .map(|(file, depth)| (self.files.absolute(&file), depth as u8))
             .collect())
     }
 }

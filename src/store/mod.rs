@@ -1,6 +1,10 @@
-//! Persistence: the SQLite database (the only place with SQL) and the frame files beside it.
+//! Persistence behind traits: [`RecordingStore`], [`FrameStore`], [`JobStore`],
+//! [`ResultStore`] and the workers' [`JobQueue`], together a [`Backend`]. Callers hold a
+//! [`Store`] (a shared `dyn Backend`) and never name the implementation, so a second
+//! backend is added beside [`SqliteStore`] without touching them.
 //!
-//! Layout of a data dir: `hedpf.sqlite` (WAL), `frames/<recording>/<index>.<ext>`, and
+//! [`SqliteStore`] keeps a data dir: the SQLite database (the only place with SQL) and
+//! the frame files beside it. Layout of a data dir: `hedpf.sqlite` (WAL), `frames/<recording>/<index>.<ext>`, and
 //! `tmp/` for uploads in flight (emptied at start; files are renamed out of it only once
 //! complete, so no half-written frame is ever visible).
 
@@ -10,12 +14,16 @@ mod results;
 
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
+use std::sync::Arc;
 use std::time::Duration;
 
+use async_trait::async_trait;
 use sqlx::SqlitePool;
 use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
 
-use crate::ingest::FrameFiles;
+use crate::error_code::ErrorCode;
+use crate::ingest::{FrameFiles, NewFrame};
+use crate::report::{Documents, ModalDocuments, Preview};
 
 pub use jobs::{JobRow, JobState, Lease, NewJob, Progress, Swept, now_ms};
 pub use recordings::{
@@ -23,9 +31,197 @@ pub use recordings::{
 };
 pub use results::{ModalPart, StoredResults};
 
-/// Handle on one data dir: database pool plus frame files.
+/// Recordings: created open, filled with frames, sealed, deleted.
+#[async_trait]
+pub trait RecordingStore: Send + Sync {
+    /// Creates an open recording with no frames.
+    async fn create_recording(&self, new: NewRecording) -> Result<RecordingRow, StoreError>;
+
+    /// Recording `id`, or [`StoreError::RecordingNotFound`].
+    async fn recording(&self, id: &str) -> Result<RecordingRow, StoreError>;
+
+    /// Newest first. Returns the page and the total count.
+    async fn list_recordings(
+        &self,
+        limit: u32,
+        offset: u64,
+    ) -> Result<(Vec<RecordingRow>, u64), StoreError>;
+
+    /// Seals a recording whose frames are exactly 0..n-1. Sealing twice is a no-op.
+    async fn seal(&self, id: &str) -> Result<RecordingRow, StoreError>;
+
+    /// Deletes a recording, its frame index and its files.
+    async fn delete_recording(&self, id: &str) -> Result<(), StoreError>;
+}
+
+/// A recording's frames: their index rows and their files (kept in, or staged through,
+/// the local [`FrameFiles`] folder).
+#[async_trait]
+pub trait FrameStore: Send + Sync {
+    /// The folder frame files are kept in, and uploads spooled through.
+    fn files(&self) -> &FrameFiles;
+
+    /// Frame `index` of `recording`'s index.
+    async fn frame(&self, recording: &str, index: u64) -> Result<FrameRow, StoreError>;
+
+    /// Stores one frame at `index`. Same bytes again is a no-op; different bytes conflict.
+    async fn put_frame(
+        &self,
+        recording: &str,
+        index: u64,
+        frame: NewFrame,
+        max_frames: u64,
+    ) -> Result<PutOutcome, StoreError>;
+
+    /// The sha256 of frame `index` if one is stored (for retries that need no decoding).
+    async fn existing_sha(&self, recording: &str, index: u64)
+    -> Result<Option<String>, StoreError>;
+
+    /// Appends `frames` after the highest stored index, all or nothing, and adds
+    /// `warnings` (those not already there) to the recording in the same transaction.
+    /// Returns (added, frame_count).
+    async fn append_frames(
+        &self,
+        recording: &str,
+        frames: Vec<NewFrame>,
+        max_frames: u64,
+        warnings: &[SourceWarning],
+    ) -> Result<(u64, u64), StoreError>;
+
+    /// The stored files of a sealed recording's frames, in index order, with bit depths.
+    async fn frame_files(
+        &self,
+        recording: &str,
+    ) -> Result<Vec<(std::path::PathBuf, u8)>, StoreError>;
+}
+
+/// Jobs as the API sees them: submitted, listed, read, cancelled.
+#[async_trait]
+pub trait JobStore: Send + Sync {
+    /// Inserts a queued job. With an idempotency key already used, returns the job that
+    /// key made (and `false`), provided the spec is the same.
+    async fn create_job(&self, new: NewJob) -> Result<(JobRow, bool), StoreError>;
+
+    /// Job `id`, or [`StoreError::JobNotFound`].
+    async fn job(&self, id: &str) -> Result<JobRow, StoreError>;
+
+    /// Newest first, optionally in one state and of one recording. Returns the page and
+    /// the total count.
+    async fn list_jobs(
+        &self,
+        state: Option<JobState>,
+        recording: Option<&str>,
+        limit: u32,
+        offset: u64,
+    ) -> Result<(Vec<JobRow>, u64), StoreError>;
+
+    /// Cancels a job: a queued one at once, a running one by flagging it for its worker
+    /// (which stops at the next frame). Cancelling a cancelled job is a no-op.
+    async fn request_cancel(&self, id: &str) -> Result<JobRow, StoreError>;
+
+    /// Jobs of a recording that are queued or running.
+    async fn active_jobs_of(&self, recording: &str) -> Result<u64, StoreError>;
+}
+
+/// The durable queue the workers share: claim a job, renew its lease, finish it
+/// (succeeded, failed or cancelled), requeue it for a retry, and sweep the jobs whose
+/// worker stopped renewing.
+#[async_trait]
+pub trait JobQueue: Send + Sync {
+    /// Claims the oldest claimable queued job for `worker` under a lease of `lease_ms`.
+    async fn claim_job(&self, worker: &str, lease_ms: i64) -> Result<Option<JobRow>, StoreError>;
+
+    /// Extends `worker`'s lease on `id` and records its progress.
+    async fn heartbeat(
+        &self,
+        id: &str,
+        worker: &str,
+        lease_ms: i64,
+        progress: &Progress,
+    ) -> Result<Lease, StoreError>;
+
+    /// Stores the results and moves the job to succeeded, in one transaction. Returns
+    /// false (writing nothing) if the lease is no longer held or a cancel was asked for.
+    async fn finish_succeeded(
+        &self,
+        id: &str,
+        worker: &str,
+        results: &Documents,
+        progress: &Progress,
+    ) -> Result<bool, StoreError>;
+
+    /// Ends a running job of `worker`'s in `state` (failed or cancelled).
+    async fn finish_unsuccessful(
+        &self,
+        id: &str,
+        worker: &str,
+        state: JobState,
+        error: Option<(ErrorCode, &str)>,
+        progress: &Progress,
+    ) -> Result<bool, StoreError>;
+
+    /// Puts a running job of `worker`'s back in the queue: after a transient failure
+    /// (`error` kept for people, claimable from `not_before_ms`), or released at shutdown
+    /// (`error` none; the attempt is not counted).
+    async fn requeue(
+        &self,
+        id: &str,
+        worker: &str,
+        not_before_ms: i64,
+        error: Option<(ErrorCode, &str)>,
+    ) -> Result<bool, StoreError>;
+
+    /// Requeues running jobs whose lease ran out (their worker died), or fails them when
+    /// they have used all their attempts, or cancels them when a cancel was asked for.
+    async fn sweep_expired_leases(&self) -> Result<Vec<Swept>, StoreError>;
+}
+
+/// A succeeded job's stored documents.
+#[async_trait]
+pub trait ResultStore: Send + Sync {
+    /// The stored displacements document of a succeeded job (alone: the spectra beside
+    /// it are far larger).
+    async fn displacements(&self, id: &str) -> Result<String, StoreError>;
+
+    /// A succeeded job's preview strip for `band` and `roi` (its first ROI's without one);
+    /// `None` where it has none.
+    async fn preview(
+        &self,
+        id: &str,
+        band: u32,
+        roi: Option<&str>,
+    ) -> Result<Option<Preview>, StoreError>;
+
+    /// One modal document of a succeeded job, as stored; `None` for a job that succeeded
+    /// before they were kept.
+    async fn modal_document(&self, id: &str, part: ModalPart)
+    -> Result<Option<String>, StoreError>;
+
+    /// A succeeded job's stored documents, and its spec. The modal documents are empty
+    /// for a job that succeeded before they were kept (see [`Store::keep_modal`]).
+    async fn results(&self, id: &str) -> Result<StoredResults, StoreError>;
+
+    /// Keeps modal documents computed after the fact for a job that has none; a job
+    /// that has them keeps its own.
+    async fn keep_modal(&self, id: &str, modal: &ModalDocuments) -> Result<(), StoreError>;
+}
+/// Everything the service keeps, in one backend.
+#[async_trait]
+pub trait Backend: RecordingStore + FrameStore + JobStore + JobQueue + ResultStore {
+    /// The backend's own consistency check (`ok` when sound), for tests and the
+    /// readiness probe.
+    async fn integrity_check(&self) -> Result<String, StoreError>;
+
+    /// Closes its connections; the calls after this fail.
+    async fn close(&self);
+}
+
+/// The backend the service runs on, shared by the API and the workers.
+pub type Store = Arc<dyn Backend>;
+
+/// One data dir: database pool plus frame files.
 #[derive(Clone)]
-pub struct Store {
+pub struct SqliteStore {
     pool: SqlitePool,
     files: FrameFiles,
     /// Serialises the short check-and-commit step of frame writes, so that the
@@ -34,7 +230,7 @@ pub struct Store {
     crash_after_rename: bool,
 }
 
-impl Store {
+impl SqliteStore {
     /// Opens (creating if needed) the data dir and applies pending migrations.
     pub async fn open(data_dir: &Path) -> anyhow::Result<Self> {
         std::fs::create_dir_all(data_dir)?;
@@ -68,7 +264,7 @@ impl Store {
 
     /// Test hook: abort the process after an upload's files are renamed into `frames/`
     /// and before the transaction that indexes them commits (the crash window that
-    /// [`Store::remove_orphan_files`] cleans up after).
+    /// [`SqliteStore::remove_orphan_files`] cleans up after).
     #[doc(hidden)]
     pub fn crash_after_rename(&mut self, crash: bool) {
         self.crash_after_rename = crash;
@@ -89,20 +285,19 @@ impl Store {
             tokio::task::spawn_blocking(move || files.remove_unreferenced(&referenced)).await??;
         Ok(removed)
     }
+}
 
-    pub fn files(&self) -> &FrameFiles {
-        &self.files
-    }
-
-    /// `PRAGMA integrity_check`, for tests and the readiness probe.
-    pub async fn integrity_check(&self) -> Result<String, StoreError> {
+#[async_trait]
+impl Backend for SqliteStore {
+    /// `PRAGMA integrity_check`.
+    async fn integrity_check(&self) -> Result<String, StoreError> {
         let (result,): (String,) = sqlx::query_as("PRAGMA integrity_check")
             .fetch_one(&self.pool)
             .await?;
         Ok(result)
     }
 
-    pub async fn close(&self) {
+    async fn close(&self) {
         self.pool.close().await;
     }
 }

@@ -1,8 +1,9 @@
 //! Recordings and their frame index.
 
+use async_trait::async_trait;
 use sqlx::FromRow;
 
-use super::Store;
+use super::{FrameStore, JobStore, RecordingStore, SqliteStore};
 use crate::ingest::{FrameFiles, NewFrame};
 
 #[derive(Debug, thiserror::Error)]
@@ -156,8 +157,9 @@ macro_rules! select_recordings {
     };
 }
 
-impl Store {
-    pub async fn create_recording(&self, new: NewRecording) -> Result<RecordingRow, StoreError> {
+#[async_trait]
+impl RecordingStore for SqliteStore {
+    async fn create_recording(&self, new: NewRecording) -> Result<RecordingRow, StoreError> {
         let id = uuid::Uuid::now_v7().to_string();
         let now = crate::time_now();
         sqlx::query(
@@ -174,7 +176,7 @@ impl Store {
         self.recording(&id).await
     }
 
-    pub async fn recording(&self, id: &str) -> Result<RecordingRow, StoreError> {
+    async fn recording(&self, id: &str) -> Result<RecordingRow, StoreError> {
         sqlx::query_as(select_recordings!("WHERE id = ?"))
             .bind(id)
             .fetch_optional(&self.pool)
@@ -182,8 +184,7 @@ impl Store {
             .ok_or_else(|| StoreError::RecordingNotFound(id.to_owned()))
     }
 
-    /// Newest first. Returns the page and the total count.
-    pub async fn list_recordings(
+    async fn list_recordings(
         &self,
         limit: u32,
         offset: u64,
@@ -201,7 +202,99 @@ impl Store {
         Ok((rows, total as u64))
     }
 
-    pub async fn frame(&self, recording: &str, index: u64) -> Result<FrameRow, StoreError> {
+    async fn seal(&self, id: &str) -> Result<RecordingRow, StoreError> {
+        let _guard = self.commit_lock.lock().await;
+        let rec = self.recording(id).await?;
+        if rec.state() == RecordingState::Sealed {
+            return Ok(rec);
+        }
+        let (count, max): (i64, Option<i64>) =
+            sqlx::query_as("SELECT COUNT(*), MAX(idx) FROM frames WHERE recording_id = ?")
+                .bind(id)
+                .fetch_one(&self.pool)
+                .await?;
+        let Some(max) = max else {
+            return Err(StoreError::Empty);
+        };
+        if max + 1 != count {
+            let (first_missing,): (i64,) = sqlx::query_as(
+                "SELECT COALESCE(MIN(idx + 1), 0) FROM frames f WHERE recording_id = ?1 \
+                 AND NOT EXISTS (SELECT 1 FROM frames g WHERE g.recording_id = ?1 AND g.idx = f.idx + 1)",
+            )
+            .bind(id)
+            .fetch_one(&self.pool)
+            .await?;
+            let (has_zero,): (i64,) =
+                sqlx::query_as("SELECT COUNT(*) FROM frames WHERE recording_id = ? AND idx = 0")
+                    .bind(id)
+                    .fetch_one(&self.pool)
+                    .await?;
+            return Err(StoreError::FramesMissing {
+                count: count as u64,
+                max_index: max as u64,
+                first_missing: if has_zero == 0 {
+                    0
+                } else {
+                    first_missing as u64
+                },
+            });
+        }
+        sqlx::query("UPDATE recordings SET state = 'sealed', sealed_at = ? WHERE id = ?")
+            .bind(crate::time_now())
+            .bind(id)
+            .execute(&self.pool)
+            .await?;
+        self.recording(id).await
+    }
+
+    async fn delete_recording(&self, id: &str) -> Result<(), StoreError> {
+        let _guard = self.commit_lock.lock().await;
+        // The check for active jobs and the delete are one statement, so a job admitted
+        // at the same moment (whose insert checks that the recording exists, likewise in
+        // one statement) comes either wholly before the delete (409) or after it (404).
+        loop {
+            let done = sqlx::query(
+                "DELETE FROM recordings WHERE id = ?1 AND NOT EXISTS \
+                 (SELECT 1 FROM jobs WHERE recording_id = ?1 AND state IN ('queued', 'running'))",
+            )
+            .bind(id)
+            .execute(&self.pool)
+            .await?;
+            if done.rows_affected() == 1 {
+                break;
+            }
+            let jobs = self.active_jobs_of(id).await?;
+            if jobs > 0 {
+                return Err(StoreError::RecordingInUse {
+                    id: id.to_owned(),
+                    jobs,
+                });
+            }
+            let exists: Option<(i64,)> = sqlx::query_as("SELECT 1 FROM recordings WHERE id = ?")
+                .bind(id)
+                .fetch_optional(&self.pool)
+                .await?;
+            if exists.is_none() {
+                return Err(StoreError::RecordingNotFound(id.to_owned()));
+            }
+            // Its last active job ended between the two statements: try again.
+        }
+        let files = self.files.clone();
+        let id = id.to_owned();
+        tokio::task::spawn_blocking(move || files.remove_recording(&id))
+            .await
+            .map_err(std::io::Error::other)??;
+        Ok(())
+    }
+}
+
+#[async_trait]
+impl FrameStore for SqliteStore {
+    fn files(&self) -> &FrameFiles {
+        &self.files
+    }
+
+    async fn frame(&self, recording: &str, index: u64) -> Result<FrameRow, StoreError> {
         self.recording(recording).await?;
         sqlx::query_as(
             "SELECT recording_id, idx, sha256, size, width, height, bit_depth, channels, format, file FROM frames WHERE recording_id = ? AND idx = ?",
@@ -216,8 +309,7 @@ impl Store {
         })
     }
 
-    /// Stores one frame at `index`. Same bytes again is a no-op; different bytes conflict.
-    pub async fn put_frame(
+    async fn put_frame(
         &self,
         recording: &str,
         index: u64,
@@ -243,8 +335,7 @@ impl Store {
         Ok(PutOutcome::Created)
     }
 
-    /// The sha256 of frame `index` if one is stored (for retries that need no decoding).
-    pub async fn existing_sha(
+    async fn existing_sha(
         &self,
         recording: &str,
         index: u64,
@@ -258,11 +349,7 @@ impl Store {
         Ok(row.map(|(sha,)| sha))
     }
 
-    /// Appends frames after the highest stored index, all or nothing.
-    /// Returns (added, frame_count).
-    /// Appends `frames` after the last one, all or nothing, and adds `warnings` (those
-    /// not already there) to the recording in the same transaction.
-    pub async fn append_frames(
+    async fn append_frames(
         &self,
         recording: &str,
         frames: Vec<NewFrame>,
@@ -293,6 +380,24 @@ impl Store {
         Ok((added, count))
     }
 
+    async fn frame_files(
+        &self,
+        recording: &str,
+    ) -> Result<Vec<(std::path::PathBuf, u8)>, StoreError> {
+        let rows: Vec<(String, i64)> = sqlx::query_as(
+            "SELECT file, bit_depth FROM frames WHERE recording_id = ? ORDER BY idx",
+        )
+        .bind(recording)
+        .fetch_all(&self.pool)
+        .await?;
+        Ok(rows
+            .into_iter()
+            .map(|(file, depth)| (self.files.absolute(&file), depth as u8))
+            .collect())
+    }
+}
+
+impl SqliteStore {
     async fn writable_recording(&self, id: &str) -> Result<RecordingRow, StoreError> {
         let rec = self.recording(id).await?;
         if rec.state() == RecordingState::Sealed {
@@ -429,92 +534,5 @@ impl Store {
         }
         tx.commit().await?;
         Ok(count as u64)
-    }
-
-    /// Seals a recording whose frames are exactly 0..n-1. Sealing twice is a no-op.
-    pub async fn seal(&self, id: &str) -> Result<RecordingRow, StoreError> {
-        let _guard = self.commit_lock.lock().await;
-        let rec = self.recording(id).await?;
-        if rec.state() == RecordingState::Sealed {
-            return Ok(rec);
-        }
-        let (count, max): (i64, Option<i64>) =
-            sqlx::query_as("SELECT COUNT(*), MAX(idx) FROM frames WHERE recording_id = ?")
-                .bind(id)
-                .fetch_one(&self.pool)
-                .await?;
-        let Some(max) = max else {
-            return Err(StoreError::Empty);
-        };
-        if max + 1 != count {
-            let (first_missing,): (i64,) = sqlx::query_as(
-                "SELECT COALESCE(MIN(idx + 1), 0) FROM frames f WHERE recording_id = ?1 \
-                 AND NOT EXISTS (SELECT 1 FROM frames g WHERE g.recording_id = ?1 AND g.idx = f.idx + 1)",
-            )
-            .bind(id)
-            .fetch_one(&self.pool)
-            .await?;
-            let (has_zero,): (i64,) =
-                sqlx::query_as("SELECT COUNT(*) FROM frames WHERE recording_id = ? AND idx = 0")
-                    .bind(id)
-                    .fetch_one(&self.pool)
-                    .await?;
-            return Err(StoreError::FramesMissing {
-                count: count as u64,
-                max_index: max as u64,
-                first_missing: if has_zero == 0 {
-                    0
-                } else {
-                    first_missing as u64
-                },
-            });
-        }
-        sqlx::query("UPDATE recordings SET state = 'sealed', sealed_at = ? WHERE id = ?")
-            .bind(crate::time_now())
-            .bind(id)
-            .execute(&self.pool)
-            .await?;
-        self.recording(id).await
-    }
-
-    /// Deletes a recording, its frame index and its files.
-    pub async fn delete_recording(&self, id: &str) -> Result<(), StoreError> {
-        let _guard = self.commit_lock.lock().await;
-        // The check for active jobs and the delete are one statement, so a job admitted
-        // at the same moment (whose insert checks that the recording exists, likewise in
-        // one statement) comes either wholly before the delete (409) or after it (404).
-        loop {
-            let done = sqlx::query(
-                "DELETE FROM recordings WHERE id = ?1 AND NOT EXISTS \
-                 (SELECT 1 FROM jobs WHERE recording_id = ?1 AND state IN ('queued', 'running'))",
-            )
-            .bind(id)
-            .execute(&self.pool)
-            .await?;
-            if done.rows_affected() == 1 {
-                break;
-            }
-            let jobs = self.active_jobs_of(id).await?;
-            if jobs > 0 {
-                return Err(StoreError::RecordingInUse {
-                    id: id.to_owned(),
-                    jobs,
-                });
-            }
-            let exists: Option<(i64,)> = sqlx::query_as("SELECT 1 FROM recordings WHERE id = ?")
-                .bind(id)
-                .fetch_optional(&self.pool)
-                .await?;
-            if exists.is_none() {
-                return Err(StoreError::RecordingNotFound(id.to_owned()));
-            }
-            // Its last active job ended between the two statements: try again.
-        }
-        let files = self.files.clone();
-        let id = id.to_owned();
-        tokio::task::spawn_blocking(move || files.remove_recording(&id))
-            .await
-            .map_err(std::io::Error::other)??;
-        Ok(())
     }
 }

@@ -1,7 +1,9 @@
 //! A succeeded job's results as stored: its displacements, modal documents and preview
 //! strips, read one at a time (the spectra are far larger than the rest).
 
-use super::{JobRow, JobState, Store, StoreError};
+use async_trait::async_trait;
+
+use super::{JobRow, JobState, JobStore, ResultStore, SqliteStore, StoreError};
 use crate::report::{ModalDocuments, Preview};
 
 /// Which of the modal documents.
@@ -20,7 +22,7 @@ pub struct StoredResults {
     pub modal: Option<ModalDocuments>,
 }
 
-impl Store {
+impl SqliteStore {
     /// Job `id`, if it has succeeded.
     async fn succeeded_job(&self, id: &str) -> Result<JobRow, StoreError> {
         let job = self.job(id).await?;
@@ -32,10 +34,11 @@ impl Store {
         }
         Ok(job)
     }
+}
 
-    /// The stored displacements document of a succeeded job (alone: the spectra beside
-    /// it are far larger).
-    pub async fn displacements(&self, id: &str) -> Result<String, StoreError> {
+#[async_trait]
+impl ResultStore for SqliteStore {
+    async fn displacements(&self, id: &str) -> Result<String, StoreError> {
         self.succeeded_job(id).await?;
         let (text,): (String,) =
             sqlx::query_as("SELECT displacements FROM job_results WHERE job_id = ?")
@@ -45,9 +48,7 @@ impl Store {
         Ok(text)
     }
 
-    /// A succeeded job's preview strip for `band` and `roi` (its first ROI's without one);
-    /// `None` where it has none.
-    pub async fn preview(
+    async fn preview(
         &self,
         id: &str,
         band: u32,
@@ -72,9 +73,7 @@ impl Store {
         }))
     }
 
-    /// One modal document of a succeeded job, as stored; `None` for a job that succeeded
-    /// before they were kept.
-    pub async fn modal_document(
+    async fn modal_document(
         &self,
         id: &str,
         part: ModalPart,
@@ -90,9 +89,7 @@ impl Store {
         Ok(text)
     }
 
-    /// A succeeded job's stored documents, and its spec. The modal documents are empty
-    /// for a job that succeeded before they were kept (see [`Store::keep_modal`]).
-    pub async fn results(&self, id: &str) -> Result<StoredResults, StoreError> {
+    async fn results(&self, id: &str) -> Result<StoredResults, StoreError> {
         let job = self.succeeded_job(id).await?;
         let (displacements, spectra, frequencies, report): (
             String,
@@ -120,9 +117,7 @@ impl Store {
         })
     }
 
-    /// Keeps modal documents computed after the fact for a job that has none; a job
-    /// that has them keeps its own.
-    pub async fn keep_modal(&self, id: &str, modal: &ModalDocuments) -> Result<(), StoreError> {
+    async fn keep_modal(&self, id: &str, modal: &ModalDocuments) -> Result<(), StoreError> {
         sqlx::query(
             "UPDATE job_results SET spectra = ?, frequencies = ?, report = ? \
              WHERE job_id = ? AND (spectra IS NULL OR frequencies IS NULL OR report IS NULL)",
