@@ -13,13 +13,14 @@ mod scenes;
 
 use std::path::Path;
 
-use hedpf::edges::{EdgeModel, OnnxEdgeModel, builtin_manifest_path};
+use hedpf::edges::EdgeModel;
 use hedpf::ingest::Limits;
 use hedpf::ingest::video;
 use hedpf::ingest::{FolderSource, FrameSource};
 use hedpf::ingest::{FrameFiles, NewFrame};
 use hedpf::job::{Job, JobLimits, JobSpec};
 use hedpf::modal::trac::trac;
+use hedpf::models::builtin_manifest_path;
 use hedpf::pipeline;
 use hedpf::synth::{self, Scene, Square};
 
@@ -102,7 +103,7 @@ fn square_job(scene: &Square, method: &str) -> Job {
 }
 
 fn main() {
-    let model = OnnxEdgeModel::load(&builtin_manifest_path(), 2).expect("the built-in model loads");
+    let model = hedpf::models::load(&builtin_manifest_path(), 2).expect("the built-in model loads");
     let methods: Vec<String> = std::env::var("HEDPF_BENCH_METHODS")
         .unwrap_or_else(|_| "hed-pf,template".into())
         .split(',')

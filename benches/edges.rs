@@ -18,10 +18,11 @@ mod scenes;
 
 use std::time::Instant;
 
-use hedpf::edges::{CropBatch, EdgeModel, Registry};
+use hedpf::edges::{CropBatch, EdgeModel};
 use hedpf::ingest::{FrameError, FrameSource, GrayImage};
 use hedpf::job::{Job, JobLimits, JobSpec};
 use hedpf::modal::trac::trac;
+use hedpf::models::Registry;
 use hedpf::pipeline;
 use hedpf::rng::Stream;
 use hedpf::synth::{Cantilever, Scene};

@@ -5,8 +5,8 @@
 //!
 //! `cargo bench --bench methods`
 
-use hedpf::edges::{OnnxEdgeModel, builtin_manifest_path};
 use hedpf::job::{Job, JobLimits, JobSpec};
+use hedpf::models::builtin_manifest_path;
 use hedpf::pipeline;
 use hedpf::synth::SceneSource;
 use hedpf::synth::{Scene, Square};
@@ -17,7 +17,7 @@ fn main() {
         ..Square::default()
     };
     let truth = square.truth();
-    let model = OnnxEdgeModel::load(&builtin_manifest_path(), 2).expect("the built-in model loads");
+    let model = hedpf::models::load(&builtin_manifest_path(), 2).expect("the built-in model loads");
     let rec = truth.recording();
     println!("| method | edges ms/frame/ROI | track ms/frame/ROI | total ms/frame/ROI |");
     println!("|---|---|---|---|");

@@ -15,7 +15,7 @@ mod scenes;
 
 fn main() {
     let name = std::env::var("HEDPF_BENCH_EDGE_MODEL").unwrap_or_else(|_| "builtin".into());
-    let registry = hedpf::edges::Registry::new(&[], 2).expect("the registry");
+    let registry = hedpf::models::Registry::new(&[], 2).expect("the registry");
     let model = registry.get(&name).expect("the edge model loads");
     let model = model.as_ref();
     eprintln!("edge model {name}");

@@ -16,8 +16,9 @@ mod scenes;
 use std::path::Path;
 
 use hedpf::edges::student::{self, Conv, Student};
-use hedpf::edges::{CropBatch, Registry, hed_bsds};
+use hedpf::edges::{CropBatch, hed_bsds};
 use hedpf::ingest::{FrameSource, GrayImage};
+use hedpf::models::Registry;
 use hedpf::rng::Stream;
 use hedpf::synth::SceneSource;
 use hedpf::synth::{Cantilever, Square};

@@ -14,6 +14,7 @@ use crate::api::{self, AppState};
 use crate::config::{Config, HttpConfig};
 use crate::queue::Queue;
 use crate::store::{SqliteStore, Store};
+use crate::tools::ToolsConfig;
 
 pub struct Application {
     listener: TcpListener,
@@ -25,6 +26,13 @@ impl Application {
     pub async fn build(config: Config) -> anyhow::Result<Self> {
         config.validate()?;
         crate::ingest::decode::budget::set_capacity(config.limits.max_decode_bytes);
+        if !config.tools.clone().install() && ToolsConfig::current() != &config.tools {
+            tracing::warn!(
+                "this process already uses the tools {:?}; {:?} is not applied",
+                ToolsConfig::current(),
+                config.tools
+            );
+        }
         let mut sqlite = SqliteStore::open(&config.data_dir).await?;
         sqlite.crash_after_rename(config.crash_after_frame_rename);
         let store: Store = Arc::new(sqlite);

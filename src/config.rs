@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 use serde::Deserialize;
 
 use crate::ingest::Limits;
+pub use crate::tools::ToolsConfig;
 
 /// Everything the service needs to start.
 #[derive(Debug, Clone, Deserialize)]
@@ -24,6 +25,7 @@ pub struct Config {
     pub jobs: JobsConfig,
     pub http: HttpConfig,
     pub edges: EdgesConfig,
+    pub tools: ToolsConfig,
     /// Test hook (`HEDPF_CRASH_AFTER_FRAME_RENAME=1`): abort after an upload's files are
     /// moved into place, before their rows commit.
     #[doc(hidden)]
@@ -48,7 +50,7 @@ impl Default for EdgesConfig {
     fn default() -> Self {
         Self {
             manifests: Vec::new(),
-            model_dir: crate::edges::default_cache_dir(),
+            model_dir: crate::models::default_cache_dir(),
             threads: 0,
         }
     }
@@ -65,8 +67,8 @@ impl EdgesConfig {
     }
 
     /// The registry of these models.
-    pub fn registry(&self) -> Result<crate::edges::Registry, crate::edges::EdgeError> {
-        crate::edges::Registry::with_cache(
+    pub fn registry(&self) -> Result<crate::models::Registry, crate::edges::EdgeError> {
+        crate::models::Registry::with_cache(
             &self.manifests,
             self.model_dir.clone(),
             self.session_threads(),
@@ -175,6 +177,7 @@ impl Default for Config {
             jobs: JobsConfig::default(),
             http: HttpConfig::default(),
             edges: EdgesConfig::default(),
+            tools: ToolsConfig::default(),
             crash_after_frame_rename: false,
         }
     }
@@ -260,6 +263,7 @@ impl Config {
         if let Some(v) = env("HEDPF_THREADS") {
             self.edges.threads = parse_env("HEDPF_THREADS", v)?;
         }
+        self.tools.apply_env(&env);
         if let Some(v) = env("HEDPF_API_KEYS") {
             self.api_keys = v
                 .split(',')
@@ -415,6 +419,32 @@ mod tests {
             Limits::default().max_body_bytes
         );
         assert_eq!(config.api_keys, vec!["a", "b"]);
+    }
+
+    #[test]
+    fn the_tools_come_from_the_file_then_their_variables() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("hedpf.toml");
+        std::fs::write(
+            &file,
+            "[tools]\nffmpeg = \"/opt/ffmpeg\"\nonnxruntime = \"/opt/libonnxruntime.so\"\n",
+        )
+        .unwrap();
+        let config =
+            Config::load_with(Some(&file), env_of(&[("HEDPF_FFMPEG", "/usr/bin/ffmpeg")])).unwrap();
+        assert_eq!(config.tools.ffmpeg, Some(PathBuf::from("/usr/bin/ffmpeg")));
+        assert_eq!(
+            config.tools.onnxruntime,
+            Some(PathBuf::from("/opt/libonnxruntime.so"))
+        );
+        assert_eq!(config.tools.python, "python3");
+        let config = Config::load_with(
+            None,
+            env_of(&[("ORT_DYLIB_PATH", ""), ("PYTHON", "/usr/bin/python3.11")]),
+        )
+        .unwrap();
+        assert_eq!(config.tools.onnxruntime, None, "an empty variable is unset");
+        assert_eq!(config.tools.python, "/usr/bin/python3.11");
     }
 
     #[test]

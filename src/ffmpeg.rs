@@ -35,8 +35,8 @@ pub fn project_dir() -> PathBuf {
 
 /// The first program found, in lookup order, without fetching anything.
 pub fn locate() -> Option<PathBuf> {
-    if let Some(path) = std::env::var_os("HEDPF_FFMPEG").filter(|p| !p.is_empty()) {
-        return Some(PathBuf::from(path));
+    if let Some(path) = &crate::tools::ToolsConfig::current().ffmpeg {
+        return Some(path.clone());
     }
     crate::wheel::find_installed(&project_dir(), &[PROGRAM_FILE])
 }
@@ -53,7 +53,7 @@ pub fn ensure() -> Result<PathBuf, String> {
     }
     let path = match locate() {
         Some(path) => path,
-        None => match PINNED.fetch(&project_dir(), &crate::wheel::python()) {
+        None => match PINNED.fetch(&project_dir(), &crate::tools::ToolsConfig::current().python) {
             Ok(path) => path,
             Err(reason) if runs(Path::new("ffmpeg")) => {
                 tracing::warn!(
@@ -76,7 +76,7 @@ pub fn ensure() -> Result<PathBuf, String> {
 
 /// Fetches the pinned program into `dir` (for `hedpf setup`).
 pub fn fetch(dir: &Path) -> Result<PathBuf, String> {
-    PINNED.fetch(dir, &crate::wheel::python())
+    PINNED.fetch(dir, &crate::tools::ToolsConfig::current().python)
 }
 
 fn runs(program: &Path) -> bool {

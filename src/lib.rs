@@ -1,9 +1,10 @@
 //! hedpf: vibration measurement from high-speed camera image sequences.
 //!
 //! The service shell (`api`, `store`, `ingest`, `app`) takes recordings in and keeps them;
-//! `onnxruntime` provides the runtime that executes edge models and `ffmpeg` the program
-//! that decodes video uploads, both fetched from the package index by `wheel` when the
-//! machine lacks them.
+//! `models` keeps the edge models on disk, `onnxruntime` provides the runtime that
+//! executes them and `ffmpeg` the program that decodes video uploads, both fetched from
+//! the package index by `wheel` when the machine lacks them. The numeric core (magnify,
+//! edges, track, modal) takes values and never reads the disk or the environment.
 
 // The flow of a job: ingest → magnify → edges → track → modal → report, run by
 // `pipeline` as `job` (the validated spec) says; `synth` makes videos with known motion.
@@ -30,9 +31,11 @@ pub mod app;
 pub mod cli;
 pub mod config;
 pub mod ffmpeg;
+pub mod models;
 pub mod onnxruntime;
 pub mod queue;
 pub mod store;
+pub mod tools;
 pub mod wheel;
 
 /// The current time as RFC 3339 UTC, as stored and served.

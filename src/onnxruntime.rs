@@ -60,8 +60,8 @@ pub fn project_dir() -> PathBuf {
 
 /// The first library found, in lookup order, without fetching anything.
 pub fn locate() -> Option<PathBuf> {
-    if let Some(path) = std::env::var_os("ORT_DYLIB_PATH").filter(|p| !p.is_empty()) {
-        return Some(PathBuf::from(path));
+    if let Some(path) = &crate::tools::ToolsConfig::current().onnxruntime {
+        return Some(path.clone());
     }
     crate::wheel::find_installed(&project_dir(), &[LIBRARY_FILE, "libonnxruntime.so"])
 }
@@ -76,7 +76,7 @@ pub fn ensure() -> Result<PathBuf, RuntimeError> {
 
 /// Downloads the pinned wheel with pip and unpacks the library into `dir`.
 pub fn fetch(dir: &Path) -> Result<PathBuf, RuntimeError> {
-    fetch_with(dir, &crate::wheel::python())
+    fetch_with(dir, &crate::tools::ToolsConfig::current().python)
 }
 
 /// As [`fetch`], with the Python interpreter that runs pip named.

@@ -1,7 +1,8 @@
 //! The crate's layout has no import circle: among the modules of any one parent (the
 //! crate's stages and shell at the top; each stage's parts inside it), what one module
 //! uses from its siblings never leads back to it. Also, the numeric core (magnify,
-//! edges, track, modal) uses nothing of the service shell.
+//! edges, track, modal) uses nothing of the service shell, and neither reads the disk or
+//! the environment nor starts programs: it takes values.
 //!
 //! Read from the sources: every `crate::` and `super::` path outside comments and unit
 //! tests (a unit test may use whatever it checks against) is an edge from the module
@@ -317,7 +318,19 @@ fn no_module_imports_one_that_leads_back_to_it() {
 fn the_numeric_core_uses_nothing_of_the_service_shell() {
     let edges = crate_edges();
     let top = edges.get(&Vec::new()).cloned().unwrap_or_default();
-    let shell = ["api", "app", "cli", "config", "queue", "store"];
+    let shell = [
+        "api",
+        "app",
+        "cli",
+        "config",
+        "ffmpeg",
+        "models",
+        "onnxruntime",
+        "queue",
+        "store",
+        "tools",
+        "wheel",
+    ];
     let mut found = Vec::new();
     for stage in ["magnify", "edges", "track", "modal"] {
         let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
@@ -335,6 +348,50 @@ fn the_numeric_core_uses_nothing_of_the_service_shell() {
         found.is_empty(),
         "the core reaches into the shell: {found:?}"
     );
+}
+
+/// The places in `code` (already without comments, strings and unit tests) that reach the
+/// disk, the environment or other processes.
+fn io_in(code: &str) -> Vec<&'static str> {
+    const IO: [&str; 9] = [
+        "std::fs",
+        "fs::",
+        "File::",
+        "std::env::var",
+        "env::var",
+        "std::process",
+        "Command::new",
+        "read_dir",
+        "OpenOptions",
+    ];
+    IO.into_iter().filter(|p| code.contains(p)).collect()
+}
+
+#[test]
+fn the_numeric_core_reads_no_disk_and_no_environment() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    let mut files = Vec::new();
+    sources(&root, &root, &mut files);
+    let mut found = Vec::new();
+    let mut seen = 0;
+    for (path, text) in &files {
+        if !path
+            .first()
+            .is_some_and(|top| ["magnify", "edges", "track", "modal"].contains(&top.as_str()))
+        {
+            continue;
+        }
+        seen += 1;
+        for io in io_in(&code_of(text)) {
+            found.push(format!("{}: {io}", path.join("::")));
+        }
+    }
+    assert!(seen > 10, "only {seen} files of the core found");
+    assert!(found.is_empty(), "the core does I/O: {found:?}");
+    // The check is not blind: a write outside a unit test is seen, one inside is not.
+    let seeded =
+        "fn f() { std::fs::write(p, b) }\n#[cfg(test)]\nmod t { fn g() { std::env::var(\"X\"); } }";
+    assert_eq!(io_in(&code_of(seeded)), vec!["std::fs", "fs::"]);
 }
 
 #[test]

@@ -2,10 +2,11 @@
 //! modes, 1500 fps, 1 s, 16 ROIs along the beam's top edge): resonances, deflection
 //! shapes and series against the truth the scene was rendered from.
 
-use hedpf::edges::{OnnxEdgeModel, builtin_manifest_path};
+use hedpf::edges::OnnxEdgeModel;
 use hedpf::job::{Job, JobLimits, JobSpec};
 use hedpf::modal;
 use hedpf::modal::shapes::{OdsMethod, mac_present};
+use hedpf::models::builtin_manifest_path;
 use hedpf::pipeline;
 use hedpf::synth::SceneSource;
 use hedpf::synth::{Cantilever, Scene, Truth};
@@ -51,7 +52,7 @@ fn cantilever_job(beam: &Cantilever, truth: &Truth, particles: usize) -> Job {
 }
 
 fn builtin() -> OnnxEdgeModel {
-    OnnxEdgeModel::load(&builtin_manifest_path(), 2).expect("the built-in model loads")
+    hedpf::models::load(&builtin_manifest_path(), 2).expect("the built-in model loads")
 }
 
 fn median(mut v: Vec<f64>) -> f64 {

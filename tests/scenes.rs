@@ -8,10 +8,11 @@ mod common;
 
 use common::scenes::{self, Score};
 use hedpf::cli::{Hazard, with_hazards};
-use hedpf::edges::{OnnxEdgeModel, builtin_manifest_path};
+use hedpf::edges::OnnxEdgeModel;
+use hedpf::models::builtin_manifest_path;
 
 fn builtin() -> OnnxEdgeModel {
-    OnnxEdgeModel::load(&builtin_manifest_path(), 2).expect("the built-in model loads")
+    hedpf::models::load(&builtin_manifest_path(), 2).expect("the built-in model loads")
 }
 
 /// All four modes within `tolerance`, nothing else, no NaN, every ODS MAC ≥ `mac`.

@@ -1,16 +1,17 @@
 //! Accuracy of the vision core against synthetic videos whose motion is known exactly.
 
-use hedpf::edges::{OnnxEdgeModel, builtin_manifest_path};
+use hedpf::edges::OnnxEdgeModel;
 use hedpf::job::{Job, JobLimits, JobSpec};
 use hedpf::modal::fit::{amplitude_at, rmse};
 use hedpf::modal::trac::trac;
+use hedpf::models::builtin_manifest_path;
 use hedpf::pipeline;
 use hedpf::synth::SceneSource;
 use hedpf::synth::{Cantilever, Scene, Square, Truth};
 use hedpf::track::Displacements;
 
 fn builtin() -> OnnxEdgeModel {
-    OnnxEdgeModel::load(&builtin_manifest_path(), 2).expect("the built-in model loads")
+    hedpf::models::load(&builtin_manifest_path(), 2).expect("the built-in model loads")
 }
 
 /// A job over `truth`'s ROIs `rois` (M = 5000), with `extra` members of the spec merged
@@ -913,8 +914,9 @@ fn two_tone_in_band_gain() {
 /// true edges and stays low on the flat inside and outside.
 #[test]
 fn the_learned_hed_runs_its_own_forward_pass_and_peaks_on_the_true_edges() {
-    use hedpf::edges::{CropBatch, Registry, hed_bsds};
+    use hedpf::edges::{CropBatch, hed_bsds};
     use hedpf::ingest::FrameSource;
+    use hedpf::models::Registry;
     let registry = Registry::new(&[], 2).expect("the registry");
     let model = registry
         .get(hed_bsds::NAME)
@@ -964,9 +966,10 @@ fn the_learned_hed_runs_its_own_forward_pass_and_peaks_on_the_true_edges() {
     );
 
     // The graph against the forward pass, on a 20×24 crop over the square's corner.
-    let weights =
-        hed_bsds::Weights::read_keras(&hed_bsds::weights_path(&registry.provisioned_dir()))
-            .unwrap();
+    let weights = hedpf::models::hed_bsds::read_keras(&hedpf::models::hed_bsds::weights_path(
+        &registry.provisioned_dir(),
+    ))
+    .unwrap();
     let (h, w, x0, y0) = (20, 24, 22, 8);
     let crop: Vec<f32> = (0..h * w)
         .map(|i| frame.pixels[(y0 + i / w) * frame.width + x0 + i % w])

@@ -7,7 +7,7 @@ use utoipa::ToSchema;
 
 use super::AppState;
 use super::error::{ApiError, ApiResult};
-use crate::edges::ModelInfo;
+use crate::models::ModelInfo;
 
 #[derive(Debug, Serialize, ToSchema)]
 pub struct EdgeModelList {

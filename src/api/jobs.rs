@@ -61,9 +61,12 @@ pub struct JobError {
     pub detail: String,
 }
 
+// What the API serves of a stored job, named `Job` in the OpenAPI document; the validated
+// job a worker runs is `crate::job::Job`.
 /// A job and where it stands.
 #[derive(Debug, Clone, Serialize, ToSchema, PartialEq)]
-pub struct Job {
+#[schema(as = Job)]
+pub struct JobResource {
     pub id: String,
     pub recording_id: String,
     pub state: JobStateName,
@@ -84,7 +87,7 @@ pub struct Job {
     pub finished_at: Option<String>,
 }
 
-impl TryFrom<JobRow> for Job {
+impl TryFrom<JobRow> for JobResource {
     type Error = ApiError;
 
     fn try_from(r: JobRow) -> Result<Self, ApiError> {
@@ -102,7 +105,7 @@ fn progress_of(r: &JobRow) -> JobProgress {
     }
 }
 
-impl Job {
+impl JobResource {
     /// The job of row `r`, whose stored spec is `spec` (already read: an event stream
     /// reads it once, not on every change).
     fn with_spec(r: JobRow, spec: JobSpec) -> Self {
@@ -133,7 +136,7 @@ impl Job {
 /// One page of jobs, newest first.
 #[derive(Debug, Serialize, ToSchema)]
 pub struct JobPage {
-    pub items: Vec<Job>,
+    pub items: Vec<JobResource>,
     pub total: u64,
     pub limit: u32,
     pub offset: u64,
@@ -195,7 +198,7 @@ fn parse_spec(body: &[u8]) -> Result<JobSpec, ApiError> {
     params(("Idempotency-Key" = Option<String>, Header,
         description = "Makes a retried POST return the first job instead of a second one")),
     responses(
-        (status = 202, description = "Queued (or, for a repeated Idempotency-Key, the first job)", body = Job),
+        (status = 202, description = "Queued (or, for a repeated Idempotency-Key, the first job)", body = JobResource),
         (status = 413, description = "`payload_too_large`: the spec is over `limits.max_job_spec_bytes`", body = Problem, content_type = "application/problem+json"),
         (status = 422, description = "`invalid_job_spec` naming the field, or `idempotency_key_reused`", body = Problem, content_type = "application/problem+json"),
         (status = 503, description = "`edge_model_unavailable`: the spec names a model hedpf provisions itself (`hed-bsds`) and it could not be fetched or converted here; `detail` says why and how to fix it (`hedpf setup --edge-model NAME`)", body = Problem, content_type = "application/problem+json"),
@@ -262,7 +265,7 @@ pub async fn create(
         state.queue.queued(&row.id);
     }
     let location = format!("/v1/jobs/{}", row.id);
-    let job = Job::try_from(row)?;
+    let job = JobResource::try_from(row)?;
     let mut response = (StatusCode::ACCEPTED, Json(job)).into_response();
     let headers = response.headers_mut();
     headers.insert(
@@ -282,7 +285,7 @@ pub async fn create(
     get, path = "/v1/jobs/{id}", tag = "jobs",
     params(("id" = String, Path, description = "Job id")),
     responses(
-        (status = 200, description = "OK", body = Job),
+        (status = 200, description = "OK", body = JobResource),
         (status = 404, description = "Not found", body = Problem, content_type = "application/problem+json"),
     ),
     security(("api_key" = []))
@@ -290,7 +293,7 @@ pub async fn create(
 pub async fn get(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<String>,
-) -> ApiResult<Json<Job>> {
+) -> ApiResult<Json<JobResource>> {
     Ok(Json(state.store.job(&id).await?.try_into()?))
 }
 
@@ -326,7 +329,7 @@ pub async fn list(
     Ok(Json(JobPage {
         items: rows
             .into_iter()
-            .map(Job::try_from)
+            .map(JobResource::try_from)
             .collect::<Result<_, _>>()?,
         total,
         limit,
@@ -338,7 +341,7 @@ pub async fn list(
     post, path = "/v1/jobs/{id}/cancel", tag = "jobs",
     params(("id" = String, Path, description = "Job id")),
     responses(
-        (status = 202, description = "A queued job is cancelled at once; a running one has `cancel_requested` and stops at its next frame", body = Job),
+        (status = 202, description = "A queued job is cancelled at once; a running one has `cancel_requested` and stops at its next frame", body = JobResource),
         (status = 404, description = "Not found", body = Problem, content_type = "application/problem+json"),
         (status = 409, description = "`job_finished`: it has already succeeded or failed", body = Problem, content_type = "application/problem+json"),
     ),
@@ -347,7 +350,7 @@ pub async fn list(
 pub async fn cancel(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<String>,
-) -> ApiResult<(StatusCode, Json<Job>)> {
+) -> ApiResult<(StatusCode, Json<JobResource>)> {
     let row = state.queue.cancel(&id).await?;
     Ok((StatusCode::ACCEPTED, Json(row.try_into()?)))
 }
@@ -366,7 +369,7 @@ pub async fn events(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<String>,
 ) -> ApiResult<Sse<impl Stream<Item = Result<Event, Infallible>>>> {
-    let first: Job = state.store.job(&id).await?.try_into()?;
+    let first: JobResource = state.store.job(&id).await?.try_into()?;
     let follower = Follower {
         spec: first.spec.clone(),
         rx: state.queue.subscribe(),
@@ -392,7 +395,7 @@ struct Follower {
     spec: JobSpec,
     /// The state and progress of the last event sent.
     last: Option<(JobStateName, JobProgress)>,
-    pending: Option<Job>,
+    pending: Option<JobResource>,
     ended: bool,
 }
 
@@ -425,13 +428,13 @@ impl Follower {
                 _ = tokio::time::sleep(Duration::from_secs(1)) => {}
             }
             match self.state.store.job(&self.id).await {
-                // The Job (and its spec) is built only for an event to send.
+                // The job resource (and its spec) is built only for an event to send.
                 Ok(row) => {
                     let unchanged = self.last.as_ref().is_some_and(|(state, progress)| {
                         *state == row.state().into() && *progress == progress_of(&row)
                     });
                     if !unchanged {
-                        self.pending = Some(Job::with_spec(row, self.spec.clone()));
+                        self.pending = Some(JobResource::with_spec(row, self.spec.clone()));
                     }
                 }
                 // Deleted with its recording, or the store is closing.

@@ -1,9 +1,9 @@
 //! An edge model executed by ONNX Runtime. One session per model, built once; a batch of
 //! crops goes through it in one run.
 
-use std::path::Path;
 use std::sync::Mutex;
 
+use ort::environment::Environment;
 use ort::session::Session;
 use ort::session::builder::GraphOptimizationLevel;
 use ort::value::TensorRef;
@@ -16,10 +16,15 @@ pub struct OnnxEdgeModel {
 }
 
 impl OnnxEdgeModel {
-    pub fn load(manifest_path: &Path, threads: usize) -> Result<Self, EdgeError> {
-        let (manifest, model_path) = Manifest::load(manifest_path)?;
-        let runtime = crate::onnxruntime::init().map_err(EdgeError::Runtime)?;
-        let session = Session::builder(&runtime.environment)
+    /// The model `manifest` describes, from its ONNX file's `bytes`, with a session of
+    /// `threads` threads in `environment`.
+    pub fn new(
+        manifest: Manifest,
+        bytes: &[u8],
+        environment: &Environment,
+        threads: usize,
+    ) -> Result<Self, EdgeError> {
+        let session = Session::builder(environment)
             .map_err(|e| EdgeError::Runtime(e.to_string()))?
             .with_optimization_level(GraphOptimizationLevel::Level3)
             .map_err(|e| EdgeError::Runtime(e.to_string()))?
@@ -29,10 +34,10 @@ impl OnnxEdgeModel {
             // need the cores in between.
             .with_intra_op_spinning(false)
             .map_err(|e| EdgeError::Runtime(e.to_string()))?
-            .commit_from_file(&model_path)
+            .commit_from_memory(bytes)
             .map_err(|e| EdgeError::Model {
                 model: manifest.name.clone(),
-                reason: format!("{}: {e}", model_path.display()),
+                reason: e.to_string(),
             })?;
         Ok(Self {
             manifest,
@@ -136,7 +141,7 @@ mod tests {
 
     #[test]
     fn onnx_runtime_computes_what_the_plain_rust_reference_does() {
-        let model = OnnxEdgeModel::load(&super::super::builtin_manifest_path(), 1)
+        let model = crate::models::load(&crate::models::builtin_manifest_path(), 1)
             .expect("builtin model loads");
         let (h, w, count) = (37, 53, 3);
         let s = Stream::new(42, 0);

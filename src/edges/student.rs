@@ -128,7 +128,8 @@ pub fn onnx_bytes(student: &Student) -> Vec<u8> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::edges::{CropBatch, Registry};
+    use crate::edges::CropBatch;
+    use crate::models::Registry;
 
     #[test]
     fn the_shipped_student_graph_computes_its_plain_forward_pass() {

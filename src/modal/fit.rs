@@ -20,7 +20,7 @@ pub fn amplitude_at(v: &[f64], frequency_hz: f64, fps: f64) -> f64 {
 /// The complex amplitudes of tones at `frequencies_hz` in `v`, fitted together by least
 /// squares with a constant (and a straight line when `trend`): for each, A·e^{iφ} of its
 /// component A·cos(ωn + φ), n counted from the first sample (the phase convention of
-/// [`super::spectrum::Prepared::at`]). Fitting the tones together removes their leakage
+/// [`super::spectrum::Windowed::at`]). Fitting the tones together removes their leakage
 /// into one another exactly, and with no window every sample counts alike: on white noise
 /// the amplitudes' variance is 2σ²/N, two thirds of what a Hann-windowed transform reads
 /// at the same frequency. The frequencies should be at least a bin (fps/N) apart; an
@@ -121,7 +121,7 @@ mod tests {
 
     #[test]
     fn tones_fitted_together_come_back_exactly_and_with_two_thirds_of_the_hann_variance() {
-        use crate::modal::spectrum::{Prepared, SpectrumOptions};
+        use crate::modal::spectrum::{SpectrumOptions, Windowed};
         use std::f64::consts::TAU;
         let fps = 1000.0;
         let n = 1000;
@@ -145,7 +145,7 @@ mod tests {
             let s = crate::rng::Stream::new(77, r);
             let noise: Vec<f64> = (0..n).map(|i| s.normal(i as u64)).collect();
             fit_var += tones(&noise, &[123.4], fps, true)[0].re.powi(2) / reps as f64;
-            let p = Prepared::new(&noise, fps, &SpectrumOptions::default());
+            let p = Windowed::new(&noise, fps, &SpectrumOptions::default());
             hann_var += (2.0 * p.at(123.4).re / p.window_sum).powi(2) / reps as f64;
         }
         let (fit_var, hann_var) = (fit_var * n as f64, hann_var * n as f64);

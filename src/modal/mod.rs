@@ -19,7 +19,7 @@ use utoipa::ToSchema;
 use crate::track::quality::{Severity, Verdict};
 use crate::track::{Direction, Displacements, Series};
 use shapes::OdsMethod;
-use spectrum::{Prepared, SpectrumOptions};
+use spectrum::{SpectrumOptions, Windowed};
 
 /// A reference series for one ROI (one value per frame).
 #[derive(Debug, Clone, PartialEq)]
@@ -263,10 +263,10 @@ pub fn analyse(spec: &ModalSpec, displacements: &Displacements) -> ModalResults 
 
     let mut spectra = Vec::with_capacity(2 * series.len());
     // Per series, both directions prepared; spectra served for both.
-    let mut prepared: Vec<[Prepared; 2]> = Vec::with_capacity(series.len());
+    let mut prepared: Vec<[Windowed; 2]> = Vec::with_capacity(series.len());
     let mut amplitudes: Vec<[Vec<f64>; 2]> = Vec::with_capacity(series.len());
     for s in series {
-        let p = [Direction::X, Direction::Y].map(|d| Prepared::new(d.of(s), fps, &options));
+        let p = [Direction::X, Direction::Y].map(|d| Windowed::new(d.of(s), fps, &options));
         let a = [0, 1].map(|i| p[i].spectrum(fft_len, &mut planner));
         for (d, amp) in [Direction::X, Direction::Y].into_iter().zip(&a) {
             spectra.push(SeriesSpectrum {
@@ -320,7 +320,7 @@ pub fn analyse(spec: &ModalSpec, displacements: &Displacements) -> ModalResults 
             .filter(|&i| usable(i))
             .collect();
         let chosen = |i: usize| axis(dirs[roi_index(&series[i].roi).expect("member")]);
-        let group_prepared: Vec<&Prepared> =
+        let group_prepared: Vec<&Windowed> =
             members.iter().map(|&i| &prepared[i][chosen(i)]).collect();
         let group_spectra: Vec<&[f64]> = members
             .iter()

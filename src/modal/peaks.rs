@@ -11,7 +11,7 @@
 //! (2 to 5 times its frequency, at most a fifth of its amplitude in the same series:
 //! what clipping or a tracker's non-linearity makes of a strong tone).
 
-use super::spectrum::{Prepared, Window};
+use super::spectrum::{Window, Windowed};
 
 /// A resonance's combined height above the noise, √(average of the series' squared
 /// amplitude over floor) over its median over the range, must reach this. It only
@@ -63,7 +63,7 @@ pub struct Found {
 /// What [`find`] works on: the series' prepared samples and their amplitude spectra on
 /// the bins of one transform length.
 pub struct Group<'a> {
-    pub prepared: &'a [&'a Prepared],
+    pub prepared: &'a [&'a Windowed],
     pub spectra: &'a [&'a [f64]],
     pub fft_len: usize,
     pub window: Window,
@@ -322,9 +322,9 @@ mod tests {
     }
 
     fn found_with(series: &[Vec<f64>], fps: f64, options: SpectrumOptions, max: usize) -> Found {
-        let prepared: Vec<Prepared> = series
+        let prepared: Vec<Windowed> = series
             .iter()
-            .map(|s| Prepared::new(s, fps, &options))
+            .map(|s| Windowed::new(s, fps, &options))
             .collect();
         let fft_len = options.fft_len(series[0].len());
         let mut planner = FftPlanner::new();
@@ -450,7 +450,7 @@ mod tests {
             );
             assert!((peaks[0].amplitude - 1.0).abs() < 1e-5);
             // The parabola alone, before refinement: within 0.02 bin (measured 0.014).
-            let p = Prepared::new(&v, 1024.0, &options);
+            let p = Windowed::new(&v, 1024.0, &options);
             let s = p.spectrum(1024, &mut FftPlanner::new());
             let k = f.round() as usize;
             let k = if s[k + 1] > s[k] {

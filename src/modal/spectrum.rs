@@ -94,16 +94,16 @@ impl SpectrumOptions {
 }
 
 /// A series with its trend removed and the window applied: what is transformed, and
-/// what the continuous-frequency evaluations ([`Prepared::at`]) work on.
+/// what the continuous-frequency evaluations ([`Windowed::at`]) work on.
 #[derive(Debug, Clone)]
-pub struct Prepared {
+pub struct Windowed {
     pub samples: Vec<f64>,
     /// Σ w: a sinusoid of amplitude A gives |X| = A·Σw/2 at its frequency.
     pub window_sum: f64,
     pub fps: f64,
 }
 
-impl Prepared {
+impl Windowed {
     pub fn new(series: &[f64], fps: f64, options: &SpectrumOptions) -> Self {
         let detrended = detrend(series, options.detrend);
         let w = options.window.samples(series.len());
@@ -220,7 +220,7 @@ mod tests {
                 detrend: Detrend::Mean,
                 zero_pad: pad,
             };
-            let p = Prepared::new(&seeded(n, n as u64), 100.0, &options);
+            let p = Windowed::new(&seeded(n, n as u64), 100.0, &options);
             let len = options.fft_len(n);
             let fast = p.spectrum(len, &mut planner);
             let slow = naive_dft(&p.samples, len);
@@ -246,7 +246,7 @@ mod tests {
                 0.4 * (TAU * 12.3 * t + 0.3).sin() + 2.0 + 5.0 * t
             })
             .collect();
-        let p = Prepared::new(&v, fps, &SpectrumOptions::default());
+        let p = Windowed::new(&v, fps, &SpectrumOptions::default());
         // What is left: the line's projection on the tone and the mirror image's leakage
         // (measured 3.8e-6).
         assert!(
@@ -258,7 +258,7 @@ mod tests {
         let on_bin: Vec<f64> = (0..1024)
             .map(|i| 0.4 * (TAU * 64.0 * i as f64 / 1024.0).cos())
             .collect();
-        let p = Prepared::new(&on_bin, 1024.0, &SpectrumOptions::default());
+        let p = Windowed::new(&on_bin, 1024.0, &SpectrumOptions::default());
         let s = p.spectrum(1024, &mut FftPlanner::new());
         assert!((s[64] - 0.4).abs() < 1e-6, "{}", s[64]);
     }

@@ -14,9 +14,9 @@ use tokio::sync::{Notify, broadcast};
 use tokio_util::sync::CancellationToken;
 
 use crate::config::JobsConfig;
-use crate::edges::Registry;
 use crate::ingest::Limits;
 use crate::job::JobLimits;
+use crate::models::Registry;
 use crate::store::{JobRow, JobState, Store, StoreError};
 
 pub use admission::{Prepared, Refusal, no_recording};
@@ -85,7 +85,8 @@ impl Queue {
         self.wake.notify_one();
     }
 
-    /// Cancels a job (see [`Store::request_cancel`]); a job running here stops at once.
+    /// Cancels a job (see [`crate::store::JobStore::request_cancel`]); a job running here
+    /// stops at once.
     pub async fn cancel(&self, id: &str) -> Result<JobRow, StoreError> {
         let row = self.store.request_cancel(id).await?;
         if let Some(flag) = self.running_flag(id) {

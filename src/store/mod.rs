@@ -198,7 +198,7 @@ pub trait ResultStore: Send + Sync {
     -> Result<Option<String>, StoreError>;
 
     /// A succeeded job's stored documents, and its spec. The modal documents are empty
-    /// for a job that succeeded before they were kept (see [`Store::keep_modal`]).
+    /// for a job that succeeded before they were kept (see [`ResultStore::keep_modal`]).
     async fn results(&self, id: &str) -> Result<StoredResults, StoreError>;
 
     /// Keeps modal documents computed after the fact for a job that has none; a job
