@@ -1,0 +1,613 @@
+//! The contract of the store and the queue, checked through their traits alone: what
+//! every backend must do for the API and the workers to be right on it. Each test runs
+//! on every backend of [`backends`] (today SQLite; a second backend adds itself there and
+//! passes the same assertions).
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use hedpf::error_code::ErrorCode;
+use hedpf::ingest::NewFrame;
+use hedpf::report::{Documents, ModalDocuments, Preview};
+use hedpf::store::{
+    JobState, Lease, NewJob, NewRecording, Progress, PutOutcome, SourceWarning, SqliteStore, Store,
+    StoreError, Swept, now_ms,
+};
+
+/// A fresh, empty store of each backend, with what keeps it alive.
+async fn backends() -> Vec<(&'static str, Store, tempfile::TempDir)> {
+    let dir = tempfile::tempdir().unwrap();
+    let sqlite = SqliteStore::open(dir.path()).await.unwrap();
+    vec![("sqlite", Arc::new(sqlite), dir)]
+}
+
+/// A frame of `bytes`, spooled through the store's own folder as an upload is.
+fn frame(store: &Store, bytes: &[u8], width: u32, height: u32) -> NewFrame {
+    let mut temp = store.files().temp_file().unwrap();
+    temp.write_all(bytes).unwrap();
+    let sha256 = temp.finish().unwrap();
+    NewFrame {
+        temp,
+        sha256,
+        size: bytes.len() as u64,
+        width,
+        height,
+        bit_depth: 8,
+        channels: 1,
+        format: "png",
+    }
+}
+
+fn new_recording(name: &str) -> NewRecording {
+    NewRecording {
+        name: name.into(),
+        fps: 250.0,
+        pixel_size_mm: Some(0.1),
+        notes: None,
+    }
+}
+
+/// A sealed recording of `frames` 4×3 frames.
+async fn sealed(store: &Store, frames: usize) -> String {
+    let id = store.create_recording(new_recording("r")).await.unwrap().id;
+    let batch = (0..frames)
+        .map(|i| frame(store, format!("frame {i}").as_bytes(), 4, 3))
+        .collect();
+    store.append_frames(&id, batch, 100, &[]).await.unwrap();
+    store.seal(&id).await.unwrap();
+    id
+}
+
+fn new_job(recording: &str, spec: &str, key: Option<&str>, max_attempts: u32) -> NewJob {
+    NewJob {
+        recording_id: recording.into(),
+        spec: spec.into(),
+        method: "hed-pf".into(),
+        idempotency_key: key.map(String::from),
+        max_attempts,
+        frames: 3,
+    }
+}
+
+fn progress(stage: &str, done: u64) -> Progress {
+    Progress {
+        stage: stage.into(),
+        done,
+        total: 3,
+    }
+}
+
+#[tokio::test]
+async fn a_recording_fills_seals_and_is_deleted_with_its_files() {
+    for (backend, store, _dir) in backends().await {
+        let row = store.create_recording(new_recording("beam")).await.unwrap();
+        let id = row.id.clone();
+        assert_eq!(
+            (row.state.as_str(), row.frame_count),
+            ("open", 0),
+            "{backend}"
+        );
+        assert_eq!(store.recording(&id).await.unwrap().name, "beam");
+        assert!(matches!(store.seal(&id).await, Err(StoreError::Empty)));
+
+        // Frames may come in any order; sealing needs all of 0..n-1.
+        let one = frame(&store, b"one", 4, 3);
+        let one_sha = one.sha256.clone();
+        let put = store.put_frame(&id, 1, one, 100).await.unwrap();
+        assert_eq!(put, PutOutcome::Created, "{backend}");
+        match store.seal(&id).await {
+            Err(StoreError::FramesMissing {
+                count: 1,
+                max_index: 1,
+                first_missing: 0,
+            }) => {}
+            other => panic!("{backend}: sealing with frame 0 missing gave {other:?}"),
+        }
+        let zero = frame(&store, b"zero", 4, 3);
+        assert_eq!(
+            store.put_frame(&id, 0, zero, 100).await.unwrap(),
+            PutOutcome::Created
+        );
+
+        // A retry with the same bytes changes nothing; other bytes or another size are
+        // refused, and so is an index past the limit.
+        let again = frame(&store, b"one", 4, 3);
+        assert_eq!(
+            store.put_frame(&id, 1, again, 100).await.unwrap(),
+            PutOutcome::Unchanged
+        );
+        let other = frame(&store, b"not one", 4, 3);
+        match store.put_frame(&id, 1, other, 100).await {
+            Err(StoreError::FrameConflict { index: 1, existing }) => assert_eq!(existing, one_sha),
+            other => panic!("{backend}: other bytes at a stored index gave {other:?}"),
+        }
+        let bigger = frame(&store, b"two", 5, 3);
+        assert!(matches!(
+            store.put_frame(&id, 2, bigger, 100).await,
+            Err(StoreError::SizeMismatch { index: 2, .. })
+        ));
+        let far = frame(&store, b"far", 4, 3);
+        assert!(matches!(
+            store.put_frame(&id, 100, far, 100).await,
+            Err(StoreError::TooManyFrames {
+                limit: 100,
+                index: 100
+            })
+        ));
+        assert_eq!(store.existing_sha(&id, 1).await.unwrap(), Some(one_sha));
+        assert_eq!(store.existing_sha(&id, 2).await.unwrap(), None);
+        assert_eq!(store.frame(&id, 0).await.unwrap().size, 4);
+        assert!(matches!(
+            store.frame(&id, 2).await,
+            Err(StoreError::FrameNotFound { index: 2, .. })
+        ));
+
+        let row = store.seal(&id).await.unwrap();
+        assert_eq!(
+            (row.state.as_str(), row.frame_count, row.width),
+            ("sealed", 2, Some(4))
+        );
+        assert_eq!(
+            store.seal(&id).await.unwrap().frame_count,
+            2,
+            "sealing twice"
+        );
+        let late = frame(&store, b"late", 4, 3);
+        assert!(matches!(
+            store.put_frame(&id, 2, late, 100).await,
+            Err(StoreError::Sealed(_))
+        ));
+
+        // The files, in index order, hold the bytes given.
+        let files = store.frame_files(&id).await.unwrap();
+        let contents: Vec<Vec<u8>> = files
+            .iter()
+            .map(|(p, _)| std::fs::read(p).unwrap())
+            .collect();
+        assert_eq!(
+            contents,
+            vec![b"zero".to_vec(), b"one".to_vec()],
+            "{backend}"
+        );
+        assert!(files.iter().all(|(_, depth)| *depth == 8));
+
+        // Deleting takes the row and the files; nothing else is touched.
+        let kept = sealed(&store, 2).await;
+        let (page, total) = store.list_recordings(1, 0).await.unwrap();
+        assert_eq!((page.len(), total), (1, 2));
+        assert_eq!(page[0].id, kept, "newest first");
+        store.delete_recording(&id).await.unwrap();
+        assert!(matches!(
+            store.recording(&id).await,
+            Err(StoreError::RecordingNotFound(_))
+        ));
+        assert!(
+            files.iter().all(|(p, _)| !p.exists()),
+            "{backend}: files left"
+        );
+        assert_eq!(store.frame_files(&kept).await.unwrap().len(), 2);
+        assert_eq!(store.integrity_check().await.unwrap(), "ok");
+    }
+}
+
+#[tokio::test]
+async fn appending_is_all_or_nothing_and_keeps_each_warning_once() {
+    for (backend, store, _dir) in backends().await {
+        let id = store.create_recording(new_recording("v")).await.unwrap().id;
+        let warning = SourceWarning {
+            code: "lossy_codec".into(),
+            message: "h264".into(),
+        };
+        let batch = vec![frame(&store, b"a", 4, 3), frame(&store, b"b", 4, 3)];
+        let added = store
+            .append_frames(&id, batch, 100, std::slice::from_ref(&warning))
+            .await
+            .unwrap();
+        assert_eq!(added, (2, 2), "{backend}");
+        // A batch with one frame of another size adds none of them.
+        let batch = vec![frame(&store, b"c", 4, 3), frame(&store, b"d", 9, 9)];
+        assert!(
+            store.append_frames(&id, batch, 100, &[]).await.is_err(),
+            "{backend}"
+        );
+        assert_eq!(store.recording(&id).await.unwrap().frame_count, 2);
+        // Past the frame limit: none either.
+        let batch = vec![frame(&store, b"e", 4, 3), frame(&store, b"f", 4, 3)];
+        assert!(matches!(
+            store.append_frames(&id, batch, 3, &[]).await,
+            Err(StoreError::TooManyFrames { limit: 3, .. })
+        ));
+        let batch = vec![frame(&store, b"g", 4, 3)];
+        let added = store
+            .append_frames(&id, batch, 100, std::slice::from_ref(&warning))
+            .await
+            .unwrap();
+        assert_eq!(added, (1, 3));
+        let warnings: Vec<SourceWarning> =
+            serde_json::from_str(&store.recording(&id).await.unwrap().warnings).unwrap();
+        assert_eq!(warnings, vec![warning], "{backend}: the warning once");
+    }
+}
+
+#[tokio::test]
+async fn a_job_is_made_once_per_idempotency_key_and_holds_its_recording() {
+    for (backend, store, _dir) in backends().await {
+        let recording = sealed(&store, 3).await;
+        let spec = r#"{"rois":[]}"#;
+        let (first, created) = store
+            .create_job(new_job(&recording, spec, Some("k1"), 3))
+            .await
+            .unwrap();
+        assert!(created, "{backend}");
+        assert_eq!(first.state(), JobState::Queued);
+        assert_eq!((first.progress_done, first.progress_total), (0, 3));
+        let (again, created) = store
+            .create_job(new_job(&recording, spec, Some("k1"), 3))
+            .await
+            .unwrap();
+        assert!(!created);
+        assert_eq!(again.id, first.id, "{backend}: the key's job");
+        assert!(matches!(
+            store
+                .create_job(new_job(&recording, r#"{"rois":[1]}"#, Some("k1"), 3))
+                .await,
+            Err(StoreError::IdempotencyKeyReused { .. })
+        ));
+        assert!(matches!(
+            store.create_job(new_job("nowhere", spec, None, 3)).await,
+            Err(StoreError::RecordingNotFound(_))
+        ));
+        let (second, _) = store
+            .create_job(new_job(&recording, spec, None, 3))
+            .await
+            .unwrap();
+
+        // Listed newest first, by state and recording, with totals.
+        let (page, total) = store
+            .list_jobs(Some(JobState::Queued), Some(&recording), 1, 0)
+            .await
+            .unwrap();
+        assert_eq!((page[0].id.as_str(), total), (second.id.as_str(), 2));
+        let (page, total) = store.list_jobs(None, None, 10, 1).await.unwrap();
+        assert_eq!((page.len(), total), (1, 2));
+        let (_, total) = store
+            .list_jobs(Some(JobState::Running), None, 10, 0)
+            .await
+            .unwrap();
+        assert_eq!(total, 0);
+
+        // A recording with jobs to do is not deleted; a cancelled job no longer holds it.
+        assert_eq!(store.active_jobs_of(&recording).await.unwrap(), 2);
+        assert!(matches!(
+            store.delete_recording(&recording).await,
+            Err(StoreError::RecordingInUse { jobs: 2, .. })
+        ));
+        let cancelled = store.request_cancel(&first.id).await.unwrap();
+        assert_eq!(cancelled.state(), JobState::Cancelled, "{backend}");
+        assert_eq!(
+            store.request_cancel(&first.id).await.unwrap().state(),
+            JobState::Cancelled,
+            "cancelling twice"
+        );
+        assert_eq!(store.active_jobs_of(&recording).await.unwrap(), 1);
+        assert!(matches!(
+            store.job("nope").await,
+            Err(StoreError::JobNotFound(_))
+        ));
+    }
+}
+
+fn documents() -> Documents {
+    Documents {
+        displacements: r#"{"series":[]}"#.into(),
+        modal: ModalDocuments {
+            spectra: "[]".into(),
+            frequencies: r#"{"modes":[]}"#.into(),
+            report: r#"{"rois":[]}"#.into(),
+        },
+        previews: vec![
+            Preview {
+                band: 0,
+                roi: "left".into(),
+                frames: vec![0, 2],
+                png: vec![1, 2, 3],
+            },
+            Preview {
+                band: 0,
+                roi: "right".into(),
+                frames: vec![0, 2],
+                png: vec![4, 5],
+            },
+        ],
+    }
+}
+
+#[tokio::test]
+async fn workers_claim_oldest_first_and_only_the_lease_holder_finishes() {
+    for (backend, store, _dir) in backends().await {
+        let recording = sealed(&store, 3).await;
+        let (a, _) = store
+            .create_job(new_job(&recording, "{}", None, 3))
+            .await
+            .unwrap();
+        let (b, _) = store
+            .create_job(new_job(&recording, "{}", None, 3))
+            .await
+            .unwrap();
+        let claimed = store.claim_job("w1", 60_000).await.unwrap().unwrap();
+        assert_eq!(claimed.id, a.id, "{backend}: the oldest first");
+        assert_eq!(
+            (
+                claimed.state(),
+                claimed.attempts,
+                claimed.worker_id.as_deref()
+            ),
+            (JobState::Running, 1, Some("w1"))
+        );
+        assert_eq!(
+            store.claim_job("w2", 60_000).await.unwrap().unwrap().id,
+            b.id
+        );
+        assert!(store.claim_job("w3", 60_000).await.unwrap().is_none());
+
+        // The holder's heartbeat renews and records progress; another worker's does not.
+        let lease = store
+            .heartbeat(&a.id, "w1", 60_000, &progress("track", 2))
+            .await
+            .unwrap();
+        assert_eq!(
+            lease,
+            Lease::Held {
+                cancel_requested: false
+            }
+        );
+        let row = store.job(&a.id).await.unwrap();
+        assert_eq!(
+            (row.progress_stage.as_str(), row.progress_done),
+            ("track", 2)
+        );
+        assert_eq!(
+            store
+                .heartbeat(&a.id, "w2", 60_000, &progress("track", 3))
+                .await
+                .unwrap(),
+            Lease::Lost
+        );
+        assert!(matches!(
+            store.displacements(&a.id).await,
+            Err(StoreError::JobNotFinished { .. })
+        ));
+
+        // Only the holder stores results, in one step with the state.
+        let docs = documents();
+        let done = progress("done", 3);
+        assert!(
+            !store
+                .finish_succeeded(&a.id, "w2", &docs, &done)
+                .await
+                .unwrap()
+        );
+        assert!(
+            store
+                .finish_succeeded(&a.id, "w1", &docs, &done)
+                .await
+                .unwrap()
+        );
+        assert_eq!(store.job(&a.id).await.unwrap().state(), JobState::Succeeded);
+        assert_eq!(
+            store.displacements(&a.id).await.unwrap(),
+            docs.displacements
+        );
+        let results = store.results(&a.id).await.unwrap();
+        assert_eq!(results.modal, Some(docs.modal.clone()), "{backend}");
+        assert_eq!(results.spec, "{}");
+        let first = store.preview(&a.id, 0, None).await.unwrap().unwrap();
+        assert_eq!((first.roi.as_str(), first.png), ("left", vec![1, 2, 3]));
+        let right = store
+            .preview(&a.id, 0, Some("right"))
+            .await
+            .unwrap()
+            .unwrap();
+        assert_eq!((right.frames, right.png), (vec![0, 2], vec![4, 5]));
+        assert!(store.preview(&a.id, 1, None).await.unwrap().is_none());
+        assert!(matches!(
+            store.request_cancel(&a.id).await,
+            Err(StoreError::JobFinished { .. })
+        ));
+
+        // A cancel asked of a running job reaches its worker by the heartbeat; the
+        // worker's success is then refused, and it ends the job cancelled.
+        let row = store.request_cancel(&b.id).await.unwrap();
+        assert_eq!(
+            (row.state(), row.cancel_requested),
+            (JobState::Running, true)
+        );
+        assert_eq!(
+            store
+                .heartbeat(&b.id, "w2", 60_000, &progress("track", 1))
+                .await
+                .unwrap(),
+            Lease::Held {
+                cancel_requested: true
+            }
+        );
+        assert!(
+            !store
+                .finish_succeeded(&b.id, "w2", &docs, &done)
+                .await
+                .unwrap()
+        );
+        assert!(
+            store
+                .finish_unsuccessful(&b.id, "w2", JobState::Cancelled, None, &done)
+                .await
+                .unwrap()
+        );
+        let row = store.job(&b.id).await.unwrap();
+        assert_eq!(row.state(), JobState::Cancelled, "{backend}");
+        assert!(row.finished_at.is_some());
+    }
+}
+
+#[tokio::test]
+async fn a_failed_job_keeps_its_code_and_a_requeued_one_waits_its_turn() {
+    for (backend, store, _dir) in backends().await {
+        let recording = sealed(&store, 3).await;
+        let (job, _) = store
+            .create_job(new_job(&recording, "{}", None, 3))
+            .await
+            .unwrap();
+        store.claim_job("w1", 60_000).await.unwrap().unwrap();
+
+        // A transient failure: queued again, claimable only from `not_before`, the
+        // attempt counted and the reason kept.
+        let later = now_ms() + 60_000;
+        let why = Some((ErrorCode::EdgeModelUnavailable, "the model folder was busy"));
+        assert!(!store.requeue(&job.id, "w2", later, why).await.unwrap());
+        assert!(store.requeue(&job.id, "w1", later, why).await.unwrap());
+        let row = store.job(&job.id).await.unwrap();
+        assert_eq!(
+            (row.state(), row.attempts, row.error_code.as_deref()),
+            (JobState::Queued, 1, Some("edge_model_unavailable")),
+            "{backend}"
+        );
+        assert!(
+            store.claim_job("w1", 60_000).await.unwrap().is_none(),
+            "not before its time"
+        );
+
+        // Released at shutdown: claimable at once, the attempt not counted.
+        let (other, _) = store
+            .create_job(new_job(&recording, "{}", None, 3))
+            .await
+            .unwrap();
+        assert_eq!(
+            store.claim_job("w1", 60_000).await.unwrap().unwrap().id,
+            other.id
+        );
+        assert!(store.requeue(&other.id, "w1", 0, None).await.unwrap());
+        let row = store.job(&other.id).await.unwrap();
+        assert_eq!(
+            (row.state(), row.attempts),
+            (JobState::Queued, 0),
+            "{backend}"
+        );
+
+        // A failure ends it with its stable code.
+        store.claim_job("w1", 60_000).await.unwrap().unwrap();
+        let failed = Some((ErrorCode::InvalidJobSpec, "roi a is outside the frame"));
+        assert!(
+            store
+                .finish_unsuccessful(
+                    &other.id,
+                    "w1",
+                    JobState::Failed,
+                    failed,
+                    &progress("track", 0)
+                )
+                .await
+                .unwrap()
+        );
+        let row = store.job(&other.id).await.unwrap();
+        assert_eq!(
+            (
+                row.state(),
+                row.error_code.as_deref(),
+                row.error_detail.as_deref()
+            ),
+            (
+                JobState::Failed,
+                Some("invalid_job_spec"),
+                Some("roi a is outside the frame")
+            )
+        );
+        assert!(
+            !store
+                .finish_unsuccessful(
+                    &other.id,
+                    "w1",
+                    JobState::Failed,
+                    failed,
+                    &progress("track", 0)
+                )
+                .await
+                .unwrap(),
+            "a finished job is not finished again"
+        );
+    }
+}
+
+#[tokio::test]
+async fn the_sweep_requeues_a_dead_workers_job_until_its_attempts_run_out() {
+    for (backend, store, _dir) in backends().await {
+        let recording = sealed(&store, 3).await;
+        let (job, _) = store
+            .create_job(new_job(&recording, "{}", None, 2))
+            .await
+            .unwrap();
+        let (cancelled, _) = store
+            .create_job(new_job(&recording, "{}", None, 2))
+            .await
+            .unwrap();
+        // Both claimed under a lease that runs out at once; one of them asked to cancel.
+        store.claim_job("w1", 1).await.unwrap().unwrap();
+        store.claim_job("w2", 1).await.unwrap().unwrap();
+        store.request_cancel(&cancelled.id).await.unwrap();
+        // A live lease is left alone.
+        let (live, _) = store
+            .create_job(new_job(&recording, "{}", None, 2))
+            .await
+            .unwrap();
+        store.claim_job("w3", 60_000).await.unwrap().unwrap();
+        tokio::time::sleep(Duration::from_millis(20)).await;
+
+        let mut swept = store.sweep_expired_leases().await.unwrap();
+        swept.sort_by(|a, b| a.id.cmp(&b.id));
+        let mut want = vec![
+            Swept {
+                id: job.id.clone(),
+                state: JobState::Queued,
+            },
+            Swept {
+                id: cancelled.id.clone(),
+                state: JobState::Cancelled,
+            },
+        ];
+        want.sort_by(|a, b| a.id.cmp(&b.id));
+        assert_eq!(swept, want, "{backend}");
+        let row = store.job(&job.id).await.unwrap();
+        assert_eq!(
+            (row.attempts, row.error_code.as_deref(), row.worker_id),
+            (1, Some("worker_lost"), None)
+        );
+        assert_eq!(
+            store.job(&live.id).await.unwrap().state(),
+            JobState::Running
+        );
+        // The dead worker's heartbeat learns it lost the job.
+        assert_eq!(
+            store
+                .heartbeat(&job.id, "w1", 60_000, &progress("track", 1))
+                .await
+                .unwrap(),
+            Lease::Lost
+        );
+
+        // The second attempt dies too: that was its last.
+        assert_eq!(store.claim_job("w4", 1).await.unwrap().unwrap().id, job.id);
+        tokio::time::sleep(Duration::from_millis(20)).await;
+        let swept = store.sweep_expired_leases().await.unwrap();
+        assert_eq!(
+            swept,
+            vec![Swept {
+                id: job.id.clone(),
+                state: JobState::Failed
+            }],
+            "{backend}"
+        );
+        let row = store.job(&job.id).await.unwrap();
+        assert_eq!((row.state(), row.attempts), (JobState::Failed, 2));
+        assert!(row.finished_at.is_some());
+        assert!(store.sweep_expired_leases().await.unwrap().is_empty());
+    }
+}
