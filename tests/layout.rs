@@ -1,8 +1,9 @@
 //! The crate's layout has no import circle: among the modules of any one parent (the
 //! crate's stages and shell at the top; each stage's parts inside it), what one module
 //! uses from its siblings never leads back to it. Also, the numeric core (magnify,
-//! edges, track, modal) uses nothing of the service shell, and neither reads the disk or
-//! the environment nor starts programs: it takes values.
+//! edges, track, modal) uses nothing of the service shell, and neither it nor the video
+//! generator (`synth`, but for its `files`) reads the disk or the environment or starts
+//! programs: they take values.
 //!
 //! Read from the sources: every `crate::` and `super::` path outside comments and unit
 //! tests (a unit test may use whatever it checks against) is an edge from the module
@@ -375,10 +376,11 @@ fn the_numeric_core_reads_no_disk_and_no_environment() {
     let mut found = Vec::new();
     let mut seen = 0;
     for (path, text) in &files {
-        if !path
-            .first()
-            .is_some_and(|top| ["magnify", "edges", "track", "modal"].contains(&top.as_str()))
-        {
+        // The generator renders in memory too; only its `files` write what it rendered.
+        let core = path.first().is_some_and(|top| {
+            ["magnify", "edges", "track", "modal", "synth"].contains(&top.as_str())
+        });
+        if !core || path == &["synth", "files"] {
             continue;
         }
         seen += 1;

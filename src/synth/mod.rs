@@ -10,8 +10,12 @@
 //! Gaussian point-spread function): the pixel's value is then the exact integral of the
 //! blurred object over the pixel, in closed form (see [`crate::raster::blurred_overlap`]). Every real
 //! camera has such a blur; without one an edge is a perfect step, which no lens makes.
+//!
+//! Scenes render in memory; `files` writes what they render as a recording folder or a
+//! video file.
 
 mod cantilever;
+mod files;
 mod square;
 
 use serde::{Deserialize, Serialize};
@@ -19,6 +23,7 @@ use serde::{Deserialize, Serialize};
 use crate::ingest::{FrameError, FrameSource, GrayImage, RecordingInfo};
 
 pub use cantilever::*;
+pub use files::{encode_video, write_video};
 pub use square::*;
 
 /// One 8-bit gray frame, row-major.
@@ -117,49 +122,6 @@ pub fn frame_png(scene: &dyn Scene, index: usize) -> Vec<u8> {
         1,
         &crate::ingest::decode::Pixels::U8(f.pixels),
     )
-}
-
-/// Writes `frame_000000.png`… and `truth.json` into `dir`, rendering frames in parallel.
-pub fn write_video(scene: &dyn Scene, dir: &std::path::Path) -> std::io::Result<Truth> {
-    use rayon::prelude::*;
-    std::fs::create_dir_all(dir)?;
-    (0..scene.frame_count())
-        .into_par_iter()
-        .try_for_each(|i| std::fs::write(dir.join(frame_name(i)), frame_png(scene, i)))?;
-    let truth = scene.truth();
-    let text = serde_json::to_string_pretty(&truth).map_err(std::io::Error::other)?;
-    std::fs::write(dir.join("truth.json"), text)?;
-    Ok(truth)
-}
-
-/// Encodes the frames [`write_video`] wrote into `dir` as one video file `out`, with
-/// FFmpeg and the given codec options (e.g. `["-c:v", "ffv1", "-pix_fmt", "gray"]`).
-pub fn encode_video(
-    dir: &std::path::Path,
-    fps: f64,
-    codec: &[&str],
-    out: &std::path::Path,
-) -> Result<(), String> {
-    let ffmpeg = crate::ffmpeg::ensure()?;
-    let output = std::process::Command::new(&ffmpeg)
-        .args(["-hide_banner", "-nostdin", "-loglevel", "error", "-y"])
-        .arg("-framerate")
-        .arg(fps.to_string())
-        .arg("-i")
-        .arg(dir.join("frame_%06d.png"))
-        .args(codec)
-        .arg(out)
-        .output()
-        .map_err(|e| format!("cannot run {}: {e}", ffmpeg.display()))?;
-    if output.status.success() {
-        Ok(())
-    } else {
-        Err(format!(
-            "FFmpeg could not encode {}: {}",
-            out.display(),
-            String::from_utf8_lossy(&output.stderr).trim()
-        ))
-    }
 }
 
 #[cfg(test)]
