@@ -1,7 +1,7 @@
 """Drives the real server with the client generated, unedited, from openapi/openapi.json:
 create a recording, upload two frames, seal it, read it back; then a recording of a still
 edge, a job on it (with an Idempotency-Key), its progress, its displacements and its modal
-results (spectra, frequencies, report)."""
+results (spectra, frequencies, report, the series table)."""
 
 import struct
 import sys
@@ -10,7 +10,7 @@ import zlib
 
 from hedpf_client import Client
 from hedpf_client.api.jobs import create as create_job, get as get_job
-from hedpf_client.api.results import create as compare, displacements, frequencies, magnified, report, spectra
+from hedpf_client.api.results import create as compare, displacements, export, frequencies, magnified, report, spectra
 from hedpf_client.api.recordings import create, get, put_frame, seal
 from hedpf_client.models import (
     BandSpec,
@@ -84,7 +84,12 @@ def job_on_a_still_edge(client: Client) -> None:
     assert freq.peaks == [], freq.peaks  # a still edge has no resonance
     rep = report.sync(id=job.id, client=client)
     assert isinstance(rep, Report) and rep.modes == [] and len(rep.directions) == 1, rep
-    print(f"generated client: job {job.id} on a still edge, |dx| < 0.2 px over {len(series.dx)} frames; spectra, frequencies and report read")
+    table = export.sync(id=job.id, name="series.csv", client=client)
+    assert isinstance(table, str), table
+    rows = [line.split(",") for line in table.split("\r\n")[:-1]]
+    assert rows[0] == ["time_s", "edge.dx_px", "edge.dy_px", "edge.std_x_px", "edge.std_y_px"], rows[0]
+    assert [float(r[1]) for r in rows[1:]] == series.dx, (rows, series.dx)
+    print(f"generated client: job {job.id} on a still edge, |dx| < 0.2 px over {len(series.dx)} frames; spectra, frequencies, report and series.csv read")
     still_job = job.id
 
     banded = JobSpec(

@@ -90,6 +90,7 @@ error_codes! {
     JobNotFinished = "job_not_finished",
     JobFinished = "job_finished",
     PreviewNotFound = "preview_not_found",
+    ExportNotFound = "export_not_found",
     EdgeModelUnavailable = "edge_model_unavailable",
     // A job's run.
     RoiRejected = "roi_rejected",

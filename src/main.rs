@@ -55,7 +55,8 @@ enum Command {
         bit_depth: u8,
         /// Also write displacements.json, spectra.json, frequencies.json, report.json and
         /// each magnified band's preview strip (magnified-band{B}-{ROI}.png)
-        /// (the service's result documents) into this folder.
+        /// (the service's result documents), and the tables series.csv, spectra.csv and
+        /// frequencies.csv (its exports), into this folder.
         #[arg(long)]
         results: Option<PathBuf>,
     },
@@ -195,6 +196,9 @@ async fn main() -> anyhow::Result<()> {
                     ("frequencies.json", &out.modal.frequencies),
                     ("report.json", &out.modal.report),
                 ] {
+                    std::fs::write(dir.join(name), text)?;
+                }
+                for (name, text) in hedpf::cli::csv_exports(&out)? {
                     std::fs::write(dir.join(name), text)?;
                 }
                 for p in &out.previews {

@@ -1,6 +1,8 @@
 //! The report stage: a finished run's outputs (the displacements, the modal stage's
 //! results, the magnified bands' preview strips) as the documents the store keeps and
-//! the API serves, each serialised here and nowhere else.
+//! the API serves, each serialised here and nowhere else; [`csv`] writes them as tables.
+
+pub mod csv;
 
 use crate::modal::{self, ModalResults, ModalSpec};
 use crate::track::Displacements;

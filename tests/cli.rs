@@ -44,6 +44,8 @@ fn synth_then_run_reproduces_the_true_motion() {
         .arg("--frames")
         .arg(&video)
         .args(["--fps", "250"])
+        .arg("--results")
+        .arg(dir.path().join("results"))
         .output()
         .unwrap();
     let stderr = String::from_utf8_lossy(&run.stderr);
@@ -52,6 +54,20 @@ fn synth_then_run_reproduces_the_true_motion() {
         stderr.contains("track: 80/80 frames"),
         "progress goes to stderr: {stderr}"
     );
+    let results = dir.path().join("results");
+    assert_eq!(
+        std::fs::read(results.join("displacements.json")).unwrap(),
+        run.stdout.strip_suffix(b"\n").unwrap(),
+        "the stored document is the one printed"
+    );
+    for table in ["spectra.csv", "frequencies.csv"] {
+        let text = std::fs::read_to_string(results.join(table)).unwrap();
+        assert!(text.lines().count() > 1, "{table}: {text}");
+    }
+    let series = std::fs::read_to_string(results.join("series.csv")).unwrap();
+    let rows: Vec<Vec<&str>> = series.lines().map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows[0][..2], ["time_s", "right_edge.dx_px"]);
+    assert_eq!(rows.len(), 81);
     let out: Displacements =
         serde_json::from_slice(&run.stdout).expect("stdout is the displacements document");
     assert_eq!(
@@ -61,6 +77,8 @@ fn synth_then_run_reproduces_the_true_motion() {
     let right = &out.series[0];
     assert_eq!(right.roi, "right_edge");
     assert_eq!(right.dx.len(), 80);
+    let csv_dx: Vec<f64> = rows[1..].iter().map(|r| r[1].parse().unwrap()).collect();
+    assert_eq!(csv_dx, right.dx, "the table holds the document's values");
     let t = trac(&right.dx, &truth.rois[0].dx);
     assert!(t > 0.999, "TRAC {t}");
 }

@@ -50,7 +50,7 @@ pub struct AppState {
         recordings::seal, recordings::put_frame, recordings::post_frames, recordings::get_frame,
         jobs::create, jobs::list, jobs::get, jobs::cancel, jobs::events,
         results::displacements, results::spectra, results::frequencies, results::report,
-        results::magnified, comparisons::create, edge_models::list,
+        results::magnified, results::export, comparisons::create, edge_models::list,
     ),
     components(schemas(error::Problem)),
     modifiers(&BearerAuth, &CommonResponses),
@@ -229,6 +229,7 @@ pub fn router(state: AppState) -> Router {
         .route("/jobs/{id}/frequencies", get(results::frequencies))
         .route("/jobs/{id}/report", get(results::report))
         .route("/jobs/{id}/magnified", get(results::magnified))
+        .route("/jobs/{id}/exports/{name}", get(results::export))
         .route("/comparisons", post(comparisons::create))
         .route("/edge-models", get(edge_models::list))
         .layer(axum::middleware::from_fn_with_state(

@@ -179,3 +179,60 @@ pub async fn magnified(
     )
         .into_response())
 }
+
+#[utoipa::path(
+    get, path = "/v1/jobs/{id}/exports/{name}", tag = "results",
+    params(
+        ("id" = String, Path, description = "Job id"),
+        ("name" = String, Path, description = "`series.csv`, `spectra.csv` or `frequencies.csv`"),
+    ),
+    responses(
+        (status = 200, description = "A succeeded job's results as a CSV table (RFC 4180, CRLF, a header line; numbers in the shortest form that reads back to the JSON's value, so a parsed table equals the JSON). `series.csv`: `time_s`, then per series `<roi>.dx_px`, `.dy_px`, `.std_x_px`, `.std_y_px` (`<roi>@band<k>` for a magnified band), a row per frame. `spectra.csv`: `roi,band,direction,frequency_hz,amplitude_px`, a row per series and bin. `frequencies.csv`: `frequency_hz,band,amplitude_px,relative,snr,support` (the supporting ROIs `;`-separated), a row per resonance. The `Content-Disposition` names the file `<job>-<name>`.", body = String, content_type = "text/csv"),
+        (status = 404, description = "`job_not_found`, or `export_not_found`: no export of that name", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "`job_not_finished`: the job has not succeeded", body = Problem, content_type = "application/problem+json"),
+    ),
+    security(("api_key" = []))
+)]
+pub async fn export(
+    State(state): State<AppState>,
+    ApiPath((id, name)): ApiPath<(String, String)>,
+) -> ApiResult<Response> {
+    use crate::report::csv;
+    if !csv::NAMES.contains(&name.as_str()) {
+        return Err(ApiError::new(
+            StatusCode::NOT_FOUND,
+            ErrorCode::ExportNotFound,
+            format!("no export {name:?}; there are {}", csv::NAMES.join(", ")),
+        ));
+    }
+    let displacements = state.store.displacements(&id).await?;
+    let read =
+        |e: serde_json::Error| ApiError::internal(format!("a stored document cannot be read: {e}"));
+    let d: Displacements = serde_json::from_str(&displacements).map_err(read)?;
+    let text = match name.as_str() {
+        "series.csv" => csv::series(&d),
+        "spectra.csv" => {
+            let spectra: Vec<SeriesSpectrum> =
+                serde_json::from_str(&modal(&state, &id, ModalPart::Spectra).await?)
+                    .map_err(read)?;
+            csv::spectra(&spectra, &d.units)
+        }
+        _ => {
+            let frequencies: Frequencies =
+                serde_json::from_str(&modal(&state, &id, ModalPart::Frequencies).await?)
+                    .map_err(read)?;
+            csv::frequencies(&frequencies, &d.units)
+        }
+    };
+    Ok((
+        [
+            (header::CONTENT_TYPE, "text/csv; charset=utf-8".to_owned()),
+            (
+                header::CONTENT_DISPOSITION,
+                format!("attachment; filename=\"{id}-{name}\""),
+            ),
+        ],
+        text,
+    )
+        .into_response())
+}

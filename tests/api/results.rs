@@ -112,6 +112,88 @@ async fn spectra_frequencies_and_report_of_the_square_match_its_truth() {
         assert!(t["mse"].as_f64().unwrap() < 4e-4, "{t}");
     }
     assert_eq!(report["cantilever"], Value::Null);
+
+    // The same results as tables: each parsed back equals the JSON, value for value.
+    let table = |name: &'static str| {
+        let app = &app;
+        let id = id.clone();
+        async move {
+            let r = app.get(&format!("/v1/jobs/{id}/exports/{name}")).await;
+            assert_eq!(r.status(), 200, "{name}");
+            assert_eq!(r.headers()["content-type"], "text/csv; charset=utf-8");
+            assert_eq!(
+                r.headers()["content-disposition"],
+                format!("attachment; filename=\"{id}-{name}\"").as_str()
+            );
+            let text = r.text().await.unwrap();
+            assert!(text.ends_with("\r\n"));
+            text.split_terminator("\r\n")
+                .map(|l| l.split(',').map(String::from).collect::<Vec<_>>())
+                .collect::<Vec<_>>()
+        }
+    };
+    let num = |s: &str| s.parse::<f64>().unwrap();
+    let displacements = get_json(&app, &format!("/v1/jobs/{id}/displacements")).await;
+    let rows = table("series.csv").await;
+    assert_eq!(
+        rows[0][..5],
+        [
+            "time_s",
+            "right_edge.dx_px",
+            "right_edge.dy_px",
+            "right_edge.std_x_px",
+            "right_edge.std_y_px"
+        ]
+    );
+    assert_eq!(rows.len(), 1 + 250);
+    for (k, s) in displacements["series"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .enumerate()
+    {
+        for (j, key) in ["dx", "dy", "std_x", "std_y"].into_iter().enumerate() {
+            let json: Vec<f64> = s[key]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_f64().unwrap())
+                .collect();
+            let csv: Vec<f64> = rows[1..].iter().map(|r| num(&r[1 + 4 * k + j])).collect();
+            assert_eq!(csv, json, "{key} of series {k}");
+        }
+    }
+    assert_eq!(num(&rows[250][0]), 249.0 / 250.0);
+    let rows = table("spectra.csv").await;
+    assert_eq!(rows.len(), 1 + 4 * 129, "a row per series and bin");
+    let mut at = 1;
+    for s in spectra {
+        for (f, a) in s["frequencies_hz"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .zip(s["amplitude"].as_array().unwrap())
+        {
+            let r = &rows[at];
+            assert_eq!(
+                (r[0].as_str(), r[2].as_str()),
+                (s["roi"].as_str().unwrap(), s["direction"].as_str().unwrap())
+            );
+            assert_eq!(
+                (num(&r[3]), num(&r[4])),
+                (f.as_f64().unwrap(), a.as_f64().unwrap())
+            );
+            at += 1;
+        }
+    }
+    let rows = table("frequencies.csv").await;
+    assert_eq!(rows.len(), 2);
+    assert_eq!(num(&rows[1][0]), f);
+    assert_eq!(num(&rows[1][2]), amplitude);
+    let missing = app.get(&format!("/v1/jobs/{id}/exports/series.xlsx")).await;
+    assert_eq!(missing.status(), 404);
+    let problem: Value = missing.json().await.unwrap();
+    assert_eq!(problem["code"], "export_not_found", "{problem}");
 }
 
 #[tokio::test]
