@@ -168,6 +168,8 @@ async fn main() -> anyhow::Result<()> {
             if let Some(dir) = data_dir {
                 config.data_dir = dir;
             }
+            // The tools the config names, before anything looks for them.
+            config.tools.clone().install();
             let runtime = load_runtime().await?;
             tracing::info!("ONNX Runtime loaded from {}", runtime.path.display());
             let app = Application::build(config).await?;

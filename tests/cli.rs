@@ -201,3 +201,46 @@ fn run_takes_a_cine_file_at_its_own_rate() {
     assert_eq!(s.dx.len(), 235);
     assert!(s.dx.iter().chain(&s.dy).all(|v| v.is_finite()));
 }
+
+#[test]
+fn serve_looks_for_onnx_runtime_where_its_config_file_says() {
+    let dir = tempfile::tempdir().unwrap();
+    let missing = dir.path().join("no-such-libonnxruntime.so");
+    let config = dir.path().join("hedpf.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[tools]\nonnxruntime = {:?}\n",
+            missing.display().to_string()
+        ),
+    )
+    .unwrap();
+    let mut serve = Command::new(env!("CARGO_BIN_EXE_hedpf"))
+        .args(["serve", "--bind", "127.0.0.1:0", "--data-dir"])
+        .arg(dir.path().join("data"))
+        .arg("--config")
+        .arg(&config)
+        .env_remove("ORT_DYLIB_PATH")
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Started with another library, it would serve until stopped.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    let status = loop {
+        if let Some(status) = serve.try_wait().unwrap() {
+            break status;
+        }
+        if std::time::Instant::now() > deadline {
+            serve.kill().unwrap();
+            panic!("serve started without the configured ONNX Runtime");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    };
+    let mut stderr = String::new();
+    std::io::Read::read_to_string(&mut serve.stderr.take().unwrap(), &mut stderr).unwrap();
+    assert!(!status.success());
+    assert!(
+        stderr.contains("no-such-libonnxruntime.so"),
+        "the error names the configured library: {stderr}"
+    );
+}
