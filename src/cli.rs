@@ -125,15 +125,19 @@ impl RunFrames {
 /// The CSV tables of a run's documents, by file name (see [`crate::report::csv`]).
 pub fn csv_exports(documents: &Documents) -> anyhow::Result<Vec<(&'static str, String)>> {
     use crate::report::csv;
-    let d: crate::track::Displacements = serde_json::from_str(&documents.displacements)?;
-    let spectra: Vec<crate::modal::SeriesSpectrum> =
-        serde_json::from_str(&documents.modal.spectra)?;
-    let frequencies: crate::modal::Frequencies =
-        serde_json::from_str(&documents.modal.frequencies)?;
     Ok(vec![
-        (csv::NAMES[0], csv::series(&d)),
-        (csv::NAMES[1], csv::spectra(&spectra, &d.units)),
-        (csv::NAMES[2], csv::frequencies(&frequencies, &d.units)),
+        (
+            "series.csv",
+            csv::series(&serde_json::from_str(&documents.displacements)?),
+        ),
+        (
+            "spectra.csv",
+            csv::spectra(&serde_json::from_str::<Vec<_>>(&documents.modal.spectra)?),
+        ),
+        (
+            "frequencies.csv",
+            csv::frequencies(&serde_json::from_str(&documents.modal.frequencies)?),
+        ),
     ])
 }
 

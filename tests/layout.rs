@@ -354,13 +354,12 @@ fn the_numeric_core_uses_nothing_of_the_service_shell() {
 /// The places in `code` (already without comments, strings and unit tests) that reach the
 /// disk, the environment or other processes.
 fn io_in(code: &str) -> Vec<&'static str> {
-    const IO: [&str; 9] = [
-        "std::fs",
+    // Each also matches its `std::` path.
+    const IO: [&str; 7] = [
         "fs::",
         "File::",
-        "std::env::var",
         "env::var",
-        "std::process",
+        "process::",
         "Command::new",
         "read_dir",
         "OpenOptions",
@@ -393,7 +392,7 @@ fn the_numeric_core_reads_no_disk_and_no_environment() {
     // The check is not blind: a write outside a unit test is seen, one inside is not.
     let seeded =
         "fn f() { std::fs::write(p, b) }\n#[cfg(test)]\nmod t { fn g() { std::env::var(\"X\"); } }";
-    assert_eq!(io_in(&code_of(seeded)), vec!["std::fs", "fs::"]);
+    assert_eq!(io_in(&code_of(seeded)), vec!["fs::"]);
 }
 
 #[test]

@@ -10,8 +10,8 @@ use hedpf::error_code::ErrorCode;
 use hedpf::ingest::NewFrame;
 use hedpf::report::{Documents, ModalDocuments, Preview};
 use hedpf::store::{
-    JobState, Lease, NewJob, NewRecording, Progress, PutOutcome, SourceWarning, SqliteStore, Store,
-    StoreError, Swept, now_ms,
+    JobRow, JobState, Lease, NewJob, NewRecording, Progress, PutOutcome, SourceWarning,
+    SqliteStore, Store, StoreError, Swept, now_ms,
 };
 
 /// A fresh, empty store of each backend, with what keeps it alive.
@@ -67,6 +67,15 @@ fn new_job(recording: &str, spec: &str, key: Option<&str>, max_attempts: u32) ->
         max_attempts,
         frames: 3,
     }
+}
+
+/// A new queued job of `recording` with an empty spec and no idempotency key.
+async fn queued(store: &Store, recording: &str, max_attempts: u32) -> JobRow {
+    store
+        .create_job(new_job(recording, "{}", None, max_attempts))
+        .await
+        .unwrap()
+        .0
 }
 
 fn progress(stage: &str, done: u64) -> Progress {
@@ -326,14 +335,8 @@ fn documents() -> Documents {
 async fn workers_claim_oldest_first_and_only_the_lease_holder_finishes() {
     for (backend, store, _dir) in backends().await {
         let recording = sealed(&store, 3).await;
-        let (a, _) = store
-            .create_job(new_job(&recording, "{}", None, 3))
-            .await
-            .unwrap();
-        let (b, _) = store
-            .create_job(new_job(&recording, "{}", None, 3))
-            .await
-            .unwrap();
+        let a = queued(&store, &recording, 3).await;
+        let b = queued(&store, &recording, 3).await;
         let claimed = store.claim_job("w1", 60_000).await.unwrap().unwrap();
         assert_eq!(claimed.id, a.id, "{backend}: the oldest first");
         assert_eq!(
@@ -453,10 +456,7 @@ async fn workers_claim_oldest_first_and_only_the_lease_holder_finishes() {
 async fn a_failed_job_keeps_its_code_and_a_requeued_one_waits_its_turn() {
     for (backend, store, _dir) in backends().await {
         let recording = sealed(&store, 3).await;
-        let (job, _) = store
-            .create_job(new_job(&recording, "{}", None, 3))
-            .await
-            .unwrap();
+        let job = queued(&store, &recording, 3).await;
         store.claim_job("w1", 60_000).await.unwrap().unwrap();
 
         // A transient failure: queued again, claimable only from `not_before`, the
@@ -477,10 +477,7 @@ async fn a_failed_job_keeps_its_code_and_a_requeued_one_waits_its_turn() {
         );
 
         // Released at shutdown: claimable at once, the attempt not counted.
-        let (other, _) = store
-            .create_job(new_job(&recording, "{}", None, 3))
-            .await
-            .unwrap();
+        let other = queued(&store, &recording, 3).await;
         assert_eq!(
             store.claim_job("w1", 60_000).await.unwrap().unwrap().id,
             other.id
@@ -541,23 +538,14 @@ async fn a_failed_job_keeps_its_code_and_a_requeued_one_waits_its_turn() {
 async fn the_sweep_requeues_a_dead_workers_job_until_its_attempts_run_out() {
     for (backend, store, _dir) in backends().await {
         let recording = sealed(&store, 3).await;
-        let (job, _) = store
-            .create_job(new_job(&recording, "{}", None, 2))
-            .await
-            .unwrap();
-        let (cancelled, _) = store
-            .create_job(new_job(&recording, "{}", None, 2))
-            .await
-            .unwrap();
+        let job = queued(&store, &recording, 2).await;
+        let cancelled = queued(&store, &recording, 2).await;
         // Both claimed under a lease that runs out at once; one of them asked to cancel.
         store.claim_job("w1", 1).await.unwrap().unwrap();
         store.claim_job("w2", 1).await.unwrap().unwrap();
         store.request_cancel(&cancelled.id).await.unwrap();
         // A live lease is left alone.
-        let (live, _) = store
-            .create_job(new_job(&recording, "{}", None, 2))
-            .await
-            .unwrap();
+        let live = queued(&store, &recording, 2).await;
         store.claim_job("w3", 60_000).await.unwrap().unwrap();
         tokio::time::sleep(Duration::from_millis(20)).await;
 

@@ -198,30 +198,33 @@ pub async fn export(
     ApiPath((id, name)): ApiPath<(String, String)>,
 ) -> ApiResult<Response> {
     use crate::report::csv;
-    if !csv::NAMES.contains(&name.as_str()) {
-        return Err(ApiError::new(
-            StatusCode::NOT_FOUND,
-            ErrorCode::ExportNotFound,
-            format!("no export {name:?}; there are {}", csv::NAMES.join(", ")),
-        ));
-    }
-    let displacements = state.store.displacements(&id).await?;
     let read =
         |e: serde_json::Error| ApiError::internal(format!("a stored document cannot be read: {e}"));
-    let d: Displacements = serde_json::from_str(&displacements).map_err(read)?;
+    // Only the document a table is made from is read and decoded.
     let text = match name.as_str() {
-        "series.csv" => csv::series(&d),
+        "series.csv" => {
+            let d: Displacements =
+                serde_json::from_str(&state.store.displacements(&id).await?).map_err(read)?;
+            csv::series(&d)
+        }
         "spectra.csv" => {
             let spectra: Vec<SeriesSpectrum> =
                 serde_json::from_str(&modal(&state, &id, ModalPart::Spectra).await?)
                     .map_err(read)?;
-            csv::spectra(&spectra, &d.units)
+            csv::spectra(&spectra)
         }
-        _ => {
+        "frequencies.csv" => {
             let frequencies: Frequencies =
                 serde_json::from_str(&modal(&state, &id, ModalPart::Frequencies).await?)
                     .map_err(read)?;
-            csv::frequencies(&frequencies, &d.units)
+            csv::frequencies(&frequencies)
+        }
+        _ => {
+            return Err(ApiError::new(
+                StatusCode::NOT_FOUND,
+                ErrorCode::ExportNotFound,
+                format!("no export {name:?}; there are {}", csv::NAMES.join(", ")),
+            ));
         }
     };
     Ok((

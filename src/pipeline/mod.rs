@@ -382,7 +382,7 @@ pub fn run_timed(
         Output {
             displacements: Displacements {
                 fps: job.fps,
-                units: "px".into(),
+                units: crate::track::UNITS.into(),
                 series,
                 magnification,
             },

@@ -5,7 +5,7 @@
 //! from; text fields are quoted as RFC 4180 says when they need it. Lines end in CRLF.
 
 use crate::modal::{Frequencies, SeriesSpectrum};
-use crate::track::{Displacements, Series};
+use crate::track::{Displacements, Series, UNITS};
 
 /// The exports by file name, as `GET /v1/jobs/{id}/exports/{name}` and
 /// `hedpf run --results` name them.
@@ -62,9 +62,9 @@ pub fn series(d: &Displacements) -> String {
     out
 }
 
-/// `roi,band,direction,frequency_hz,amplitude_<units>`: every bin of every series'
-/// spectrum, series after series.
-pub fn spectra(spectra: &[SeriesSpectrum], units: &str) -> String {
+/// `roi,band,direction,frequency_hz,amplitude_px`: every bin of every series' spectrum,
+/// series after series.
+pub fn spectra(spectra: &[SeriesSpectrum]) -> String {
     let mut out = String::new();
     line(
         &mut out,
@@ -73,7 +73,7 @@ pub fn spectra(spectra: &[SeriesSpectrum], units: &str) -> String {
             "band".into(),
             "direction".into(),
             "frequency_hz".into(),
-            field(&format!("amplitude_{units}")),
+            format!("amplitude_{UNITS}"),
         ],
     );
     for s in spectra {
@@ -97,16 +97,16 @@ pub fn spectra(spectra: &[SeriesSpectrum], units: &str) -> String {
     out
 }
 
-/// `frequency_hz,band,amplitude_<units>,relative,snr,support`: the resonances, ascending;
+/// `frequency_hz,band,amplitude_px,relative,snr,support`: the resonances, ascending;
 /// `support` lists the ROIs behind each, `;`-separated.
-pub fn frequencies(f: &Frequencies, units: &str) -> String {
+pub fn frequencies(f: &Frequencies) -> String {
     let mut out = String::new();
     line(
         &mut out,
         &[
             "frequency_hz".into(),
             "band".into(),
-            field(&format!("amplitude_{units}")),
+            format!("amplitude_{UNITS}"),
             "relative".into(),
             "snr".into(),
             "support".into(),
@@ -244,7 +244,7 @@ mod tests {
                 amplitude: vec![2e-17, 0.25, 7.0],
             },
         ];
-        let rows = parse(&spectra(&spectra_in, "px"));
+        let rows = parse(&spectra(&spectra_in));
         assert_eq!(
             rows[0],
             ["roi", "band", "direction", "frequency_hz", "amplitude_px"]
@@ -269,7 +269,7 @@ mod tests {
             ]
         }))
         .unwrap();
-        let rows = parse(&frequencies(&f, "px"));
+        let rows = parse(&frequencies(&f));
         assert_eq!(
             rows,
             [

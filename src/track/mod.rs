@@ -16,7 +16,7 @@ use crate::rng::{NormalTable, Stream};
 use particle_filter::{EdgeView, FilterParams, ParticleFilter, Reading};
 use subpixel::{Across, EdgeReading, Setup, Unreadable};
 
-pub use series::{Direction, Displacements, Series};
+pub use series::{Direction, Displacements, Series, UNITS};
 
 /// One ROI's gray crop (0–255), with the ROI's top-left corner in it.
 pub struct GrayView<'a> {

@@ -68,6 +68,9 @@ pub struct Series {
     pub assessment: Assessment,
 }
 
+/// What every displacement, standard error and spectrum amplitude is measured in.
+pub const UNITS: &str = "px";
+
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema, PartialEq)]
 pub struct Displacements {
     pub fps: f64,
