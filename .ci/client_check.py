@@ -1,12 +1,17 @@
 """Drives the real server with the client generated, unedited, from openapi/openapi.json:
 create a recording, upload two frames, seal it, read it back; then a recording of a still
 edge, a job on it (with an Idempotency-Key), its progress, its displacements and its modal
-results (spectra, frequencies, report, the series table)."""
+results (spectra, frequencies, report, the series table); a magnified job's results.uff,
+read back by pyuff."""
 
+import os
 import struct
 import sys
+import tempfile
 import time
 import zlib
+
+import uff_check
 
 from hedpf_client import Client
 from hedpf_client.api.jobs import create as create_job, get as get_job
@@ -106,6 +111,15 @@ def job_on_a_still_edge(client: Client) -> None:
     strip = magnified.sync_detailed(id=job.id, client=client, band=0, roi="edge")
     assert strip.status_code == 200 and strip.content.startswith(b"\x89PNG"), strip.status_code
     print(f"generated client: job {job.id} magnified band 0: two series and a {len(strip.content)}-byte preview strip")
+    uff = export.sync(id=job.id, name="results.uff", client=client)
+    assert isinstance(uff, str) and uff.startswith("    -1\n  2411\n"), uff[:40]
+    raw = lambda name: client.get_httpx_client().get(f"/v1/jobs/{job.id}/{name}").json()
+    with tempfile.TemporaryDirectory() as folder:
+        path = os.path.join(folder, "results.uff")
+        with open(path, "w") as f:
+            f.write(uff)
+        counts = uff_check.check(path, raw("displacements"), raw("spectra"), raw("report"), [r.to_dict() for r in banded.rois])
+    print(f"generated client: job {job.id}'s results.uff read by pyuff, {counts[0]} records, each equal to the JSON")
     cmp = compare.sync(client=client, body=ComparisonRequest(job_a=still_job, job_b=job.id))
     assert isinstance(cmp, Comparison) and cmp.recording_id == rec.id, cmp
     assert {(e.roi, e.direction.value) for e in cmp.entries} == {("edge", "x"), ("edge", "y")}, cmp.entries

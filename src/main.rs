@@ -55,10 +55,14 @@ enum Command {
         bit_depth: u8,
         /// Also write displacements.json, spectra.json, frequencies.json, report.json and
         /// each magnified band's preview strip (magnified-band{B}-{ROI}.png)
-        /// (the service's result documents), and the tables series.csv, spectra.csv and
-        /// frequencies.csv (its exports), into this folder.
+        /// (the service's result documents), and its exports: the tables series.csv,
+        /// spectra.csv, frequencies.csv, shapes.csv, mac.csv and trac.csv, and results.uff
+        /// (Universal File Format), into this folder.
         #[arg(long)]
         results: Option<PathBuf>,
+        /// The size of a pixel on the structure, mm: results.uff is then in mm, not px.
+        #[arg(long)]
+        pixel_size_mm: Option<f64>,
     },
     /// The paper's Table 2 cantilever: analytic and finite-element bending frequencies.
     Beam {
@@ -183,9 +187,16 @@ async fn main() -> anyhow::Result<()> {
             fps,
             bit_depth,
             results,
+            pixel_size_mm,
         } => {
+            if let Some(p) = pixel_size_mm
+                && !(p.is_finite() && p > 0.0)
+            {
+                anyhow::bail!("--pixel-size-mm: must be a number greater than 0, got {p}");
+            }
             let text = std::fs::read_to_string(&job)
                 .map_err(|e| anyhow::anyhow!("{}: {e}", job.display()))?;
+            let spec_json = text.clone();
             let out = tokio::task::spawn_blocking(move || {
                 hedpf::cli::run_job(&text, &frames, fps, bit_depth)
             })
@@ -200,7 +211,7 @@ async fn main() -> anyhow::Result<()> {
                 ] {
                     std::fs::write(dir.join(name), text)?;
                 }
-                for (name, text) in hedpf::cli::csv_exports(&out)? {
+                for (name, text) in hedpf::cli::exports(&spec_json, &out, pixel_size_mm)? {
                     std::fs::write(dir.join(name), text)?;
                 }
                 for p in &out.previews {

@@ -3,6 +3,7 @@
 //! the API serves, each serialised here and nowhere else; [`csv`] writes them as tables.
 
 pub mod csv;
+pub mod uff;
 
 use crate::modal::{self, ModalResults, ModalSpec};
 use crate::track::Displacements;

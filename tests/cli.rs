@@ -60,10 +60,22 @@ fn synth_then_run_reproduces_the_true_motion() {
         run.stdout.strip_suffix(b"\n").unwrap(),
         "the stored document is the one printed"
     );
-    for table in ["spectra.csv", "frequencies.csv"] {
+    for table in ["spectra.csv", "frequencies.csv", "shapes.csv"] {
         let text = std::fs::read_to_string(results.join(table)).unwrap();
         assert!(text.lines().count() > 1, "{table}: {text}");
     }
+    // No reference in this job: MAC and TRAC tables are their header.
+    for table in ["mac.csv", "trac.csv"] {
+        let text = std::fs::read_to_string(results.join(table)).unwrap();
+        assert_eq!(text.lines().count(), 1, "{table}: {text}");
+    }
+    let uff = std::fs::read_to_string(results.join("results.uff")).unwrap();
+    assert!(uff.starts_with("    -1\n  2411\n"), "{}", &uff[..40]);
+    assert_eq!(
+        uff.lines().filter(|l| *l == "    58").count(),
+        2 * 2 + 4,
+        "dx and dy of 2 ROIs, 4 spectra"
+    );
     let series = std::fs::read_to_string(results.join("series.csv")).unwrap();
     let rows: Vec<Vec<&str>> = series.lines().map(|l| l.split(',').collect()).collect();
     assert_eq!(rows[0][..2], ["time_s", "right_edge.dx_px"]);

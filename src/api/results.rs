@@ -184,10 +184,10 @@ pub async fn magnified(
     get, path = "/v1/jobs/{id}/exports/{name}", tag = "results",
     params(
         ("id" = String, Path, description = "Job id"),
-        ("name" = String, Path, description = "`series.csv`, `spectra.csv` or `frequencies.csv`"),
+        ("name" = String, Path, description = "`series.csv`, `spectra.csv`, `frequencies.csv`, `shapes.csv`, `mac.csv`, `trac.csv` or `results.uff`"),
     ),
     responses(
-        (status = 200, description = "A succeeded job's results as a CSV table (RFC 4180, CRLF, a header line; numbers in the shortest form that reads back to the JSON's value, so a parsed table equals the JSON). `series.csv`: `time_s`, then per series `<roi>.dx_px`, `.dy_px`, `.std_x_px`, `.std_y_px` (`<roi>@band<k>` for a magnified band), a row per frame. `spectra.csv`: `roi,band,direction,frequency_hz,amplitude_px`, a row per series and bin. `frequencies.csv`: `frequency_hz,band,amplitude_px,relative,snr,support` (the supporting ROIs `;`-separated), a row per resonance. The `Content-Disposition` names the file `<job>-<name>`.", body = String, content_type = "text/csv"),
+        (status = 200, description = "A succeeded job's results as a file.\n\n**CSV tables** (`text/csv`; RFC 4180, CRLF, a header line; numbers in the shortest form that reads back to the JSON's value, so a parsed table equals the JSON):\n- `series.csv`: `time_s`, then per series `<roi>.dx_px`, `.dy_px`, `.std_x_px`, `.std_y_px` (`<roi>@band<k>` for a magnified band), a row per frame.\n- `spectra.csv`: `roi,band,direction,frequency_hz,amplitude_px`, a row per series and bin.\n- `frequencies.csv`: `frequency_hz,band,amplitude_px,relative,snr,support` (the supporting ROIs `;`-separated), a row per resonance.\n- `shapes.csv`: `mode,frequency_hz,band,roi,direction,ods`, a row per mode and ROI (modes from 1 in the report's order; `ods` empty for an ROI left out).\n- `mac.csv`: `mode,frequency_hz,band,reference,reference_source,reference_frequency_hz,mac`, a row per mode and reference shape (header only without a reference).\n- `trac.csv`: `roi,band,direction,trac,mse_px2`, a row per series with a reference series (header only without one).\n\n**`results.uff`** (`text/plain`): the Universal File Format, ASCII: dataset 2411 with the ROI centres as nodes (node n is the n-th ROI; x right, y down, z into the scene), 58 for every displacement series (time response; direction 1 = +x, 2 = +y) and every amplitude spectrum, 55 for every mode's ODS at its frequency (normal-mode layout, three translations per node). In mm where the recording has `pixel_size_mm`, else px. A magnified band's records have load case band + 1. Series values and coordinates in double precision, the abscissa's start and step and the shapes in E13.5.\n\nThe `Content-Disposition` names the file `<job>-<name>`.", content((String = "text/csv"), (String = "text/plain"))),
         (status = 404, description = "`job_not_found`, or `export_not_found`: no export of that name", body = Problem, content_type = "application/problem+json"),
         (status = 409, description = "`job_not_finished`: the job has not succeeded", body = Problem, content_type = "application/problem+json"),
     ),
@@ -197,7 +197,7 @@ pub async fn export(
     State(state): State<AppState>,
     ApiPath((id, name)): ApiPath<(String, String)>,
 ) -> ApiResult<Response> {
-    use crate::report::csv;
+    use crate::report::{csv, uff};
     let read =
         |e: serde_json::Error| ApiError::internal(format!("a stored document cannot be read: {e}"));
     // Only the document a table is made from is read and decoded.
@@ -219,17 +219,67 @@ pub async fn export(
                     .map_err(read)?;
             csv::frequencies(&frequencies)
         }
+        "shapes.csv" | "mac.csv" | "trac.csv" => {
+            let report: Report =
+                serde_json::from_str(&modal(&state, &id, ModalPart::Report).await?)
+                    .map_err(read)?;
+            match name.as_str() {
+                "shapes.csv" => {
+                    let spec: JobSpec =
+                        serde_json::from_str(&state.store.job(&id).await?.spec).map_err(read)?;
+                    let rois: Vec<String> = spec.rois.into_iter().map(|r| r.name).collect();
+                    csv::shapes(&report, &rois)
+                }
+                "mac.csv" => csv::mac(&report),
+                _ => csv::trac(&report),
+            }
+        }
+        uff::NAME => {
+            let report: Report =
+                serde_json::from_str(&modal(&state, &id, ModalPart::Report).await?)
+                    .map_err(read)?;
+            let spectra: Vec<SeriesSpectrum> =
+                serde_json::from_str(&modal(&state, &id, ModalPart::Spectra).await?)
+                    .map_err(read)?;
+            let d: Displacements =
+                serde_json::from_str(&state.store.displacements(&id).await?).map_err(read)?;
+            let job = state.store.job(&id).await?;
+            let spec: JobSpec = serde_json::from_str(&job.spec).map_err(read)?;
+            // A job is deleted with its recording, so the recording is there.
+            let pixel_size_mm = state
+                .store
+                .recording(&job.recording_id)
+                .await?
+                .pixel_size_mm;
+            uff::render(uff::Input {
+                job: &id,
+                nodes: &uff::Node::of_rois(&spec.rois),
+                pixel_size_mm,
+                displacements: &d,
+                spectra: &spectra,
+                report: &report,
+            })
+        }
         _ => {
             return Err(ApiError::new(
                 StatusCode::NOT_FOUND,
                 ErrorCode::ExportNotFound,
-                format!("no export {name:?}; there are {}", csv::NAMES.join(", ")),
+                format!(
+                    "no export {name:?}; there are {}, {}",
+                    csv::NAMES.join(", "),
+                    uff::NAME
+                ),
             ));
         }
     };
+    let content_type = if name.ends_with(".csv") {
+        "text/csv; charset=utf-8"
+    } else {
+        "text/plain; charset=utf-8"
+    };
     Ok((
         [
-            (header::CONTENT_TYPE, "text/csv; charset=utf-8".to_owned()),
+            (header::CONTENT_TYPE, content_type.to_owned()),
             (
                 header::CONTENT_DISPOSITION,
                 format!("attachment; filename=\"{id}-{name}\""),

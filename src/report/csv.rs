@@ -1,15 +1,24 @@
 //! A job's results as CSV tables, for spreadsheets and for modal software that imports
 //! tables: the displacement series (one row per frame), the spectra (one row per series
-//! and bin) and the resonances (one row per peak). Numbers are written in Rust's shortest
+//! and bin), the resonances (one row per peak), and the report's shapes (one row per mode
+//! and ROI), MAC (one row per mode and reference shape) and TRAC (one row per series).
+//! Numbers are written in Rust's shortest
 //! form that reads back to the same `f64`, so a table parsed back equals the JSON it came
 //! from; text fields are quoted as RFC 4180 says when they need it. Lines end in CRLF.
 
-use crate::modal::{Frequencies, SeriesSpectrum};
-use crate::track::{Displacements, Series, UNITS};
+use crate::modal::{Frequencies, Report, SeriesSpectrum};
+use crate::track::{Direction, Displacements, Series, UNITS};
 
-/// The exports by file name, as `GET /v1/jobs/{id}/exports/{name}` and
+/// The tables by file name, as `GET /v1/jobs/{id}/exports/{name}` and
 /// `hedpf run --results` name them.
-pub const NAMES: [&str; 3] = ["series.csv", "spectra.csv", "frequencies.csv"];
+pub const NAMES: [&str; 6] = [
+    "series.csv",
+    "spectra.csv",
+    "frequencies.csv",
+    "shapes.csv",
+    "mac.csv",
+    "trac.csv",
+];
 
 /// One field, quoted where it holds a comma, a quote or a line break.
 fn field(text: &str) -> String {
@@ -23,6 +32,17 @@ fn field(text: &str) -> String {
 fn line(out: &mut String, fields: &[String]) {
     out.push_str(&fields.join(","));
     out.push_str("\r\n");
+}
+
+fn direction(d: Direction) -> &'static str {
+    match d {
+        Direction::X => "x",
+        Direction::Y => "y",
+    }
+}
+
+fn optional(v: Option<f64>) -> String {
+    v.map_or_else(String::new, |x| x.to_string())
 }
 
 fn band(band: Option<u32>) -> String {
@@ -77,10 +97,7 @@ pub fn spectra(spectra: &[SeriesSpectrum]) -> String {
         ],
     );
     for s in spectra {
-        let direction = match s.direction {
-            crate::track::Direction::X => "x",
-            crate::track::Direction::Y => "y",
-        };
+        let direction = direction(s.direction);
         for (f, a) in s.frequencies_hz.iter().zip(&s.amplitude) {
             line(
                 &mut out,
@@ -128,10 +145,114 @@ pub fn frequencies(f: &Frequencies) -> String {
     out
 }
 
+/// `mode,frequency_hz,band,roi,direction,ods`: each mode's operational deflection shape,
+/// a row per mode and ROI (modes numbered from 1 in the report's order, ROIs in the job's
+/// order, `rois` naming them); `ods` is empty for an ROI left out of the shapes.
+pub fn shapes(report: &Report, rois: &[String]) -> String {
+    let mut out = String::new();
+    line(
+        &mut out,
+        &[
+            "mode".into(),
+            "frequency_hz".into(),
+            "band".into(),
+            "roi".into(),
+            "direction".into(),
+            "ods".into(),
+        ],
+    );
+    for (m, mode) in report.modes.iter().enumerate() {
+        for (i, value) in mode.ods.iter().enumerate() {
+            line(
+                &mut out,
+                &[
+                    (m + 1).to_string(),
+                    mode.frequency_hz.to_string(),
+                    band(mode.band),
+                    field(rois.get(i).map_or("", String::as_str)),
+                    report
+                        .directions
+                        .get(i)
+                        .map_or("", |d| direction(*d))
+                        .into(),
+                    optional(*value),
+                ],
+            );
+        }
+    }
+    out
+}
+
+/// `mode,frequency_hz,band,reference,reference_source,reference_frequency_hz,mac`: the MAC
+/// of each mode's shape with each reference shape (numbered from 1, in the report's
+/// column order), a row per pair; only the header when the job had no reference.
+pub fn mac(report: &Report) -> String {
+    let mut out = String::new();
+    line(
+        &mut out,
+        &[
+            "mode".into(),
+            "frequency_hz".into(),
+            "band".into(),
+            "reference".into(),
+            "reference_source".into(),
+            "reference_frequency_hz".into(),
+            "mac".into(),
+        ],
+    );
+    if let Some(mac) = &report.mac {
+        for (m, (mode, row)) in report.modes.iter().zip(&mac.values).enumerate() {
+            for (r, (reference, value)) in mac.reference.iter().zip(row).enumerate() {
+                line(
+                    &mut out,
+                    &[
+                        (m + 1).to_string(),
+                        mode.frequency_hz.to_string(),
+                        band(mode.band),
+                        (r + 1).to_string(),
+                        field(&reference.source),
+                        optional(reference.frequency_hz),
+                        value.to_string(),
+                    ],
+                );
+            }
+        }
+    }
+    out
+}
+
+/// `roi,band,direction,trac,mse_px2`: each series' agreement with its reference series;
+/// only the header when the job had none.
+pub fn trac(report: &Report) -> String {
+    let mut out = String::new();
+    line(
+        &mut out,
+        &[
+            "roi".into(),
+            "band".into(),
+            "direction".into(),
+            "trac".into(),
+            format!("mse_{UNITS}2"),
+        ],
+    );
+    for t in report.trac.iter().flatten() {
+        line(
+            &mut out,
+            &[
+                field(&t.roi),
+                band(t.band),
+                direction(t.direction).into(),
+                t.trac.to_string(),
+                t.mse.to_string(),
+            ],
+        );
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::track::Direction;
 
     /// The fields of each CSV line, quotes undone (a reader of RFC 4180's subset this
     /// module writes: no line breaks inside fields).
@@ -285,5 +406,65 @@ mod tests {
                 vec!["31.4", "0", "0.01", "0.5", "3", "a"],
             ]
         );
+    }
+    #[test]
+    fn the_shapes_mac_and_trac_read_back_to_every_value() {
+        let report: Report = serde_json::from_value(serde_json::json!({
+            "directions": ["y", "x"],
+            "ods_method": "real",
+            "modes": [
+                { "frequency_hz": 12.345678901, "band": null, "ods": [1.0, null] },
+                { "frequency_hz": 77.0, "band": 1, "ods": [-0.123456789012345, 1.0] }
+            ],
+            "mac": {
+                "values": [[0.999912345, 0.01], [2e-5, 0.98765]],
+                "reference": [
+                    { "source": "cantilever", "frequency_hz": 12.3, "shape": [1.0, 0.5] },
+                    { "source": "mode_shapes", "frequency_hz": null, "shape": [0.5, 1.0] }
+                ]
+            },
+            "trac": [
+                { "roi": "tip, \"A\"", "band": null, "direction": "y", "trac": 0.9993, "mse": 1.5e-5 }
+            ],
+            "cantilever": null
+        }))
+        .unwrap();
+        let rows = parse(&shapes(&report, &["tip, \"A\"".into(), "root".into()]));
+        assert_eq!(
+            rows,
+            [
+                vec!["mode", "frequency_hz", "band", "roi", "direction", "ods"],
+                vec!["1", "12.345678901", "", "tip, \"A\"", "y", "1"],
+                vec!["1", "12.345678901", "", "root", "x", ""],
+                vec!["2", "77", "1", "tip, \"A\"", "y", "-0.123456789012345"],
+                vec!["2", "77", "1", "root", "x", "1"],
+            ]
+        );
+        let rows = parse(&mac(&report));
+        assert_eq!(rows.len(), 5, "a header and a row per mode and reference");
+        assert_eq!(
+            rows[2],
+            ["1", "12.345678901", "", "2", "mode_shapes", "", "0.01"]
+        );
+        assert_eq!(
+            rows[3],
+            ["2", "77", "1", "1", "cantilever", "12.3", "0.00002"]
+        );
+        assert_eq!(numbers(6, &rows[1..]), [0.999912345, 0.01, 2e-5, 0.98765]);
+        let rows = parse(&trac(&report));
+        assert_eq!(
+            rows,
+            [
+                vec!["roi", "band", "direction", "trac", "mse_px2"],
+                vec!["tip, \"A\"", "", "y", "0.9993", "0.000015"],
+            ]
+        );
+        let none = Report {
+            mac: None,
+            trac: None,
+            ..report
+        };
+        assert_eq!(mac(&none).lines().count(), 1, "the header alone");
+        assert_eq!(trac(&none).lines().count(), 1);
     }
 }

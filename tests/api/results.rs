@@ -190,10 +190,91 @@ async fn spectra_frequencies_and_report_of_the_square_match_its_truth() {
     assert_eq!(rows.len(), 2);
     assert_eq!(num(&rows[1][0]), f);
     assert_eq!(num(&rows[1][2]), amplitude);
+    let rows = table("shapes.csv").await;
+    assert_eq!(
+        rows[0],
+        ["mode", "frequency_hz", "band", "roi", "direction", "ods"]
+    );
+    let f_text = f.to_string();
+    let ods_text: Vec<String> = ods.iter().map(f64::to_string).collect();
+    assert_eq!(rows[1], ["1", &f_text, "", "right_edge", "x", &ods_text[0]]);
+    assert_eq!(
+        rows[2],
+        ["1", &f_text, "", "bottom_edge", "y", &ods_text[1]]
+    );
+    assert_eq!(rows.len(), 3);
+    let rows = table("mac.csv").await;
+    assert_eq!(
+        rows[0],
+        [
+            "mode",
+            "frequency_hz",
+            "band",
+            "reference",
+            "reference_source",
+            "reference_frequency_hz",
+            "mac"
+        ]
+    );
+    assert_eq!(
+        rows[1],
+        ["1", &f_text, "", "1", "mode_shapes", "5", &mac.to_string()]
+    );
+    assert_eq!(rows.len(), 2);
+    let rows = table("trac.csv").await;
+    assert_eq!(rows[0], ["roi", "band", "direction", "trac", "mse_px2"]);
+    assert_eq!(rows.len(), 3);
+    for (row, t) in rows[1..].iter().zip(trac) {
+        assert_eq!(
+            (row[0].as_str(), row[2].as_str()),
+            (t["roi"].as_str().unwrap(), t["direction"].as_str().unwrap())
+        );
+        assert_eq!(
+            (num(&row[3]), num(&row[4])),
+            (t["trac"].as_f64().unwrap(), t["mse"].as_f64().unwrap())
+        );
+    }
+
+    // The UFF file: made from the stored documents (pyuff reads it back in CI, see
+    // .ci/uff_check.py); nodes at the ROI centres in px, as the recording has no pixel size.
+    let r = app.get(&format!("/v1/jobs/{id}/exports/results.uff")).await;
+    assert_eq!(r.status(), 200);
+    assert_eq!(r.headers()["content-type"], "text/plain; charset=utf-8");
+    let uff = r.text().await.unwrap();
+    fn decode<T: serde::de::DeserializeOwned>(v: &Value) -> T {
+        serde_json::from_value(v.clone()).unwrap()
+    }
+    let rois = &spec["rois"];
+    let nodes: Vec<hedpf::report::uff::Node> = (0..2)
+        .map(|i| hedpf::report::uff::Node {
+            name: rois[i]["name"].as_str().unwrap().into(),
+            x_px: rois[i]["x"].as_f64().unwrap() + rois[i]["width"].as_f64().unwrap() / 2.0,
+            y_px: rois[i]["y"].as_f64().unwrap() + rois[i]["height"].as_f64().unwrap() / 2.0,
+        })
+        .collect();
+    let want = hedpf::report::uff::render(hedpf::report::uff::Input {
+        job: &id,
+        nodes: &nodes,
+        pixel_size_mm: None,
+        displacements: &decode(&displacements),
+        spectra: &decode::<Vec<_>>(&Value::Array(spectra.clone())),
+        report: &decode(&report),
+    });
+    assert_eq!(uff, want);
+    let datasets = |n: &str| uff.lines().filter(|l| *l == n).count();
+    assert_eq!(
+        (datasets("  2411"), datasets("    58"), datasets("    55")),
+        (1, 2 * 2 + 4, 1)
+    );
+
     let missing = app.get(&format!("/v1/jobs/{id}/exports/series.xlsx")).await;
     assert_eq!(missing.status(), 404);
     let problem: Value = missing.json().await.unwrap();
     assert_eq!(problem["code"], "export_not_found", "{problem}");
+    assert!(
+        problem["detail"].as_str().unwrap().contains("results.uff"),
+        "{problem}"
+    );
 }
 
 #[tokio::test]
