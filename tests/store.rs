@@ -44,12 +44,18 @@ fn new_recording(name: &str) -> NewRecording {
         fps: 250.0,
         pixel_size_mm: Some(0.1),
         notes: None,
+        idempotency_key: None,
     }
 }
 
 /// A sealed recording of `frames` 4×3 frames.
 async fn sealed(store: &Store, frames: usize) -> String {
-    let id = store.create_recording(new_recording("r")).await.unwrap().id;
+    let id = store
+        .create_recording(new_recording("r"))
+        .await
+        .unwrap()
+        .0
+        .id;
     let batch = (0..frames)
         .map(|i| frame(store, format!("frame {i}").as_bytes(), 4, 3))
         .collect();
@@ -87,9 +93,43 @@ fn progress(stage: &str, done: u64) -> Progress {
 }
 
 #[tokio::test]
+async fn a_recording_is_made_once_per_idempotency_key() {
+    for (backend, store, _dir) in backends().await {
+        let keyed = |name: &str| NewRecording {
+            idempotency_key: Some("upload-1".into()),
+            ..new_recording(name)
+        };
+        let (first, created) = store.create_recording(keyed("beam")).await.unwrap();
+        assert!(created, "{backend}");
+        let (again, created) = store.create_recording(keyed("beam")).await.unwrap();
+        assert_eq!(
+            (again.id.as_str(), created),
+            (first.id.as_str(), false),
+            "{backend}"
+        );
+        match store.create_recording(keyed("other")).await {
+            Err(StoreError::IdempotencyKeyReused { key, first: made }) => {
+                assert_eq!(
+                    (key.as_str(), made),
+                    ("upload-1", format!("recording {}", first.id))
+                )
+            }
+            other => panic!("{backend}: a reused key with another name gave {other:?}"),
+        }
+        // Without a key, every create makes one.
+        let a = store.create_recording(new_recording("beam")).await.unwrap();
+        let b = store.create_recording(new_recording("beam")).await.unwrap();
+        assert!(a.1 && b.1 && a.0.id != b.0.id, "{backend}");
+        let (_, total) = store.list_recordings(10, 0).await.unwrap();
+        assert_eq!(total, 3, "{backend}");
+    }
+}
+
+#[tokio::test]
 async fn a_recording_fills_seals_and_is_deleted_with_its_files() {
     for (backend, store, _dir) in backends().await {
-        let row = store.create_recording(new_recording("beam")).await.unwrap();
+        let (row, created) = store.create_recording(new_recording("beam")).await.unwrap();
+        assert!(created);
         let id = row.id.clone();
         assert_eq!(
             (row.state.as_str(), row.frame_count),
@@ -143,9 +183,25 @@ async fn a_recording_fills_seals_and_is_deleted_with_its_files() {
                 index: 100
             })
         ));
-        assert_eq!(store.existing_sha(&id, 1).await.unwrap(), Some(one_sha));
+        assert_eq!(
+            store.existing_sha(&id, 1).await.unwrap(),
+            Some(one_sha.clone())
+        );
         assert_eq!(store.existing_sha(&id, 2).await.unwrap(), None);
         assert_eq!(store.frame(&id, 0).await.unwrap().size, 4);
+        // The frame list, in index order whatever the upload order, paged.
+        let (page, total) = store.list_frames(&id, 1, 1).await.unwrap();
+        assert_eq!((page.len(), total), (1, 2), "{backend}");
+        assert_eq!(
+            (page[0].idx, page[0].sha256.as_str()),
+            (1, one_sha.as_str())
+        );
+        let (page, _) = store.list_frames(&id, 10, 0).await.unwrap();
+        assert_eq!(page.iter().map(|f| f.idx).collect::<Vec<_>>(), [0, 1]);
+        assert!(matches!(
+            store.list_frames("no-such", 10, 0).await,
+            Err(StoreError::RecordingNotFound(_))
+        ));
         assert!(matches!(
             store.frame(&id, 2).await,
             Err(StoreError::FrameNotFound { index: 2, .. })
@@ -202,7 +258,12 @@ async fn a_recording_fills_seals_and_is_deleted_with_its_files() {
 #[tokio::test]
 async fn appending_is_all_or_nothing_and_keeps_each_warning_once() {
     for (backend, store, _dir) in backends().await {
-        let id = store.create_recording(new_recording("v")).await.unwrap().id;
+        let id = store
+            .create_recording(new_recording("v"))
+            .await
+            .unwrap()
+            .0
+            .id;
         let warning = SourceWarning {
             code: "lossy_codec".into(),
             message: "h264".into(),

@@ -221,23 +221,7 @@ pub async fn create(
             )
         }
     })?;
-    let key = match headers.get("idempotency-key") {
-        None => None,
-        Some(v) => Some(
-            v.to_str()
-                .ok()
-                .map(str::trim)
-                .filter(|k| !k.is_empty() && k.len() <= 255)
-                .ok_or_else(|| {
-                    ApiError::new(
-                        StatusCode::BAD_REQUEST,
-                        ErrorCode::InvalidHeader,
-                        "Idempotency-Key must be 1 to 255 visible ASCII characters",
-                    )
-                })?
-                .to_owned(),
-        ),
-    };
+    let key = super::idempotency_key(&headers)?;
     let spec = parse_spec(&body)?;
     let prepared = state.queue.prepare(&spec, true).await.map_err(refusal)?;
     // Stored with its defaults filled in: the spec a worker runs is the one shown.

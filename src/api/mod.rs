@@ -47,7 +47,8 @@ pub struct AppState {
     paths(
         health::healthz, health::readyz,
         recordings::create, recordings::list, recordings::get, recordings::delete,
-        recordings::seal, recordings::put_frame, recordings::post_frames, recordings::get_frame,
+        recordings::seal, recordings::put_frame, recordings::post_frames, recordings::list_frames,
+        recordings::get_frame,
         jobs::create, jobs::list, jobs::get, jobs::cancel, jobs::events,
         results::displacements, results::spectra, results::frequencies, results::report,
         results::magnified, results::export, comparisons::create, edge_models::list,
@@ -210,7 +211,10 @@ pub fn router(state: AppState) -> Router {
             get(recordings::get).delete(recordings::delete),
         )
         .route("/recordings/{id}/seal", post(recordings::seal))
-        .route("/recordings/{id}/frames", post(recordings::post_frames))
+        .route(
+            "/recordings/{id}/frames",
+            post(recordings::post_frames).get(recordings::list_frames),
+        )
         .route(
             "/recordings/{id}/frames/{index}",
             put(recordings::put_frame).get(recordings::get_frame),
@@ -251,6 +255,25 @@ pub fn router(state: AppState) -> Router {
         ))
         .layer(tower_http::trace::TraceLayer::new_for_http())
         .with_state(state)
+}
+
+/// The `Idempotency-Key` header, if sent: 1 to 255 visible ASCII characters, trimmed.
+pub(crate) fn idempotency_key(headers: &axum::http::HeaderMap) -> Result<Option<String>, ApiError> {
+    let Some(v) = headers.get("idempotency-key") else {
+        return Ok(None);
+    };
+    v.to_str()
+        .ok()
+        .map(str::trim)
+        .filter(|k| !k.is_empty() && k.len() <= 255)
+        .map(|k| Some(k.to_owned()))
+        .ok_or_else(|| {
+            ApiError::new(
+                StatusCode::BAD_REQUEST,
+                ErrorCode::InvalidHeader,
+                "Idempotency-Key must be 1 to 255 visible ASCII characters",
+            )
+        })
 }
 
 /// A list page's limit (1 to 500, default 50) and offset (default 0), checked.

@@ -244,30 +244,50 @@ fn validate_new(body: CreateRecording) -> ApiResult<NewRecording> {
         fps: body.fps,
         pixel_size_mm: body.pixel_size_mm,
         notes: body.notes,
+        idempotency_key: None,
     })
 }
 
 #[utoipa::path(
     post, path = "/v1/recordings", tag = "recordings",
     request_body = CreateRecording,
+    params(("Idempotency-Key" = Option<String>, Header,
+        description = "Makes a retried POST return the first recording instead of a second one (a client resuming an upload finds the recording it made)")),
     responses(
         (status = 201, description = "Created", body = Recording),
-        (status = 422, description = "Invalid field", body = Problem, content_type = "application/problem+json"),
+        (status = 200, description = "The recording this Idempotency-Key made before (header `Idempotent-Replayed: true`)", body = Recording),
+        (status = 422, description = "Invalid field, or `idempotency_key_reused`: the key made a recording with other fields", body = Problem, content_type = "application/problem+json"),
     ),
     security(("api_key" = []))
 )]
 pub async fn create(
     State(state): State<AppState>,
+    headers: HeaderMap,
     ApiJson(body): ApiJson<CreateRecording>,
 ) -> ApiResult<Response> {
-    let row = state.store.create_recording(validate_new(body)?).await?;
+    let new = NewRecording {
+        idempotency_key: super::idempotency_key(&headers)?,
+        ..validate_new(body)?
+    };
+    let (row, created) = state.store.create_recording(new).await?;
     let location = format!("/v1/recordings/{}", row.id);
-    Ok((
-        StatusCode::CREATED,
+    let mut response = (
+        if created {
+            StatusCode::CREATED
+        } else {
+            StatusCode::OK
+        },
         [(header::LOCATION, location)],
         Json(Recording::from(row)),
     )
-        .into_response())
+        .into_response();
+    if !created {
+        response.headers_mut().insert(
+            "idempotent-replayed",
+            header::HeaderValue::from_static("true"),
+        );
+    }
+    Ok(response)
 }
 
 #[utoipa::path(
@@ -716,6 +736,40 @@ async fn frames_from_parts(
             .map(Ingested::frames)
     })
     .await
+}
+
+/// A page of a recording's stored frames, in index order.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct FramePage {
+    pub items: Vec<Frame>,
+    /// Frames the recording holds.
+    pub total: u64,
+    pub limit: u32,
+    pub offset: u64,
+}
+
+#[utoipa::path(
+    get, path = "/v1/recordings/{id}/frames", tag = "recordings",
+    params(("id" = String, Path, description = "Recording id"), PageQuery),
+    responses(
+        (status = 200, description = "The stored frames' index entries (index, sha256, size …) in index order: what a client resuming an upload compares with its files, to send only those missing", body = FramePage),
+        (status = 404, description = "Not found", body = Problem, content_type = "application/problem+json"),
+    ),
+    security(("api_key" = []))
+)]
+pub async fn list_frames(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<String>,
+    ApiQuery(q): ApiQuery<PageQuery>,
+) -> ApiResult<Json<FramePage>> {
+    let (limit, offset) = super::page_bounds(q.limit, q.offset)?;
+    let (rows, total) = state.store.list_frames(&id, limit, offset).await?;
+    Ok(Json(FramePage {
+        items: rows.into_iter().map(Into::into).collect(),
+        total,
+        limit,
+        offset,
+    }))
 }
 
 #[utoipa::path(

@@ -168,7 +168,10 @@ impl JobStore for SqliteStore {
             .await?
             .ok_or_else(not_found)?;
         if first.spec != new.spec || first.recording_id != new.recording_id {
-            return Err(StoreError::IdempotencyKeyReused { key, job: first.id });
+            return Err(StoreError::IdempotencyKeyReused {
+                key,
+                first: format!("job {}", first.id),
+            });
         }
         Ok((first, false))
     }

@@ -34,8 +34,10 @@ pub use results::{ModalPart, StoredResults};
 /// Recordings: created open, filled with frames, sealed, deleted.
 #[async_trait]
 pub trait RecordingStore: Send + Sync {
-    /// Creates an open recording with no frames.
-    async fn create_recording(&self, new: NewRecording) -> Result<RecordingRow, StoreError>;
+    /// Creates an open recording with no frames; with an idempotency key already used,
+    /// returns the first recording instead (`false`) when the rest of `new` equals it.
+    async fn create_recording(&self, new: NewRecording)
+    -> Result<(RecordingRow, bool), StoreError>;
 
     /// Recording `id`, or [`StoreError::RecordingNotFound`].
     async fn recording(&self, id: &str) -> Result<RecordingRow, StoreError>;
@@ -60,6 +62,14 @@ pub trait RecordingStore: Send + Sync {
 pub trait FrameStore: Send + Sync {
     /// The folder frame files are kept in, and uploads spooled through.
     fn files(&self) -> &FrameFiles;
+
+    /// A page of `recording`'s stored frames in index order, and how many it has.
+    async fn list_frames(
+        &self,
+        recording: &str,
+        limit: u32,
+        offset: u64,
+    ) -> Result<(Vec<FrameRow>, u64), StoreError>;
 
     /// Frame `index` of `recording`'s index.
     async fn frame(&self, recording: &str, index: u64) -> Result<FrameRow, StoreError>;

@@ -44,8 +44,9 @@ pub enum StoreError {
     JobNotFinished { id: String, state: &'static str },
     #[error("job {id} has already {state}")]
     JobFinished { id: String, state: &'static str },
-    #[error("Idempotency-Key {key:?} was used for job {job} with a different spec")]
-    IdempotencyKeyReused { key: String, job: String },
+    /// `first` names what the key made first: `job <id>` or `recording <id>`.
+    #[error("Idempotency-Key {key:?} was used for {first} with a different request")]
+    IdempotencyKeyReused { key: String, first: String },
     #[error(transparent)]
     Db(#[from] sqlx::Error),
     #[error(transparent)]
@@ -127,6 +128,9 @@ pub struct NewRecording {
     pub fps: f64,
     pub pixel_size_mm: Option<f64>,
     pub notes: Option<String>,
+    /// A retried create with the same key returns the first recording (if the rest is
+    /// equal) instead of making a second.
+    pub idempotency_key: Option<String>,
 }
 
 impl NewFrame {
@@ -159,11 +163,15 @@ macro_rules! select_recordings {
 
 #[async_trait]
 impl RecordingStore for SqliteStore {
-    async fn create_recording(&self, new: NewRecording) -> Result<RecordingRow, StoreError> {
+    async fn create_recording(
+        &self,
+        new: NewRecording,
+    ) -> Result<(RecordingRow, bool), StoreError> {
         let id = uuid::Uuid::now_v7().to_string();
         let now = crate::time_now();
-        sqlx::query(
-            "INSERT INTO recordings (id, name, fps, pixel_size_mm, notes, created_at) VALUES (?, ?, ?, ?, ?, ?)",
+        let inserted = sqlx::query(
+            "INSERT INTO recordings (id, name, fps, pixel_size_mm, notes, created_at, idempotency_key) \
+             VALUES (?, ?, ?, ?, ?, ?, ?) ON CONFLICT (idempotency_key) DO NOTHING",
         )
         .bind(&id)
         .bind(&new.name)
@@ -171,9 +179,30 @@ impl RecordingStore for SqliteStore {
         .bind(new.pixel_size_mm)
         .bind(&new.notes)
         .bind(&now)
+        .bind(&new.idempotency_key)
         .execute(&self.pool)
         .await?;
-        self.recording(&id).await
+        if inserted.rows_affected() == 1 {
+            return Ok((self.recording(&id).await?, true));
+        }
+        let key = new
+            .idempotency_key
+            .expect("only the key's unique index makes an insert do nothing");
+        let (first,): (String,) =
+            sqlx::query_as("SELECT id FROM recordings WHERE idempotency_key = ?")
+                .bind(&key)
+                .fetch_one(&self.pool)
+                .await?;
+        let first = self.recording(&first).await?;
+        if (&first.name, first.fps, first.pixel_size_mm, &first.notes)
+            != (&new.name, new.fps, new.pixel_size_mm, &new.notes)
+        {
+            return Err(StoreError::IdempotencyKeyReused {
+                key,
+                first: format!("recording {}", first.id),
+            });
+        }
+        Ok((first, false))
     }
 
     async fn recording(&self, id: &str) -> Result<RecordingRow, StoreError> {
@@ -292,6 +321,29 @@ impl RecordingStore for SqliteStore {
 impl FrameStore for SqliteStore {
     fn files(&self) -> &FrameFiles {
         &self.files
+    }
+
+    async fn list_frames(
+        &self,
+        recording: &str,
+        limit: u32,
+        offset: u64,
+    ) -> Result<(Vec<FrameRow>, u64), StoreError> {
+        self.recording(recording).await?;
+        let rows = sqlx::query_as(
+            "SELECT recording_id, idx, sha256, size, width, height, bit_depth, channels, format, file \
+             FROM frames WHERE recording_id = ? ORDER BY idx LIMIT ? OFFSET ?",
+        )
+        .bind(recording)
+        .bind(limit as i64)
+        .bind(offset as i64)
+        .fetch_all(&self.pool)
+        .await?;
+        let (total,): (i64,) = sqlx::query_as("SELECT COUNT(*) FROM frames WHERE recording_id = ?")
+            .bind(recording)
+            .fetch_one(&self.pool)
+            .await?;
+        Ok((rows, total as u64))
     }
 
     async fn frame(&self, recording: &str, index: u64) -> Result<FrameRow, StoreError> {

@@ -30,6 +30,98 @@ async fn a_new_recording_is_open_and_empty() {
 }
 
 #[tokio::test]
+async fn a_retried_create_with_its_idempotency_key_returns_the_first_recording() {
+    let app = spawn_app().await;
+    let create = |name: &'static str, key: &'static str| {
+        app.client
+            .post(app.url("/v1/recordings"))
+            .header("idempotency-key", key)
+            .json(&json!({ "name": name, "fps": 500 }))
+            .send()
+    };
+    let first = create("beam", "upload-7").await.unwrap();
+    assert_eq!(first.status(), StatusCode::CREATED);
+    assert!(first.headers().get("idempotent-replayed").is_none());
+    let first: Value = first.json().await.unwrap();
+    let again = create("beam", "upload-7").await.unwrap();
+    assert_eq!(again.status(), StatusCode::OK);
+    assert_eq!(again.headers()["idempotent-replayed"], "true");
+    let again: Value = again.json().await.unwrap();
+    assert_eq!(again, first);
+    let problem = assert_problem(
+        create("other", "upload-7").await.unwrap(),
+        StatusCode::UNPROCESSABLE_ENTITY,
+        "idempotency_key_reused",
+    )
+    .await;
+    assert!(
+        problem["detail"]
+            .as_str()
+            .unwrap()
+            .contains(first["id"].as_str().unwrap()),
+        "{problem}"
+    );
+    let listed: Value = app.get("/v1/recordings").await.json().await.unwrap();
+    assert_eq!(listed["total"], 1, "{listed}");
+}
+
+#[tokio::test]
+async fn the_frame_list_gives_what_is_stored_in_index_order() {
+    let app = spawn_app().await;
+    let id = app.create_recording(100.0).await;
+    let frames: Vec<Vec<u8>> = (0..3).map(|i| png8(8, 8, i)).collect();
+    for i in [2, 0] {
+        assert_eq!(
+            app.put_frame(&id, i, frames[i as usize].clone())
+                .await
+                .status(),
+            201
+        );
+    }
+    let page: Value = app
+        .get(&format!("/v1/recordings/{id}/frames"))
+        .await
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(page["total"], 2, "{page}");
+    let items = page["items"].as_array().unwrap();
+    assert_eq!(
+        items
+            .iter()
+            .map(|f| (
+                f["index"].as_u64().unwrap(),
+                f["sha256"].as_str().unwrap().to_owned()
+            ))
+            .collect::<Vec<_>>(),
+        [(0, sha256_hex(&frames[0])), (2, sha256_hex(&frames[2]))]
+    );
+    let page: Value = app
+        .get(&format!("/v1/recordings/{id}/frames?limit=1&offset=1"))
+        .await
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(
+        (page["items"][0]["index"].as_u64(), page["limit"].as_u64()),
+        (Some(2), Some(1))
+    );
+    assert_problem(
+        app.get("/v1/recordings/nope/frames").await,
+        StatusCode::NOT_FOUND,
+        "recording_not_found",
+    )
+    .await;
+    assert_problem(
+        app.get(&format!("/v1/recordings/{id}/frames?limit=0"))
+            .await,
+        StatusCode::BAD_REQUEST,
+        "invalid_query",
+    )
+    .await;
+}
+
+#[tokio::test]
 async fn invalid_fields_are_named_in_a_422() {
     let app = spawn_app().await;
     for (body, field) in [
