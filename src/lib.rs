@@ -35,6 +35,7 @@ pub mod models;
 pub mod onnxruntime;
 pub mod queue;
 pub mod store;
+pub mod submit;
 pub mod tools;
 pub mod wheel;
 

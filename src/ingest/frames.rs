@@ -77,6 +77,22 @@ pub trait FrameSource: Sync {
     fn frame(&self, index: usize) -> Result<GrayImage, FrameError>;
 }
 
+/// The image files (PNG, TIFF, BMP, JPEG) in `dir`, in natural file-name order: a folder's
+/// frames, as a run reads them and `hedpf submit` uploads them.
+pub fn frame_files(dir: &Path) -> std::io::Result<Vec<PathBuf>> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.extension().and_then(|e| e.to_str()).is_some_and(|e| {
+                ["png", "tif", "tiff", "bmp", "jpg", "jpeg"]
+                    .contains(&e.to_ascii_lowercase().as_str())
+            })
+        })
+        .collect();
+    files.sort_by(|a, b| natural_order::compare(&a.to_string_lossy(), &b.to_string_lossy()));
+    Ok(files)
+}
+
 /// Frames in a folder (PNG, TIFF, BMP, JPEG), in natural file-name order.
 pub struct FolderSource {
     files: Vec<PathBuf>,
@@ -87,17 +103,7 @@ pub struct FolderSource {
 
 impl FolderSource {
     pub fn open(dir: &Path, limits: Limits) -> std::io::Result<Self> {
-        let mut files: Vec<PathBuf> = std::fs::read_dir(dir)?
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| {
-                p.extension().and_then(|e| e.to_str()).is_some_and(|e| {
-                    ["png", "tif", "tiff", "bmp", "jpg", "jpeg"]
-                        .contains(&e.to_ascii_lowercase().as_str())
-                })
-            })
-            .collect();
-        files.sort_by(|a, b| natural_order::compare(&a.to_string_lossy(), &b.to_string_lossy()));
-        Ok(Self::from_files(files, limits))
+        Ok(Self::from_files(frame_files(dir)?, limits))
     }
 
     /// These files, in this order.

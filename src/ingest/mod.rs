@@ -18,7 +18,7 @@ pub mod video;
 
 pub use decode::{FrameFormat, FrameInfo};
 pub use files::{FrameFiles, NewFrame, TempFile};
-pub use frames::{FolderSource, FrameError, FrameSource, GrayImage, RecordingInfo};
+pub use frames::{FolderSource, FrameError, FrameSource, GrayImage, RecordingInfo, frame_files};
 pub use limits::{DEFAULT_MAX_DECODE_BYTES, Limits};
 
 #[derive(Debug, thiserror::Error)]
