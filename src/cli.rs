@@ -122,43 +122,25 @@ impl RunFrames {
     }
 }
 
-/// The exports of a run's documents by file name: the CSV tables and the UFF file (see
-/// [`crate::report::csv`] and [`crate::report::uff`]), made as the service makes them,
-/// from the documents as stored; `pixel_size_mm` puts the UFF file in mm.
+/// The exports of a run's documents by file name: the CSV tables, the UFF file and the
+/// bundle (see [`crate::report::exports`]), made as the service makes them, from the
+/// documents as stored; `pixel_size_mm` puts the UFF file in mm.
 pub fn exports(
     spec_json: &str,
     documents: &Documents,
     pixel_size_mm: Option<f64>,
-) -> anyhow::Result<Vec<(&'static str, String)>> {
-    use crate::report::{csv, uff};
+) -> anyhow::Result<Vec<(&'static str, Vec<u8>)>> {
     let spec: JobSpec = serde_json::from_str(spec_json)?;
-    let displacements = serde_json::from_str(&documents.displacements)?;
-    let spectra: Vec<_> = serde_json::from_str(&documents.modal.spectra)?;
-    let report = serde_json::from_str(&documents.modal.report)?;
-    let rois: Vec<String> = spec.rois.iter().map(|r| r.name.clone()).collect();
-    let nodes = uff::Node::of_rois(&spec.rois);
-    Ok(vec![
-        ("series.csv", csv::series(&displacements)),
-        ("spectra.csv", csv::spectra(&spectra)),
-        (
-            "frequencies.csv",
-            csv::frequencies(&serde_json::from_str(&documents.modal.frequencies)?),
-        ),
-        ("shapes.csv", csv::shapes(&report, &rois)),
-        ("mac.csv", csv::mac(&report)),
-        ("trac.csv", csv::trac(&report)),
-        (
-            uff::NAME,
-            uff::render(uff::Input {
-                job: "run",
-                nodes: &nodes,
-                pixel_size_mm,
-                displacements: &displacements,
-                spectra: &spectra,
-                report: &report,
-            }),
-        ),
-    ])
+    crate::report::exports(&crate::report::ExportSources {
+        job: "run",
+        rois: &spec.rois,
+        pixel_size_mm,
+        displacements: &documents.displacements,
+        spectra: &documents.modal.spectra,
+        frequencies: &documents.modal.frequencies,
+        report: &documents.modal.report,
+    })
+    .map_err(anyhow::Error::msg)
 }
 
 /// Parses `spec_json`, runs it over the frames in `frames` (see [`RunFrames::open`]),

@@ -125,8 +125,9 @@ enum Command {
         /// Also write displacements.json, spectra.json, frequencies.json, report.json and
         /// each magnified band's preview strip (magnified-band{B}-{ROI}.png)
         /// (the service's result documents), and its exports: the tables series.csv,
-        /// spectra.csv, frequencies.csv, shapes.csv, mac.csv and trac.csv, and results.uff
-        /// (Universal File Format), into this folder.
+        /// spectra.csv, frequencies.csv, shapes.csv, mac.csv and trac.csv, results.uff
+        /// (Universal File Format) and bundle.zip (all of it with plots and a page), into
+        /// this folder.
         #[arg(long)]
         results: Option<PathBuf>,
         /// The size of a pixel on the structure, mm: results.uff is then in mm, not px.

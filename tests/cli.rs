@@ -69,6 +69,8 @@ fn synth_then_run_reproduces_the_true_motion() {
         let text = std::fs::read_to_string(results.join(table)).unwrap();
         assert_eq!(text.lines().count(), 1, "{table}: {text}");
     }
+    let bundle = std::fs::read(results.join("bundle.zip")).unwrap();
+    assert!(bundle.starts_with(b"PK\x03\x04"), "a zip");
     let uff = std::fs::read_to_string(results.join("results.uff")).unwrap();
     assert!(uff.starts_with("    -1\n  2411\n"), "{}", &uff[..40]);
     assert_eq!(

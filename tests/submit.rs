@@ -212,7 +212,7 @@ async fn submit_resumes_an_interrupted_upload_and_prints_the_cantilevers_modes()
     }
     // --out: every document and export, as the server serves them.
     let written = summary["written"].as_array().unwrap();
-    assert_eq!(written.len(), 4 + 7, "{written:?}");
+    assert_eq!(written.len(), 4 + 8, "{written:?}");
     let report = std::fs::read(out_dir.join("report.json")).unwrap();
     let served = reqwest::get(format!(
         "{}/v1/jobs/{}/report",

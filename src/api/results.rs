@@ -184,10 +184,10 @@ pub async fn magnified(
     get, path = "/v1/jobs/{id}/exports/{name}", tag = "results",
     params(
         ("id" = String, Path, description = "Job id"),
-        ("name" = String, Path, description = "`series.csv`, `spectra.csv`, `frequencies.csv`, `shapes.csv`, `mac.csv`, `trac.csv` or `results.uff`"),
+        ("name" = String, Path, description = "`series.csv`, `spectra.csv`, `frequencies.csv`, `shapes.csv`, `mac.csv`, `trac.csv`, `results.uff` or `bundle.zip`"),
     ),
     responses(
-        (status = 200, description = "A succeeded job's results as a file.\n\n**CSV tables** (`text/csv`; RFC 4180, CRLF, a header line; numbers in the shortest form that reads back to the JSON's value, so a parsed table equals the JSON):\n- `series.csv`: `time_s`, then per series `<roi>.dx_px`, `.dy_px`, `.std_x_px`, `.std_y_px` (`<roi>@band<k>` for a magnified band), a row per frame.\n- `spectra.csv`: `roi,band,direction,frequency_hz,amplitude_px`, a row per series and bin.\n- `frequencies.csv`: `frequency_hz,band,amplitude_px,relative,snr,support` (the supporting ROIs `;`-separated), a row per resonance.\n- `shapes.csv`: `mode,frequency_hz,band,roi,direction,ods`, a row per mode and ROI (modes from 1 in the report's order; `ods` empty for an ROI left out).\n- `mac.csv`: `mode,frequency_hz,band,reference,reference_source,reference_frequency_hz,mac`, a row per mode and reference shape (header only without a reference).\n- `trac.csv`: `roi,band,direction,trac,mse_px2`, a row per series with a reference series (header only without one).\n\n**`results.uff`** (`text/plain`): the Universal File Format, ASCII: dataset 2411 with the ROI centres as nodes (node n is the n-th ROI; x right, y down, z into the scene), 58 for every displacement series (time response; direction 1 = +x, 2 = +y) and every amplitude spectrum, 55 for every mode's ODS at its frequency (normal-mode layout, three translations per node). In mm where the recording has `pixel_size_mm`, else px. A magnified band's records have load case band + 1. Series values and coordinates in double precision, the abscissa's start and step and the shapes in E13.5.\n\nThe `Content-Disposition` names the file `<job>-<name>`.", content((String = "text/csv"), (String = "text/plain"))),
+        (status = 200, description = "A succeeded job's results as a file.\n\n**CSV tables** (`text/csv`; RFC 4180, CRLF, a header line; numbers in the shortest form that reads back to the JSON's value, so a parsed table equals the JSON):\n- `series.csv`: `time_s`, then per series `<roi>.dx_px`, `.dy_px`, `.std_x_px`, `.std_y_px` (`<roi>@band<k>` for a magnified band), a row per frame.\n- `spectra.csv`: `roi,band,direction,frequency_hz,amplitude_px`, a row per series and bin.\n- `frequencies.csv`: `frequency_hz,band,amplitude_px,relative,snr,support` (the supporting ROIs `;`-separated), a row per resonance.\n- `shapes.csv`: `mode,frequency_hz,band,roi,direction,ods`, a row per mode and ROI (modes from 1 in the report's order; `ods` empty for an ROI left out).\n- `mac.csv`: `mode,frequency_hz,band,reference,reference_source,reference_frequency_hz,mac`, a row per mode and reference shape (header only without a reference).\n- `trac.csv`: `roi,band,direction,trac,mse_px2`, a row per series with a reference series (header only without one).\n\n**`results.uff`** (`text/plain`): the Universal File Format, ASCII: dataset 2411 with the ROI centres as nodes (node n is the n-th ROI; x right, y down, z into the scene), 58 for every displacement series (time response; direction 1 = +x, 2 = +y) and every amplitude spectrum, 55 for every mode's ODS at its frequency (normal-mode layout, three translations per node). In mm where the recording has `pixel_size_mm`, else px. A magnified band's records have load case band + 1. Series values and coordinates in double precision, the abscissa's start and step and the shapes in E13.5.\n\n**`bundle.zip`** (`application/zip`): `index.html` (one page, opens offline: the resonances, MAC, TRAC, warnings and the plots), `documents/` (the four JSON documents as served), `tables/` (the CSV tables), `results.uff`, and `plots/` (PNG: `series.png`, `spectra.png` with the resonances marked, `ods-mode<k>.png` per mode, `mac.png` as a heat map).\n\nThe `Content-Disposition` names the file `<job>-<name>`.", content((String = "text/csv"), (String = "text/plain"), (Vec<u8> = "application/zip"))),
         (status = 404, description = "`job_not_found`, or `export_not_found`: no export of that name", body = Problem, content_type = "application/problem+json"),
         (status = 409, description = "`job_not_finished`: the job has not succeeded", body = Problem, content_type = "application/problem+json"),
     ),
@@ -197,7 +197,7 @@ pub async fn export(
     State(state): State<AppState>,
     ApiPath((id, name)): ApiPath<(String, String)>,
 ) -> ApiResult<Response> {
-    use crate::report::{csv, uff};
+    use crate::report::{bundle, csv, uff};
     let read =
         |e: serde_json::Error| ApiError::internal(format!("a stored document cannot be read: {e}"));
     // Only the document a table is made from is read and decoded.
@@ -260,14 +260,57 @@ pub async fn export(
                 report: &report,
             })
         }
+        bundle::NAME => {
+            let job = state.store.job(&id).await?;
+            let spec: JobSpec = serde_json::from_str(&job.spec).map_err(read)?;
+            let pixel_size_mm = state
+                .store
+                .recording(&job.recording_id)
+                .await?
+                .pixel_size_mm;
+            let displacements = state.store.displacements(&id).await?;
+            let spectra = modal(&state, &id, ModalPart::Spectra).await?;
+            let frequencies = modal(&state, &id, ModalPart::Frequencies).await?;
+            let report = modal(&state, &id, ModalPart::Report).await?;
+            let zip = tokio::task::spawn_blocking(move || {
+                let all = crate::report::exports(&crate::report::ExportSources {
+                    job: &job.id,
+                    rois: &spec.rois,
+                    pixel_size_mm,
+                    displacements: &displacements,
+                    spectra: &spectra,
+                    frequencies: &frequencies,
+                    report: &report,
+                })?;
+                all.into_iter()
+                    .find(|(n, _)| *n == bundle::NAME)
+                    .map(|(_, zip)| zip)
+                    .ok_or_else(|| "the bundle was not made".to_owned())
+            })
+            .await
+            .map_err(ApiError::internal)?
+            .map_err(ApiError::internal)?;
+            return Ok((
+                [
+                    (header::CONTENT_TYPE, "application/zip".to_owned()),
+                    (
+                        header::CONTENT_DISPOSITION,
+                        format!("attachment; filename=\"{id}-{name}\""),
+                    ),
+                ],
+                zip,
+            )
+                .into_response());
+        }
         _ => {
             return Err(ApiError::new(
                 StatusCode::NOT_FOUND,
                 ErrorCode::ExportNotFound,
                 format!(
-                    "no export {name:?}; there are {}, {}",
+                    "no export {name:?}; there are {}, {} and {}",
                     csv::NAMES.join(", "),
-                    uff::NAME
+                    uff::NAME,
+                    bundle::NAME
                 ),
             ));
         }

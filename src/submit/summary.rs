@@ -10,7 +10,7 @@ use serde_json::Value;
 
 use super::upload::Uploaded;
 use super::{Api, Failure, Options};
-use crate::report::{csv, uff};
+use crate::report::{bundle, csv, uff};
 
 /// What `hedpf submit --json` prints.
 #[derive(Debug, Clone, Serialize)]
@@ -76,7 +76,7 @@ pub(super) async fn collect(
         for (name, bytes) in &documents {
             written.push(write(&format!("{name}.json"), bytes)?);
         }
-        for name in csv::NAMES.into_iter().chain([uff::NAME]) {
+        for name in csv::NAMES.into_iter().chain([uff::NAME, bundle::NAME]) {
             let bytes = text(api, &format!("/v1/jobs/{id}/exports/{name}")).await?;
             written.push(write(name, &bytes)?);
         }

@@ -267,6 +267,83 @@ async fn spectra_frequencies_and_report_of_the_square_match_its_truth() {
         (1, 2 * 2 + 4, 1)
     );
 
+    // The bundle: the documents and exports as served, plots that are drawn, a page.
+    let r = app.get(&format!("/v1/jobs/{id}/exports/bundle.zip")).await;
+    assert_eq!(r.status(), 200);
+    assert_eq!(r.headers()["content-type"], "application/zip");
+    let bytes = r.bytes().await.unwrap();
+    let mut zip = zip::ZipArchive::new(std::io::Cursor::new(bytes.to_vec())).unwrap();
+    let mut names: Vec<String> = zip.file_names().map(|n| n.unwrap().into_owned()).collect();
+    names.sort();
+    assert_eq!(
+        names,
+        [
+            "documents/displacements.json",
+            "documents/frequencies.json",
+            "documents/report.json",
+            "documents/spectra.json",
+            "index.html",
+            "plots/mac.png",
+            "plots/ods-mode1.png",
+            "plots/series.png",
+            "plots/spectra.png",
+            "results.uff",
+            "tables/frequencies.csv",
+            "tables/mac.csv",
+            "tables/series.csv",
+            "tables/shapes.csv",
+            "tables/spectra.csv",
+            "tables/trac.csv",
+        ]
+    );
+    let mut read = |name: &str| {
+        let mut out = Vec::new();
+        std::io::Read::read_to_end(&mut zip.by_name(name).unwrap(), &mut out).unwrap();
+        out
+    };
+    let served = |name: &'static str| {
+        let app = &app;
+        let id = id.clone();
+        async move {
+            app.get(&format!("/v1/jobs/{id}/{name}"))
+                .await
+                .bytes()
+                .await
+                .unwrap()
+                .to_vec()
+        }
+    };
+    assert_eq!(read("documents/report.json"), served("report").await);
+    assert_eq!(
+        read("tables/series.csv"),
+        served("exports/series.csv").await
+    );
+    assert_eq!(read("results.uff"), uff.as_bytes());
+    for plot in [
+        "plots/series.png",
+        "plots/spectra.png",
+        "plots/ods-mode1.png",
+        "plots/mac.png",
+    ] {
+        let image = image::load_from_memory(&read(plot)).unwrap().to_rgb8();
+        let inked = image.pixels().filter(|p| p.0 != [255, 255, 255]).count();
+        let share = inked as f64 / image.pixels().len() as f64;
+        assert!(share > 0.02, "{plot} is drawn: {share:.3} of its pixels");
+    }
+    let page = String::from_utf8(read("index.html")).unwrap();
+    assert!(
+        page.contains(&format!("{f:.4}")),
+        "the page lists the resonance"
+    );
+    assert!(
+        page.contains("<img src=\"plots/mac.png\""),
+        "the page shows the plots"
+    );
+    assert!(
+        !page.contains("http://") && !page.contains("https://"),
+        "nothing is fetched"
+    );
+
     let missing = app.get(&format!("/v1/jobs/{id}/exports/series.xlsx")).await;
     assert_eq!(missing.status(), 404);
     let problem: Value = missing.json().await.unwrap();
