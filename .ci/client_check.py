@@ -1,12 +1,17 @@
-"""Drives the real server with the client generated, unedited, from openapi/openapi.json:
+"""Drives the real server with the client generated, unedited, from openapi/openapi.json,
+through every operation the document lists (the check at the end fails on one left out):
 create a recording, upload two frames, seal it, read it back; then a recording of a still
 edge, a job on it (with an Idempotency-Key), its progress, its displacements and its modal
 results (spectra, frequencies, report, the series table); a magnified job's results.uff,
-read back by pyuff."""
+read back by pyuff; the multipart and tar uploads, the frame list and a frame, the lists,
+the event stream, a cancel, a delete, the probes and the edge models."""
 
+import io
+import json
 import os
 import struct
 import sys
+import tarfile
 import tempfile
 import time
 import zlib
@@ -14,20 +19,42 @@ import zlib
 import uff_check
 
 from hedpf_client import Client
-from hedpf_client.api.jobs import create as create_job, get as get_job
+from hedpf_client.api.edge_models import list_ as list_edge_models
+from hedpf_client.api.jobs import cancel, create as create_job, events, get as get_job, list_ as list_jobs
 from hedpf_client.api.results import create as compare, displacements, export, frequencies, magnified, report, spectra
-from hedpf_client.api.recordings import create, get, put_frame, seal
+from hedpf_client.api.recordings import (
+    create,
+    delete,
+    get,
+    get_frame,
+    list_ as list_recordings,
+    list_frames,
+    post_archive,
+    post_frames,
+    put_frame,
+    seal,
+)
+from hedpf_client.api.service import healthz, readyz
 from hedpf_client.models import (
     BandSpec,
     Comparison,
     ComparisonRequest,
     CreateRecording,
     Displacements,
+    EdgeModelList,
     Frame,
+    FramePage,
+    FramesAdded,
     Frequencies,
+    Health,
     Job,
+    JobPage,
     JobSpec,
+    MultipartFrames,
+    Problem,
+    Readiness,
     Recording,
+    RecordingPage,
     Report,
     RoiSpec,
     SeriesSpectrum,
@@ -126,6 +153,89 @@ def job_on_a_still_edge(client: Client) -> None:
     print(f"generated client: compared jobs {still_job} and {job.id}: {len(cmp.entries)} entries")
 
 
+USED = set()
+
+
+def used(*operations) -> None:
+    """Marks generated operation modules as driven (see `every_operation_was_driven`)."""
+    USED.update(op.__name__ for op in operations)
+
+
+def uploads_lists_events_cancel_delete_and_probes(client: Client) -> None:
+    health = healthz.sync(client=client)
+    assert isinstance(health, Health) and health.status == "ok", health
+    ready = readyz.sync(client=client)
+    assert isinstance(ready, Readiness) and ready.status == "ready", ready
+    models = list_edge_models.sync(client=client)
+    assert isinstance(models, EdgeModelList) and "builtin" in [m.name for m in models.items], models
+    print(f"generated client: healthz, readyz, {len(models.items)} edge models")
+
+    rec = create.sync(client=client, body=CreateRecording(name="uploads", fps=50.0))
+    pngs = [gray_png(16, 8, 10 * i) for i in range(4)]
+    added = post_frames.sync(
+        id=rec.id,
+        client=client,
+        body=MultipartFrames(files=[File(payload=pngs[i], file_name=f"{i}.png", mime_type="image/png") for i in range(2)]),
+    )
+    assert isinstance(added, FramesAdded) and (added.added, added.frame_count) == (2, 2), added
+    archive = io.BytesIO()
+    with tarfile.open(fileobj=archive, mode="w") as tar:
+        for i in (2, 3):
+            info = tarfile.TarInfo(f"frame_{i}.png")
+            info.size = len(pngs[i])
+            tar.addfile(info, io.BytesIO(pngs[i]))
+    added = post_archive.sync(id=rec.id, client=client, body=File(payload=archive.getvalue(), file_name="frames.tar"))
+    assert isinstance(added, FramesAdded) and (added.added, added.frame_count) == (2, 4), added
+    page = list_frames.sync(id=rec.id, client=client, limit=3, offset=1)
+    assert isinstance(page, FramePage) and page.total == 4 and [f.index for f in page.items] == [1, 2, 3], page
+    frame = get_frame.sync_detailed(id=rec.id, index=3, client=client)
+    assert frame.status_code == 200 and frame.content == pngs[3], frame.status_code
+    listed = list_recordings.sync(client=client, limit=500)
+    assert isinstance(listed, RecordingPage) and listed.items[0].id == rec.id, listed.items[0]
+    print(f"generated client: recording {rec.id}: 2 frames as multipart, 2 as tar, listed and read back")
+
+    # A job on the still edge with many particles, cancelled at once.
+    still = next(r for r in listed.items if r.name == "still edge")
+    spec = JobSpec(recording_id=still.id, rois=[RoiSpec(name="edge", x=16, y=8, width=32, height=16)], particles=100000)
+    job = create_job.sync(client=client, body=spec)
+    stopped = cancel.sync(id=job.id, client=client)
+    assert isinstance(stopped, Job) and (stopped.cancel_requested or stopped.state.value == "cancelled"), stopped
+    deadline = time.monotonic() + 60
+    while job.state.value not in ("succeeded", "failed", "cancelled"):
+        assert time.monotonic() < deadline, job
+        time.sleep(0.05)
+        job = get_job.sync(id=job.id, client=client)
+    assert job.state.value == "cancelled", job
+    stream = events.sync(id=job.id, client=client)
+    assert isinstance(stream, str) and "event: state" in stream, stream
+    last = json.loads([line for line in stream.splitlines() if line.startswith("data:")][-1][5:])
+    assert last["state"] == "cancelled", last
+    jobs = list_jobs.sync(client=client, state="cancelled")
+    assert isinstance(jobs, JobPage) and [j.id for j in jobs.items] == [job.id], jobs
+    print(f"generated client: job {job.id} cancelled, its event stream read to the end, found by state")
+
+    gone = delete.sync_detailed(id=rec.id, client=client)
+    assert gone.status_code == 204, gone.status_code
+    missing = get.sync(id=rec.id, client=client)
+    assert isinstance(missing, Problem) and missing.code.value == "recording_not_found", missing
+    used(healthz, readyz, list_edge_models, post_frames, post_archive, list_frames, get_frame, list_recordings,
+         cancel, events, list_jobs, delete)
+
+
+def every_operation_was_driven() -> None:
+    import hedpf_client.api as api
+    import pkgutil
+
+    every = {
+        f"hedpf_client.api.{group.name}.{op.name}"
+        for group in pkgutil.iter_modules(api.__path__)
+        for op in pkgutil.iter_modules([os.path.join(api.__path__[0], group.name)])
+    }
+    left = sorted(every - USED)
+    assert not left, f"operations the check does not drive: {left}"
+    print(f"generated client: all {len(every)} operations driven")
+
+
 def main(base_url: str) -> None:
     client = Client(base_url=base_url, raise_on_unexpected_status=True)
     created = create.sync(client=client, body=CreateRecording(name="generated client", fps=150.0))
@@ -143,6 +253,10 @@ def main(base_url: str) -> None:
     assert fetched.frame_count == 2 and fetched.width == 32 and fetched.height == 8, fetched
     print(f"generated client: created, uploaded, sealed and read back recording {fetched.id}")
     job_on_a_still_edge(client)
+    used(create, put_frame, seal, get, create_job, get_job, displacements, spectra, frequencies, report, export,
+         magnified, compare)
+    uploads_lists_events_cancel_delete_and_probes(client)
+    every_operation_was_driven()
 
 
 if __name__ == "__main__":

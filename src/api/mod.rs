@@ -47,7 +47,8 @@ pub struct AppState {
     paths(
         health::healthz, health::readyz,
         recordings::create, recordings::list, recordings::get, recordings::delete,
-        recordings::seal, recordings::put_frame, recordings::post_frames, recordings::list_frames,
+        recordings::seal, recordings::put_frame, recordings::post_frames, recordings::post_archive,
+        recordings::list_frames,
         recordings::get_frame,
         jobs::create, jobs::list, jobs::get, jobs::cancel, jobs::events,
         results::displacements, results::spectra, results::frequencies, results::report,
@@ -211,6 +212,7 @@ pub fn router(state: AppState) -> Router {
             get(recordings::get).delete(recordings::delete),
         )
         .route("/recordings/{id}/seal", post(recordings::seal))
+        .route("/recordings/{id}/archive", post(recordings::post_archive))
         .route(
             "/recordings/{id}/frames",
             post(recordings::post_frames).get(recordings::list_frames),

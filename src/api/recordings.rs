@@ -451,11 +451,8 @@ pub async fn put_frame(
 #[utoipa::path(
     post, path = "/v1/recordings/{id}/frames", tag = "recordings",
     params(("id" = String, Path, description = "Recording id")),
-    request_body(description = "Many frames, appended after the last one, all or nothing. Multipart: one part per image file, in part order; or a Photron `.cih`/`.cihx` header plus its `.mraw`; or one part named `cine` holding a Phantom `.cine` file (gray; 8- or 16-bit, packed 10- or 12-bit; its setup's frame rate must equal the recording's fps, else 422 `cine_fps_mismatch`; a malformed file is 422 `cine_invalid`, a colour or compressed one 422 `cine_unsupported`); or one part named `video` holding a video file (MP4, AVI, MOV, MKV …; decoded by FFmpeg to gray, the luma of colour video; the stream's rate must equal the recording's fps, else 422 `video_fps_mismatch`; unreadable or damaged: 422 `video_invalid`; frames from a lossy codec are stored and the recording gets a `lossy_codec` warning). Or a tar archive (entries in natural file-name order).",
-        content(
-            (MultipartFrames = "multipart/form-data"),
-            (ImageBytes = "application/x-tar"),
-        )),
+    request_body(description = "Many frames, appended after the last one, all or nothing. Multipart: one part per image file, in part order; or a Photron `.cih`/`.cihx` header plus its `.mraw`; or one part named `cine` holding a Phantom `.cine` file (gray; 8- or 16-bit, packed 10- or 12-bit; its setup's frame rate must equal the recording's fps, else 422 `cine_fps_mismatch`; a malformed file is 422 `cine_invalid`, a colour or compressed one 422 `cine_unsupported`); or one part named `video` holding a video file (MP4, AVI, MOV, MKV …; decoded by FFmpeg to gray, the luma of colour video; the stream's rate must equal the recording's fps, else 422 `video_fps_mismatch`; unreadable or damaged: 422 `video_invalid`; frames from a lossy codec are stored and the recording gets a `lossy_codec` warning). A tar archive (`application/x-tar`, entries in natural file-name order) is taken here too; `POST /v1/recordings/{id}/archive` is its own operation.",
+        content((MultipartFrames = "multipart/form-data"))),
     responses(
         (status = 201, description = "Created", body = FramesAdded),
         (status = 404, description = "Not found", body = Problem, content_type = "application/problem+json"),
@@ -519,6 +516,46 @@ pub async fn post_frames(
             source,
         }),
     ))
+}
+
+#[utoipa::path(
+    post, path = "/v1/recordings/{id}/archive", tag = "recordings",
+    params(("id" = String, Path, description = "Recording id")),
+    request_body(description = "A tar archive of image files (PNG, TIFF, BMP, JPEG), appended after the last frame in natural file-name order, all or nothing: the first bad entry fails it (422 naming it) and nothing is stored",
+        content((ImageBytes = "application/x-tar"))),
+    responses(
+        (status = 201, description = "Created", body = FramesAdded),
+        (status = 404, description = "Not found", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "Conflict with the recording's state", body = Problem, content_type = "application/problem+json"),
+        (status = 413, description = "Over a configured limit", body = Problem, content_type = "application/problem+json"),
+        (status = 415, description = "Not `application/x-tar`", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "Unprocessable content", body = Problem, content_type = "application/problem+json"),
+    ),
+    security(("api_key" = []))
+)]
+/// `POST …/frames` for a tar archive alone: one content type per operation, so that a
+/// generated client has a plain function for each kind of upload.
+pub async fn post_archive(
+    state: State<AppState>,
+    id: ApiPath<String>,
+    request: Request,
+) -> ApiResult<(StatusCode, Json<FramesAdded>)> {
+    let content_type = request
+        .headers()
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .unwrap_or("")
+        .to_ascii_lowercase();
+    if !(content_type.starts_with("application/x-tar")
+        || content_type.starts_with("application/tar"))
+    {
+        return Err(ApiError::new(
+            StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            ErrorCode::UnsupportedMediaType,
+            "send application/x-tar (a tar archive of frames); multipart uploads go to POST …/frames",
+        ));
+    }
+    post_frames(state, id, request).await
 }
 
 /// Reads a multipart frame upload, as `POST …/frames` does: every part spooled to disk,

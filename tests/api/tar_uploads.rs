@@ -28,6 +28,31 @@ async fn tar_entries_become_frames_in_natural_name_order() {
 }
 
 #[tokio::test]
+async fn the_archive_operation_takes_a_tar_and_only_a_tar() {
+    let app = spawn_app().await;
+    let id = app.create_recording(100.0).await;
+    let archive = |content_type: &'static str, body: Vec<u8>| {
+        app.client
+            .post(app.url(&format!("/v1/recordings/{id}/archive")))
+            .header("content-type", content_type)
+            .body(body)
+            .send()
+    };
+    let tar = tar_of(&[("b.png", png8(20, 10, 2)), ("a.png", png8(20, 10, 1))]);
+    let response = archive("application/x-tar", tar).await.unwrap();
+    assert_eq!(response.status(), StatusCode::CREATED);
+    assert_eq!(response.json::<Value>().await.unwrap()["frame_count"], 2);
+    assert_eq!(app.frame_png(&id, 0).await, png8(20, 10, 1));
+    assert_problem(
+        archive("image/png", png8(20, 10, 3)).await.unwrap(),
+        StatusCode::UNSUPPORTED_MEDIA_TYPE,
+        "unsupported_media_type",
+    )
+    .await;
+    assert_eq!(app.recording(&id).await["frame_count"], 2, "nothing stored");
+}
+
+#[tokio::test]
 async fn a_tar_with_one_broken_frame_stores_nothing() {
     let app = spawn_app().await;
     let id = app.create_recording(100.0).await;
