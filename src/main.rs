@@ -37,64 +37,7 @@ enum Command {
     /// Exit status: 0 success, 2 input refused (here or by the server), 3 job failed,
     /// 4 job cancelled, 5 server unreachable (or failing), 130 interrupted with the job
     /// left running.
-    Submit {
-        /// A folder of frames (PNG, TIFF, BMP, JPEG; natural file-name order), a Photron
-        /// .cih/.cihx (its .mraw beside it), a Phantom .cine or a video file.
-        source: PathBuf,
-        /// The service's address.
-        #[arg(long, env = "HEDPF_SERVER", default_value = "http://127.0.0.1:8080")]
-        server: String,
-        /// API key, sent as the bearer token.
-        #[arg(long, env = "HEDPF_API_KEY", hide_env_values = true)]
-        key: Option<String>,
-        /// Frames per second (needed for a folder or a video; a camera file's header gives it).
-        #[arg(long)]
-        fps: Option<f64>,
-        /// The recording's name [default: the source's file name].
-        #[arg(long)]
-        name: Option<String>,
-        /// Size of a pixel on the structure, mm (exports in mm).
-        #[arg(long)]
-        pixel_size_mm: Option<f64>,
-        /// Upload into this recording (or, if sealed, use it as it is) instead of making one.
-        #[arg(long)]
-        recording: Option<String>,
-        /// An ROI, NAME:X,Y,W,H in pixels (repeat for several); replaces --job's ROIs.
-        #[arg(long = "roi", value_name = "NAME:X,Y,W,H")]
-        rois: Vec<String>,
-        /// A JSON file of ROIs: a list, or an object with `rois` (a job.json does).
-        #[arg(long = "rois", value_name = "FILE.json")]
-        rois_file: Option<PathBuf>,
-        /// A band to magnify, LOW:HIGH:ALPHA (Hz, Hz, gain; repeat for several).
-        #[arg(long = "band", value_name = "LOW:HIGH:ALPHA")]
-        bands: Vec<String>,
-        /// hed-pf, pme, threshold or template.
-        #[arg(long)]
-        method: Option<String>,
-        /// Particles per ROI (M).
-        #[arg(long)]
-        particles: Option<u32>,
-        /// The edge model to use (GET /v1/edge-models lists them).
-        #[arg(long)]
-        edge_model: Option<String>,
-        /// A job spec to start from (its recording_id is replaced); the options above
-        /// override its fields.
-        #[arg(long, value_name = "FILE.json")]
-        job: Option<PathBuf>,
-        /// Write every result document, the CSV tables, results.uff and the magnified
-        /// preview strips into this folder.
-        #[arg(long, value_name = "DIR")]
-        out: Option<PathBuf>,
-        /// Print the summary as JSON instead of a table.
-        #[arg(long)]
-        json: bool,
-        /// On Ctrl-C while the job runs, cancel it without asking.
-        #[arg(long)]
-        cancel_on_interrupt: bool,
-        /// Upload at most this many bytes a second (suffixes K, M, G: 1024-based).
-        #[arg(long, value_parser = parse_rate, value_name = "BYTES")]
-        limit_rate: Option<u64>,
-    },
+    Submit(hedpf::submit::Options),
     /// Print the OpenAPI document.
     Openapi,
     /// Fetch and check the ONNX Runtime library and the FFmpeg program (done
@@ -220,35 +163,6 @@ enum EdgeModelCommand {
     },
 }
 
-/// `100000`, `64K`, `2M`, `1G` (1024-based) as bytes.
-fn parse_rate(text: &str) -> Result<u64, String> {
-    let t = text.trim();
-    let (number, unit) = match t.char_indices().last() {
-        Some((i, c)) if c.is_ascii_alphabetic() => (&t[..i], c.to_ascii_uppercase()),
-        _ => (t, ' '),
-    };
-    let scale: u64 = match unit {
-        ' ' => 1,
-        'K' => 1 << 10,
-        'M' => 1 << 20,
-        'G' => 1 << 30,
-        _ => {
-            return Err(format!(
-                "{text:?}: a number of bytes, with K, M or G after it"
-            ));
-        }
-    };
-    number
-        .trim()
-        .parse::<u64>()
-        .ok()
-        .and_then(|n| n.checked_mul(scale))
-        .filter(|&n| n > 0)
-        .ok_or_else(|| {
-            format!("{text:?}: a number of bytes greater than 0, with K, M or G after it")
-        })
-}
-
 #[tokio::main]
 async fn main() -> anyhow::Result<()> {
     tracing_subscriber::fmt()
@@ -279,46 +193,8 @@ async fn main() -> anyhow::Result<()> {
             tracing::info!("hedpf listening on http://{}", app.local_addr());
             app.run_until_stopped(shutdown_signal()).await?;
         }
-        Command::Submit {
-            source,
-            server,
-            key,
-            fps,
-            name,
-            pixel_size_mm,
-            recording,
-            rois,
-            rois_file,
-            bands,
-            method,
-            particles,
-            edge_model,
-            job,
-            out,
-            json,
-            cancel_on_interrupt,
-            limit_rate,
-        } => {
-            let options = hedpf::submit::Options {
-                source,
-                server,
-                key,
-                fps,
-                name,
-                pixel_size_mm,
-                recording,
-                rois,
-                rois_file,
-                bands,
-                method,
-                particles,
-                edge_model,
-                job,
-                out,
-                json,
-                cancel_on_interrupt,
-                limit_rate,
-            };
+        Command::Submit(options) => {
+            let json = options.json;
             match hedpf::submit::run(options).await {
                 Ok(summary) if json => println!(
                     "{}",

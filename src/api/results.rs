@@ -180,6 +180,16 @@ pub async fn magnified(
         .into_response())
 }
 
+/// Job `id`'s spec and its recording's pixel size: where its ROIs are, and in what unit.
+async fn layout(state: &AppState, id: &str) -> Result<(JobSpec, Option<f64>), ApiError> {
+    let job = state.store.job(id).await?;
+    let spec = serde_json::from_str(&job.spec)
+        .map_err(|e| ApiError::internal(format!("the stored spec cannot be read: {e}")))?;
+    // A job is deleted with its recording, so the recording is there.
+    let recording = state.store.recording(&job.recording_id).await?;
+    Ok((spec, recording.pixel_size_mm))
+}
+
 #[utoipa::path(
     get, path = "/v1/jobs/{id}/exports/{name}", tag = "results",
     params(
@@ -243,14 +253,7 @@ pub async fn export(
                     .map_err(read)?;
             let d: Displacements =
                 serde_json::from_str(&state.store.displacements(&id).await?).map_err(read)?;
-            let job = state.store.job(&id).await?;
-            let spec: JobSpec = serde_json::from_str(&job.spec).map_err(read)?;
-            // A job is deleted with its recording, so the recording is there.
-            let pixel_size_mm = state
-                .store
-                .recording(&job.recording_id)
-                .await?
-                .pixel_size_mm;
+            let (spec, pixel_size_mm) = layout(&state, &id).await?;
             uff::render(uff::Input {
                 job: &id,
                 nodes: &uff::Node::of_rois(&spec.rois),
@@ -261,20 +264,15 @@ pub async fn export(
             })
         }
         bundle::NAME => {
-            let job = state.store.job(&id).await?;
-            let spec: JobSpec = serde_json::from_str(&job.spec).map_err(read)?;
-            let pixel_size_mm = state
-                .store
-                .recording(&job.recording_id)
-                .await?
-                .pixel_size_mm;
+            let (spec, pixel_size_mm) = layout(&state, &id).await?;
             let displacements = state.store.displacements(&id).await?;
             let spectra = modal(&state, &id, ModalPart::Spectra).await?;
             let frequencies = modal(&state, &id, ModalPart::Frequencies).await?;
             let report = modal(&state, &id, ModalPart::Report).await?;
+            let spec_job = id.clone();
             let zip = tokio::task::spawn_blocking(move || {
                 let all = crate::report::exports(&crate::report::ExportSources {
-                    job: &job.id,
+                    job: &spec_job,
                     rois: &spec.rois,
                     pixel_size_mm,
                     displacements: &displacements,

@@ -179,6 +179,7 @@ pub(super) async fn follow(
     options: &Options,
     job: Value,
     bars: &MultiProgress,
+    mut interrupts: tokio::signal::unix::Signal,
 ) -> Result<Value, Failure> {
     let id = job["id"].as_str().unwrap_or_default().to_owned();
     let mut stages = StageBars {
@@ -188,7 +189,6 @@ pub(super) async fn follow(
     };
     stages.show(&job);
     let mut events = open(api, &id).await?;
-    let mut interrupt = std::pin::pin!(tokio::signal::ctrl_c());
     let mut lost = 0;
     let mut cancelling = false;
     let last = loop {
@@ -218,8 +218,7 @@ pub(super) async fn follow(
                     }
                 }
             },
-            _ = &mut interrupt => {
-                interrupt.set(tokio::signal::ctrl_c());
+            _ = interrupts.recv() => {
                 if cancelling {
                     stages.finish();
                     return Err(Failure::Interrupted(format!("job {id}: cancel asked; not waiting for it to stop")));

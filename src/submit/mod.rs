@@ -56,36 +56,94 @@ impl From<std::io::Error> for Failure {
     }
 }
 
-/// What `hedpf submit` was asked to do.
-#[derive(Debug, Clone, Default)]
+/// What `hedpf submit` was asked to do (its command line).
+#[derive(Debug, Clone, Default, clap::Args)]
 pub struct Options {
-    /// A folder of frames, a Photron `.cih`/`.cihx` (its `.mraw` beside it), a Phantom
-    /// `.cine` or a video file.
+    /// A folder of frames (PNG, TIFF, BMP, JPEG; natural file-name order), a Photron
+    /// .cih/.cihx (its .mraw beside it), a Phantom .cine or a video file.
     pub source: PathBuf,
+    /// The service's address.
+    #[arg(long, env = "HEDPF_SERVER", default_value = "http://127.0.0.1:8080")]
     pub server: String,
+    /// API key, sent as the bearer token.
+    #[arg(long, env = "HEDPF_API_KEY", hide_env_values = true)]
     pub key: Option<String>,
+    /// Frames per second (needed for a folder or a video; a camera file's header gives it).
+    #[arg(long)]
     pub fps: Option<f64>,
-    /// The recording's name (default: the source's file name).
+    /// The recording's name [default: the source's file name].
+    #[arg(long)]
     pub name: Option<String>,
+    /// Size of a pixel on the structure, mm (exports in mm).
+    #[arg(long)]
     pub pixel_size_mm: Option<f64>,
-    /// Upload into (or reuse) this recording instead of making one.
+    /// Upload into this recording (or, if sealed, use it as it is) instead of making one.
+    #[arg(long)]
     pub recording: Option<String>,
-    /// `NAME:X,Y,W,H`.
+    /// An ROI, NAME:X,Y,W,H in pixels (repeat for several); replaces --job's ROIs.
+    #[arg(long = "roi", value_name = "NAME:X,Y,W,H")]
     pub rois: Vec<String>,
-    /// A JSON file: a list of ROIs, or an object with `rois`.
+    /// A JSON file of ROIs: a list, or an object with `rois` (a job.json does).
+    #[arg(long = "rois", value_name = "FILE.json")]
     pub rois_file: Option<PathBuf>,
-    /// `LOW:HIGH:ALPHA`.
+    /// A band to magnify, LOW:HIGH:ALPHA (Hz, Hz, gain; repeat for several).
+    #[arg(long = "band", value_name = "LOW:HIGH:ALPHA")]
     pub bands: Vec<String>,
+    /// hed-pf, pme, threshold or template.
+    #[arg(long)]
     pub method: Option<String>,
+    /// Particles per ROI (M).
+    #[arg(long)]
     pub particles: Option<u32>,
+    /// The edge model to use (GET /v1/edge-models lists them).
+    #[arg(long)]
     pub edge_model: Option<String>,
-    /// A job spec to start from; the other options override its fields.
+    /// A job spec to start from (its recording_id is replaced); the options above
+    /// override its fields.
+    #[arg(long, value_name = "FILE.json")]
     pub job: Option<PathBuf>,
+    /// Write every result document, the CSV tables, results.uff, bundle.zip and the
+    /// magnified preview strips into this folder.
+    #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
+    /// Print the summary as JSON instead of a table.
+    #[arg(long)]
     pub json: bool,
+    /// On Ctrl-C while the job runs, cancel it without asking.
+    #[arg(long)]
     pub cancel_on_interrupt: bool,
-    /// Upload at most this many bytes per second.
+    /// Upload at most this many bytes a second (suffixes K, M, G: 1024-based).
+    #[arg(long, value_parser = parse_rate, value_name = "BYTES")]
     pub limit_rate: Option<u64>,
+}
+
+/// `100000`, `64K`, `2M`, `1G` (1024-based) as bytes.
+fn parse_rate(text: &str) -> Result<u64, String> {
+    let t = text.trim();
+    let (number, unit) = match t.char_indices().last() {
+        Some((i, c)) if c.is_ascii_alphabetic() => (&t[..i], c.to_ascii_uppercase()),
+        _ => (t, ' '),
+    };
+    let scale: u64 = match unit {
+        ' ' => 1,
+        'K' => 1 << 10,
+        'M' => 1 << 20,
+        'G' => 1 << 30,
+        _ => {
+            return Err(format!(
+                "{text:?}: a number of bytes, with K, M or G after it"
+            ));
+        }
+    };
+    number
+        .trim()
+        .parse::<u64>()
+        .ok()
+        .and_then(|n| n.checked_mul(scale))
+        .filter(|&n| n > 0)
+        .ok_or_else(|| {
+            format!("{text:?}: a number of bytes greater than 0, with K, M or G after it")
+        })
 }
 
 /// The service at `base`, with its key.
@@ -181,7 +239,27 @@ pub async fn run(options: Options) -> Result<Summary, Failure> {
     let uploaded = upload::upload(&api, &options, &source, &bars).await?;
     let mut spec = spec;
     spec["recording_id"] = Value::String(uploaded.recording.clone());
+    // Ctrl-C from here on is ours (during the upload it ends the process, and a rerun
+    // resumes): the handler is in place before the job exists.
+    let interrupts = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::interrupt())
+        .map_err(|e| Failure::Refused(format!("cannot watch for Ctrl-C: {e}")))?;
     let job = follow::submit_job(&api, &spec).await?;
-    let job = follow::follow(&api, &options, job, &bars).await?;
+    let job = follow::follow(&api, &options, job, &bars, interrupts).await?;
     summary::collect(&api, &options, uploaded, job).await
+}
+
+#[cfg(test)]
+mod tests {
+    use super::parse_rate;
+
+    #[test]
+    fn rates_take_binary_suffixes() {
+        assert_eq!(parse_rate("1000"), Ok(1000));
+        assert_eq!(parse_rate("64K"), Ok(64 << 10));
+        assert_eq!(parse_rate("2m"), Ok(2 << 20));
+        assert_eq!(parse_rate("1G"), Ok(1 << 30));
+        for bad in ["0", "", "K", "3X", "-1", "99999999999G"] {
+            assert!(parse_rate(bad).is_err(), "{bad}");
+        }
+    }
 }

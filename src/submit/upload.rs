@@ -38,18 +38,19 @@ pub struct Uploaded {
     pub warnings: Vec<Value>,
 }
 
-/// At most `rate` bytes per second over all uploads together.
+/// At most `rate` bytes per second over all uploads together, from the first byte sent.
 struct Limiter {
     rate: Option<u64>,
-    start: Instant,
+    start: std::sync::OnceLock<Instant>,
     sent: AtomicU64,
 }
 
 impl Limiter {
     async fn take(&self, n: u64) {
         let Some(rate) = self.rate else { return };
+        let start = *self.start.get_or_init(Instant::now);
         let sent = self.sent.fetch_add(n, Ordering::Relaxed) + n;
-        let due = self.start + Duration::from_secs_f64(sent as f64 / rate as f64);
+        let due = start + Duration::from_secs_f64(sent as f64 / rate as f64);
         tokio::time::sleep_until(due.into()).await;
     }
 }
@@ -178,7 +179,7 @@ pub(super) async fn upload(
 ) -> Result<Uploaded, Failure> {
     let limiter = Arc::new(Limiter {
         rate: options.limit_rate,
-        start: Instant::now(),
+        start: std::sync::OnceLock::new(),
         sent: AtomicU64::new(0),
     });
     let hashes = match &source.files {
