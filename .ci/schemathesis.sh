@@ -35,7 +35,8 @@ run() {
   [ -n "$header" ] && args+=(--header "$header")
   echo "-- schemathesis: $name"
   local status=0
-  "$work/venv/bin/schemathesis" "${args[@]}" > "$work/$name.log" 2>&1 || status=$?
+  SCHEMATHESIS_HOOKS=.ci/schemathesis_hooks.py \
+    "$work/venv/bin/schemathesis" "${args[@]}" > "$work/$name.log" 2>&1 || status=$?
   kill $server 2>/dev/null || true
   wait $server 2>/dev/null || true
   sed -n '/SUMMARY/,$p' "$work/$name.log"
