@@ -258,35 +258,48 @@ fn mac_plot(input: &Input<'_>) -> Result<Option<Vec<u8>>, String> {
     if rows == 0 || columns == 0 {
         return Ok(None);
     }
-    png(160 + 90 * columns as u32, 140 + 60 * rows as u32, |root| {
+    let (width, height) = (
+        (150 + 100 * columns as u32).max(460),
+        110 + 60 * rows as u32,
+    );
+    png(width, height, |root| {
+        // Cells at integer coordinates, their labels drawn beside them (left and below).
         let mut chart = ChartBuilder::on(root)
-            .caption("MAC: modes (rows) against reference shapes", (FAMILY, 18))
-            .margin(14)
-            .x_label_area_size(36)
-            .y_label_area_size(56)
-            .build_cartesian_2d(0.0..columns as f64, 0.0..rows as f64)?;
-        chart
-            .configure_mesh()
-            .disable_mesh()
-            .x_labels(columns)
-            .y_labels(rows)
-            .x_label_formatter(&|v| format!("ref {}", v.floor() as usize + 1))
-            .y_label_formatter(&|v| format!("mode {}", rows - v.floor() as usize))
-            .label_style((FAMILY, 13))
-            .draw()?;
+            .caption("MAC: modes against reference shapes", (FAMILY, 18))
+            .margin(12)
+            .build_cartesian_2d(-1.0..columns as f64, -0.6..rows as f64)?;
+        let label = |text: String, at: (f64, f64)| Text::new(text, at, (FAMILY, 14).into_font());
+        for c in 0..columns {
+            let f = mac.reference[c]
+                .frequency_hz
+                .map(|f| format!(" ({f:.1} Hz)"))
+                .unwrap_or_default();
+            chart.draw_series(std::iter::once(label(
+                format!("ref {}{f}", c + 1),
+                (c as f64 + 0.08, -0.2),
+            )))?;
+        }
         for (r, row) in mac.values.iter().enumerate() {
+            let y = (rows - 1 - r) as f64;
+            chart.draw_series(std::iter::once(label(
+                format!("mode {}", r + 1),
+                (-0.9, y + 0.6),
+            )))?;
             for (c, v) in row.iter().enumerate() {
-                let y = (rows - 1 - r) as f64;
                 let shade = (255.0 * (1.0 - v.clamp(0.0, 1.0))) as u8;
                 chart.draw_series(std::iter::once(Rectangle::new(
                     [(c as f64, y), (c as f64 + 1.0, y + 1.0)],
                     RGBColor(shade, shade, 255).filled(),
                 )))?;
+                chart.draw_series(std::iter::once(Rectangle::new(
+                    [(c as f64, y), (c as f64 + 1.0, y + 1.0)],
+                    BLACK.mix(0.3),
+                )))?;
                 let ink = if *v > 0.6 { WHITE } else { BLACK };
                 chart.draw_series(std::iter::once(Text::new(
                     format!("{v:.3}"),
-                    (c as f64 + 0.3, y + 0.6),
-                    (FAMILY, 14).into_font().color(&ink),
+                    (c as f64 + 0.35, y + 0.6),
+                    (FAMILY, 15).into_font().color(&ink),
                 )))?;
             }
         }
