@@ -472,12 +472,7 @@ pub async fn post_frames(
     let limits = state.config.limits;
     check_declared_length(request.headers(), limits.max_body_bytes)?;
     let rec = open_recording(&state, &id).await?;
-    let content_type = request
-        .headers()
-        .get(header::CONTENT_TYPE)
-        .and_then(|v| v.to_str().ok())
-        .unwrap_or("")
-        .to_ascii_lowercase();
+    let content_type = content_type(request.headers());
     let files = state.store.files().clone();
     let Ingested {
         frames,
@@ -485,9 +480,7 @@ pub async fn post_frames(
         warnings,
     } = if content_type.starts_with("multipart/form-data") {
         read_multipart(request, rec.fps, files, limits).await?
-    } else if content_type.starts_with("application/x-tar")
-        || content_type.starts_with("application/tar")
-    {
+    } else if is_tar(&content_type) {
         let (reader, exceeded) = limited_reader(
             request.into_body().into_data_stream(),
             limits.max_body_bytes,
@@ -518,6 +511,19 @@ pub async fn post_frames(
     ))
 }
 
+/// A request's Content-Type, lower-cased (empty when missing).
+fn content_type(headers: &HeaderMap) -> String {
+    headers
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .unwrap_or("")
+        .to_ascii_lowercase()
+}
+
+fn is_tar(content_type: &str) -> bool {
+    content_type.starts_with("application/x-tar") || content_type.starts_with("application/tar")
+}
+
 #[utoipa::path(
     post, path = "/v1/recordings/{id}/archive", tag = "recordings",
     params(("id" = String, Path, description = "Recording id")),
@@ -540,15 +546,7 @@ pub async fn post_archive(
     id: ApiPath<String>,
     request: Request,
 ) -> ApiResult<(StatusCode, Json<FramesAdded>)> {
-    let content_type = request
-        .headers()
-        .get(header::CONTENT_TYPE)
-        .and_then(|v| v.to_str().ok())
-        .unwrap_or("")
-        .to_ascii_lowercase();
-    if !(content_type.starts_with("application/x-tar")
-        || content_type.starts_with("application/tar"))
-    {
+    if !is_tar(&content_type(request.headers())) {
         return Err(ApiError::new(
             StatusCode::UNSUPPORTED_MEDIA_TYPE,
             ErrorCode::UnsupportedMediaType,

@@ -182,12 +182,18 @@ pub async fn magnified(
 
 /// Job `id`'s spec and its recording's pixel size: where its ROIs are, and in what unit.
 async fn layout(state: &AppState, id: &str) -> Result<(JobSpec, Option<f64>), ApiError> {
+    let (spec, recording) = stored_spec(state, id).await?;
+    // A job is deleted with its recording, so the recording is there.
+    let recording = state.store.recording(&recording).await?;
+    Ok((spec, recording.pixel_size_mm))
+}
+
+/// Job `id`'s stored spec and its recording's id.
+async fn stored_spec(state: &AppState, id: &str) -> Result<(JobSpec, String), ApiError> {
     let job = state.store.job(id).await?;
     let spec = serde_json::from_str(&job.spec)
         .map_err(|e| ApiError::internal(format!("the stored spec cannot be read: {e}")))?;
-    // A job is deleted with its recording, so the recording is there.
-    let recording = state.store.recording(&job.recording_id).await?;
-    Ok((spec, recording.pixel_size_mm))
+    Ok((spec, job.recording_id))
 }
 
 #[utoipa::path(
@@ -235,8 +241,7 @@ pub async fn export(
                     .map_err(read)?;
             match name.as_str() {
                 "shapes.csv" => {
-                    let spec: JobSpec =
-                        serde_json::from_str(&state.store.job(&id).await?.spec).map_err(read)?;
+                    let (spec, _) = stored_spec(&state, &id).await?;
                     let rois: Vec<String> = spec.rois.into_iter().map(|r| r.name).collect();
                     csv::shapes(&report, &rois)
                 }

@@ -95,23 +95,15 @@ fn direction_of(input: &Input<'_>, roi: &str) -> Direction {
         .unwrap_or(Direction::Y)
 }
 
-fn axis_name(d: Direction) -> &'static str {
-    match d {
-        Direction::X => "x",
-        Direction::Y => "y",
-    }
-}
-
 fn series_plot(input: &Input<'_>) -> Result<Vec<u8>, String> {
     let d = input.displacements;
     let plain: Vec<_> = d.series.iter().filter(|s| s.band.is_none()).collect();
     let frames = plain.iter().map(|s| s.dx.len()).max().unwrap_or(0);
     let t_end = (frames.max(2) - 1) as f64 / d.fps;
-    let values = |s: &crate::track::Series| match direction_of(input, &s.roi) {
-        Direction::X => s.dx.clone(),
-        Direction::Y => s.dy.clone(),
-    };
-    let (lo, hi) = range(plain.iter().flat_map(|s| values(s)));
+    fn values<'s>(input: &Input<'_>, s: &'s crate::track::Series) -> &'s [f64] {
+        direction_of(input, &s.roi).of(s)
+    }
+    let (lo, hi) = range(plain.iter().flat_map(|s| values(input, s).iter().copied()));
     png(1200, 520, |root| {
         let mut chart = ChartBuilder::on(root)
             .caption(
@@ -130,7 +122,7 @@ fn series_plot(input: &Input<'_>) -> Result<Vec<u8>, String> {
             .draw()?;
         for (i, s) in plain.iter().enumerate() {
             let c = colour(i);
-            let v = values(s);
+            let v = values(input, s);
             chart
                 .draw_series(LineSeries::new(
                     v.iter().enumerate().map(|(k, y)| (k as f64 / d.fps, *y)),
@@ -139,7 +131,7 @@ fn series_plot(input: &Input<'_>) -> Result<Vec<u8>, String> {
                 .label(format!(
                     "{} ({})",
                     s.roi,
-                    axis_name(direction_of(input, &s.roi))
+                    direction_of(input, &s.roi).as_str()
                 ))
                 .legend(move |(x, y)| {
                     PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2))
@@ -385,7 +377,7 @@ fn html(input: &Input<'_>, plots: &[(String, &'static str)], files: &[String]) -
                 "<tr><td class=\"t\">{}</td><td>{}</td><td>{}</td><td>{:.5}</td><td>{:.3e}</td></tr>",
                 esc(&t.roi),
                 t.band.map_or("–".into(), |b| b.to_string()),
-                axis_name(t.direction),
+                t.direction.as_str(),
                 t.trac,
                 t.mse
             );
@@ -452,18 +444,21 @@ pub fn render(input: &Input<'_>) -> Result<Vec<u8>, String> {
     if let Some(png) = mac_plot(input)? {
         plots.push(("plots/mac.png".into(), "MAC matrix", png));
     }
-    let mut files: Vec<String> = input
+    // Every text entry once, with its path in the zip: the page links them, the zip holds them.
+    let entries: Vec<(String, &str)> = input
         .documents
         .iter()
-        .map(|(n, _)| format!("documents/{n}"))
+        .map(|(n, text)| (format!("documents/{n}"), text.as_str()))
+        .chain(input.exports.iter().map(|(n, text)| {
+            let path = if n.ends_with(".csv") {
+                format!("tables/{n}")
+            } else {
+                (*n).to_owned()
+            };
+            (path, text.as_str())
+        }))
         .collect();
-    for (n, _) in &input.exports {
-        files.push(if n.ends_with(".csv") {
-            format!("tables/{n}")
-        } else {
-            (*n).to_owned()
-        });
-    }
+    let files: Vec<String> = entries.iter().map(|(path, _)| path.clone()).collect();
     let titles: Vec<(String, &'static str)> =
         plots.iter().map(|(f, t, _)| (f.clone(), *t)).collect();
     let page = html(input, &titles, &files);
@@ -478,11 +473,8 @@ pub fn render(input: &Input<'_>) -> Result<Vec<u8>, String> {
         zip.write_all(bytes).map_err(|e| e.to_string())
     };
     add("index.html", page.as_bytes(), options)?;
-    for ((_, text), name) in input.documents.iter().zip(&files) {
-        add(name, text.as_bytes(), options)?;
-    }
-    for ((_, text), name) in input.exports.iter().zip(&files[input.documents.len()..]) {
-        add(name, text.as_bytes(), options)?;
+    for (path, text) in &entries {
+        add(path, text.as_bytes(), options)?;
     }
     for (name, _, png) in &plots {
         // PNG is compressed already.

@@ -7,7 +7,7 @@
 //! from; text fields are quoted as RFC 4180 says when they need it. Lines end in CRLF.
 
 use crate::modal::{Frequencies, Report, SeriesSpectrum};
-use crate::track::{Direction, Displacements, Series, UNITS};
+use crate::track::{Displacements, Series, UNITS};
 
 /// The tables by file name, as `GET /v1/jobs/{id}/exports/{name}` and
 /// `hedpf run --results` name them.
@@ -32,13 +32,6 @@ fn field(text: &str) -> String {
 fn line(out: &mut String, fields: &[String]) {
     out.push_str(&fields.join(","));
     out.push_str("\r\n");
-}
-
-fn direction(d: Direction) -> &'static str {
-    match d {
-        Direction::X => "x",
-        Direction::Y => "y",
-    }
 }
 
 fn optional(v: Option<f64>) -> String {
@@ -97,7 +90,7 @@ pub fn spectra(spectra: &[SeriesSpectrum]) -> String {
         ],
     );
     for s in spectra {
-        let direction = direction(s.direction);
+        let direction = s.direction.as_str();
         for (f, a) in s.frequencies_hz.iter().zip(&s.amplitude) {
             line(
                 &mut out,
@@ -170,11 +163,7 @@ pub fn shapes(report: &Report, rois: &[String]) -> String {
                     mode.frequency_hz.to_string(),
                     band(mode.band),
                     field(rois.get(i).map_or("", String::as_str)),
-                    report
-                        .directions
-                        .get(i)
-                        .map_or("", |d| direction(*d))
-                        .into(),
+                    report.directions.get(i).map_or("", |d| d.as_str()).into(),
                     optional(*value),
                 ],
             );
@@ -241,7 +230,7 @@ pub fn trac(report: &Report) -> String {
             &[
                 field(&t.roi),
                 band(t.band),
-                direction(t.direction).into(),
+                t.direction.as_str().into(),
                 t.trac.to_string(),
                 t.mse.to_string(),
             ],
@@ -253,6 +242,7 @@ pub fn trac(report: &Report) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::track::Direction;
 
     /// The fields of each CSV line, quotes undone (a reader of RFC 4180's subset this
     /// module writes: no line breaks inside fields).

@@ -267,7 +267,7 @@ pub fn render(input: Input<'_>) -> String {
                     "displacement {}{} {}",
                     s.roi,
                     band_text(s.band),
-                    label(direction)
+                    direction.as_str()
                 ),
                 id2: format!("hedpf job {}", input.job),
                 kind: 1,
@@ -300,7 +300,7 @@ pub fn render(input: Input<'_>) -> String {
                 "amplitude spectrum {}{} {}",
                 s.roi,
                 band_text(s.band),
-                label(s.direction)
+                s.direction.as_str()
             ),
             id2: format!("hedpf job {}", input.job),
             kind: 12,
@@ -363,13 +363,6 @@ pub fn render(input: Input<'_>) -> String {
         w.end();
     }
     w.out
-}
-
-fn label(d: Direction) -> &'static str {
-    match d {
-        Direction::X => "x",
-        Direction::Y => "y",
-    }
 }
 
 #[cfg(test)]

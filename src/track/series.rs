@@ -16,6 +16,14 @@ pub enum Direction {
 }
 
 impl Direction {
+    /// `"x"` or `"y"`, as the documents spell it.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Direction::X => "x",
+            Direction::Y => "y",
+        }
+    }
+
     /// The series' displacements along this axis.
     pub fn of(self, s: &Series) -> &[f64] {
         match self {
