@@ -33,6 +33,7 @@ from hedpf_client.api.recordings import (
     post_frames,
     put_frame,
     seal,
+    suggest,
 )
 from hedpf_client.api.service import healthz, readyz
 from hedpf_client.models import (
@@ -57,6 +58,7 @@ from hedpf_client.models import (
     RecordingPage,
     Report,
     RoiSpec,
+    RoiSuggestions,
     SeriesSpectrum,
 )
 from hedpf_client.types import File
@@ -95,6 +97,12 @@ def job_on_a_still_edge(client: Client) -> None:
     for index in range(6):
         put_frame.sync(id=rec.id, index=index, client=client, body=File(payload=edge, file_name=f"{index}.png"))
     seal.sync(id=rec.id, client=client)
+    # The edge is vertical at x = 32 (between columns 31 and 32): ROIs suggested on it measure x.
+    found = suggest.sync(id=rec.id, client=client, count=2, along=16, across=16)
+    assert isinstance(found, RoiSuggestions) and len(found.rois) == 2, found
+    assert all(r.direction.value == "x" and abs(r.x + r.width / 2 - 32) <= 1 for r in found.rois), found.rois
+    print(f"generated client: {len(found.rois)} ROIs suggested on the still edge at x = {found.edges[0].x0}")
+    used(suggest)
     spec = JobSpec(recording_id=rec.id, rois=[RoiSpec(name="edge", x=16, y=8, width=32, height=16)], particles=2000)
     job = create_job.sync(client=client, body=spec, idempotency_key="ci-still-edge")
     assert isinstance(job, Job), job

@@ -11,14 +11,16 @@ pub mod health;
 pub mod jobs;
 pub mod recordings;
 pub mod results;
+pub mod suggestions;
 pub mod timeouts;
+pub mod web;
 
 use std::sync::Arc;
 
 use axum::Router;
 use axum::extract::DefaultBodyLimit;
 use axum::http::StatusCode;
-use axum::response::{Html, IntoResponse};
+use axum::response::IntoResponse;
 use axum::routing::{get, post, put};
 use utoipa::OpenApi;
 use utoipa::openapi::security::{HttpAuthScheme, HttpBuilder, SecurityScheme};
@@ -49,7 +51,7 @@ pub struct AppState {
         recordings::create, recordings::list, recordings::get, recordings::delete,
         recordings::seal, recordings::put_frame, recordings::post_frames, recordings::post_archive,
         recordings::list_frames,
-        recordings::get_frame,
+        recordings::get_frame, suggestions::suggest,
         jobs::create, jobs::list, jobs::get, jobs::cancel, jobs::events,
         results::displacements, results::spectra, results::frequencies, results::report,
         results::magnified, results::export, comparisons::create, edge_models::list,
@@ -212,6 +214,10 @@ pub fn router(state: AppState) -> Router {
             get(recordings::get).delete(recordings::delete),
         )
         .route("/recordings/{id}/seal", post(recordings::seal))
+        .route(
+            "/recordings/{id}/roi-suggestions",
+            get(suggestions::suggest),
+        )
         .route("/recordings/{id}/archive", post(recordings::post_archive))
         .route(
             "/recordings/{id}/frames",
@@ -246,7 +252,9 @@ pub fn router(state: AppState) -> Router {
         .route("/healthz", get(health::healthz))
         .route("/readyz", get(health::readyz))
         .route("/openapi.json", get(openapi))
-        .route("/docs", get(docs))
+        .route("/", get(web::index))
+        .route("/docs", get(web::docs))
+        .route("/assets/{*path}", get(web::asset))
         .nest("/v1", v1)
         .fallback(not_found)
         .method_not_allowed_fallback(method_not_allowed)
@@ -301,12 +309,6 @@ pub(crate) fn page_bounds(limit: Option<u32>, offset: Option<u64>) -> Result<(u3
 
 async fn openapi() -> impl IntoResponse {
     ([("content-type", "application/json")], openapi_json())
-}
-
-/// A small page that renders the OpenAPI document (the renderer loads from a CDN; the
-/// document itself is always at `/openapi.json`).
-async fn docs() -> Html<&'static str> {
-    Html(include_str!("docs.html"))
 }
 
 async fn not_found() -> ApiError {

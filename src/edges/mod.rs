@@ -9,6 +9,7 @@
 pub mod builtin;
 pub mod conv;
 pub mod hed_bsds;
+pub mod lines;
 pub mod onnx_model;
 pub mod onnx_writer;
 pub mod student;

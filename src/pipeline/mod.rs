@@ -13,6 +13,7 @@ use rayon::prelude::*;
 
 mod layout;
 mod magnified;
+pub mod suggest;
 
 use layout::Layout;
 use magnified::{Magnified, magnify_chunk, preview_png};

@@ -14,3 +14,4 @@ mod recordings;
 mod results;
 mod tar_uploads;
 mod video;
+mod web;
