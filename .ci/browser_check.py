@@ -244,18 +244,26 @@ def main(url, keyed_url, chromium, scene_dir, shots, big_dir=None):
 
         # A second job (PME, over the API) and the comparison view.
         spec = api(url, "GET", f"/v1/jobs/{job_id}")["spec"]
-        spec = {"recording_id": rec_id, "rois": spec["rois"], "method": "pme"}
+        # (With a magnified band around the second mode, so that its page has preview strips.)
+        spec = {"recording_id": rec_id, "rois": spec["rois"], "method": "pme",
+                "bands": [{"low_hz": 80.0, "high_hz": 110.0, "alpha": 5.0}]}
         other = api(url, "POST", "/v1/jobs", spec)
         assert wait_job(url, other["id"])["state"] == "succeeded"
+        page.goto(f"{url}/#/job/{other['id']}")
+        page.wait_for_function("() => { const i = document.querySelector('#magnified img'); return i && i.complete && i.naturalWidth > 0; }")
+        strip = page.eval_on_selector("#magnified img", "i => [i.naturalWidth, i.naturalHeight]")
+        page.locator("#magnified").scroll_into_view_if_needed()
+        shot(page, "08-results-magnified.png")
+        print(f"browser: the PME job's magnified band shows a {strip[0]}x{strip[1]} preview strip")
         page.goto(f"{url}/#/compare/{job_id}/{other['id']}")
         page.wait_for_selector("#comparison-table tbody tr")
         page.wait_for_selector("#compare-plot canvas")
         rows = page.eval_on_selector_all("#comparison-table tbody tr", "trs => trs.map(t => t.textContent)")
-        shot(page, "08-compare.png")
+        shot(page, "09-compare.png")
         print(f"browser: comparison of hed-pf and pme: {len(rows)} rows")
         page.goto(f"{url}/#/jobs")
         page.wait_for_selector("#jobs tbody tr")
-        shot(page, "09-jobs.png")
+        shot(page, "10-jobs.png")
 
         # A Photron recording: its .cih and .mraw chosen together, sent as one upload.
         photron = os.path.join(os.path.dirname(__file__), "..", "tests", "fixtures", "photron")
@@ -274,7 +282,7 @@ def main(url, keyed_url, chromium, scene_dir, shots, big_dir=None):
         stored = page.inner_text("#upload-status")
         assert "Stored 75 frames" in stored, stored
         page.wait_for_function("() => document.querySelector('.viewer .muted').textContent.startsWith('frame 0 of 75')")
-        shot(page, "10-photron-upload.png")
+        shot(page, "11-photron-upload.png")
         print(f"browser: Photron .cih + .mraw uploaded from the page: {stored}")
 
         # /docs: Swagger UI from the binary, every operation listed.
@@ -283,7 +291,7 @@ def main(url, keyed_url, chromium, scene_dir, shots, big_dir=None):
         page.goto(url + "/docs")
         page.wait_for_function(f"() => document.querySelectorAll('.opblock').length >= {operations}", timeout=60_000)
         listed = page.eval_on_selector_all(".opblock", "o => o.length")
-        shot(page, "11-docs.png")
+        shot(page, "12-docs.png")
         print(f"browser: /docs lists {listed} of {operations} operations")
 
         # A 16-ROI, 1500-frame job: opening it to its plots drawn.
@@ -300,7 +308,7 @@ def main(url, keyed_url, chromium, scene_dir, shots, big_dir=None):
                 assert (t["series"], t["frames"]) == (16, 1500), t
                 timings.append((t["since_navigation_ms"], t["results_drawn_ms"]))
             zoom_ms = page_zoom_time(page)
-            shot(page, "12-results-16-rois.png")
+            shot(page, "13-results-16-rois.png")
             best = min(timings)
             print(f"browser: 16 ROIs x 1500 frames: plots drawn {best[0]:.0f} ms after the page was opened at the job "
                   f"({best[1]:.0f} ms of it from the view's start; runs: "
@@ -317,7 +325,7 @@ def main(url, keyed_url, chromium, scene_dir, shots, big_dir=None):
         page = context.new_page()
         page.goto(keyed_url + "/")
         page.wait_for_selector("#key-dialog[open]")
-        shot(page, "13-key-asked.png", full=False)
+        shot(page, "14-key-asked.png", full=False)
         page.fill("#key-input", "browser-key")
         page.click("#key-form button")
         page.wait_for_selector("#create-recording")

@@ -459,7 +459,11 @@ function uploadCard(rec, onChange) {
         const i = todo[next++];
         row(i, "sending");
         inFlight.set(i, 0);
-        await putWithProgress(`/v1/recordings/${rec.id}/frames/${i}`, list[i], (n) => { inFlight.set(i, n); tick(); });
+        await putWithProgress(`/v1/recordings/${rec.id}/frames/${i}`, list[i], (n) => {
+          inFlight.set(i, n);
+          row(i, `${Math.round((100 * n) / Math.max(1, list[i].size))} % of ${fmtBytes(list[i].size)}`);
+          tick();
+        });
         inFlight.delete(i);
         sent += list[i].size;
         done++;
