@@ -169,7 +169,7 @@ def main(url, keyed_url, chromium, scene_dir, shots, big_dir=None):
         shot(page, "03-suggested-rois.png")
         sides = [params["center_y"] + d * params["thickness_px"] / 2 for d in (-1, 1)]
         for s in suggestions:
-            assert min(abs(s["y"] + s["height"] / 2 - y) for y in sides) <= 2, (s, sides)
+            assert min(abs(s["y"] + s["height"] / 2 - y) for y in sides) <= 1, (s, sides)
         tip = max(suggestions, key=lambda s: s["x"])
         page.locator("#roi-canvas").scroll_into_view_if_needed()
         click_image_point(page, tip["x"] + tip["width"] / 2, tip["y"] + tip["height"] / 2)

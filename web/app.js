@@ -132,31 +132,16 @@ async function call(method, path, { json, body, headers, raw, signal } = {}) {
   }
 }
 
-/** PUT with upload progress (fetch has none); resolves to the status, rejects with a Problem. */
-function putWithProgress(path, file, onProgress) {
+/**
+ * A request with upload progress (fetch has none): resolves to the parsed JSON answer (or
+ * null), rejects with a Problem. `onProgress(sent)` follows the body going out.
+ */
+function sendWithProgress(method, path, body, headers, onProgress) {
   return new Promise((resolve, reject) => {
     const xhr = new XMLHttpRequest();
-    xhr.open("PUT", path);
-    for (const [k, v] of Object.entries(auth.headers())) xhr.setRequestHeader(k, v);
-    xhr.setRequestHeader("Content-Type", "application/octet-stream");
+    xhr.open(method, path);
+    for (const [k, v] of Object.entries({ ...auth.headers(), ...headers })) xhr.setRequestHeader(k, v);
     xhr.upload.onprogress = (e) => onProgress(e.loaded);
-    xhr.onload = () => {
-      if (xhr.status >= 200 && xhr.status < 300) return resolve(xhr.status);
-      let p = null;
-      try { p = JSON.parse(xhr.responseText); } catch (_) { /* not JSON */ }
-      reject(new Problem(xhr.status, p));
-    };
-    xhr.onerror = () => reject(new Problem(0, { detail: "the connection failed" }));
-    xhr.send(file);
-  });
-}
-
-function postFormWithProgress(path, form, onProgress) {
-  return new Promise((resolve, reject) => {
-    const xhr = new XMLHttpRequest();
-    xhr.open("POST", path);
-    for (const [k, v] of Object.entries(auth.headers())) xhr.setRequestHeader(k, v);
-    xhr.upload.onprogress = (e) => onProgress(e.loaded, e.total);
     xhr.onload = () => {
       let p = null;
       try { p = JSON.parse(xhr.responseText); } catch (_) { /* not JSON */ }
@@ -164,7 +149,7 @@ function postFormWithProgress(path, form, onProgress) {
       else reject(new Problem(xhr.status, p));
     };
     xhr.onerror = () => reject(new Problem(0, { detail: "the connection failed" }));
-    xhr.send(form);
+    xhr.send(body);
   });
 }
 
@@ -172,7 +157,9 @@ function postFormWithProgress(path, form, onProgress) {
 async function fetchBitmap(path) {
   const r = await call("GET", path, { raw: true });
   const blob = await r.blob();
-  return { bitmap: await createImageBitmap(blob), url: URL.createObjectURL(blob), headers: r.headers };
+  const url = URL.createObjectURL(blob);
+  onLeave(() => URL.revokeObjectURL(url));
+  return { bitmap: await createImageBitmap(blob), url, headers: r.headers };
 }
 
 async function download(path, name) {
@@ -407,7 +394,7 @@ function uploadCard(rec, onChange) {
     const t0 = performance.now();
     files.append(...list.map((f) => h("div", {}, h("span", {}, f.name), h("span", {}, fmtBytes(f.size)))));
     status.textContent = "Sending the camera files…";
-    const added = await postFormWithProgress(`/v1/recordings/${rec.id}/frames`, form, (sent) => show(sent, total, 0, "?", t0));
+    const added = await sendWithProgress("POST", `/v1/recordings/${rec.id}/frames`, form, {}, (sent) => show(sent, total, 0, "?", t0));
     show(total, total, added.frame_count, added.frame_count, t0);
     status.className = "ok";
     status.textContent = `Stored ${added.added} frames (${added.frame_count} in all).`;
@@ -459,7 +446,8 @@ function uploadCard(rec, onChange) {
         const i = todo[next++];
         row(i, "sending");
         inFlight.set(i, 0);
-        await putWithProgress(`/v1/recordings/${rec.id}/frames/${i}`, list[i], (n) => {
+        const headers = { "Content-Type": "application/octet-stream" };
+        await sendWithProgress("PUT", `/v1/recordings/${rec.id}/frames/${i}`, list[i], headers, (n) => {
           inFlight.set(i, n);
           row(i, `${Math.round((100 * n) / Math.max(1, list[i].size))} % of ${fmtBytes(list[i].size)}`);
           tick();
@@ -1063,8 +1051,7 @@ async function showResults(root, job, opened) {
   const drawSpectra = () => {
     if (specPlot) { specPlot.destroy(); specEl.replaceChildren(); }
     const band = specBand.value === "null" ? null : Number(specBand.value);
-    const list = spectra.series ? spectra.series : spectra;
-    const chosen = (Array.isArray(list) ? list : []).filter((s) => s.band === band && s.direction === specDir.value);
+    const chosen = spectra.filter((s) => s.band === band && s.direction === specDir.value);
     if (!chosen.length) { specEl.append(h("p", { class: "muted" }, "No spectrum in this direction.")); return; }
     const f = chosen[0].frequencies_hz;
     const peaks = freqs.peaks.filter((p) => p.band === band);
@@ -1118,8 +1105,11 @@ async function showResults(root, job, opened) {
     const bw = first.bitmap.width, bh = first.bitmap.height;
     const cw = Math.min(1200, plotWidth(odsCanvas.parentElement || odsCanvas));
     const k = cw / bw;
-    odsCanvas.width = cw;
-    odsCanvas.height = Math.round(bh * k);
+    // (Setting a canvas's size reallocates it: only when the width changed.)
+    if (odsCanvas.width !== cw) {
+      odsCanvas.width = cw;
+      odsCanvas.height = Math.round(bh * k);
+    }
     const ctx = odsCanvas.getContext("2d");
     ctx.drawImage(first.bitmap, 0, 0, cw, odsCanvas.height);
     if (m) {

@@ -43,20 +43,11 @@ pub(super) fn crop_into(
 pub(super) fn check_single_edge(
     index: usize,
     roi: &Roi,
-    map: &[f32],
-    map_w: usize,
-    offset: usize,
+    view: &EdgeView<'_>,
     follows_one: bool,
     given: Option<Direction>,
 ) -> Result<(), PipelineError> {
-    let view = EdgeView {
-        data: map,
-        width: map_w,
-        height: map.len() / map_w,
-        roi_x: offset,
-        roi_y: offset,
-    };
-    let (rows, cols) = mean_profiles(&view, roi.width as usize, roi.height as usize);
+    let (rows, cols) = mean_profiles(view, roi.width as usize, roi.height as usize);
     if follows_one {
         let (profile, across) = match given
             .map(Across::from)
@@ -184,15 +175,14 @@ impl Layout {
             && job.bands.is_empty();
         for (r, roi) in job.rois.iter().enumerate() {
             let given = job.modal.directions[r];
-            check_single_edge(
-                r,
-                roi,
-                edges.crop(r),
-                self.map_w,
-                self.offset,
-                follows_one,
-                given,
-            )?;
+            let view = EdgeView {
+                data: edges.crop(r),
+                width: self.map_w,
+                height: self.map_h,
+                roi_x: self.offset,
+                roi_y: self.offset,
+            };
+            check_single_edge(r, roi, &view, follows_one, given)?;
         }
         Ok(())
     }

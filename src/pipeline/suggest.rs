@@ -1,14 +1,16 @@
 //! Suggested ROIs: the first frame through the job's edge model, its long straight edges
 //! found ([`straight_edges`]), and ROIs spaced evenly along the strongest of them, each
-//! centred on its edge and kept only where it covers that edge alone (the check a job's
-//! first frame gets, so an accepted suggestion is not refused later).
+//! centred on its edge and kept only where it passes the job's own first-frame check
+//! (`check_single_edge`, as strict as any method's), so an accepted suggestion is not
+//! refused later.
 
 use serde::Serialize;
 
-use super::layout::{Window, crop_into};
+use super::layout::{Window, check_single_edge, crop_into};
 use crate::edges::lines::{LineSearch, Orientation, StraightEdge, straight_edges};
 use crate::edges::{CropBatch, EdgeError, EdgeModel};
 use crate::ingest::GrayImage;
+use crate::job::Roi;
 use crate::track::Direction;
 use crate::track::particle_filter::EdgeView;
 use crate::track::subpixel::{mean_profiles, strong_peaks};
@@ -115,43 +117,50 @@ pub fn suggest_on_map(
             } else {
                 a - 0.5 + along / 2.0 + (length - along) * i as f64 / (places - 1) as f64
             };
+            let direction = match edge.orientation {
+                Orientation::Horizontal => Direction::Y,
+                Orientation::Vertical => Direction::X,
+            };
             let Some(roi) = place(edge, c, options, width, height) else {
                 passed_over += 1;
                 continue;
             };
             let overlaps = rois.iter().any(|r| {
-                r.x < roi.0 + roi.2
-                    && roi.0 < r.x + r.width
-                    && r.y < roi.1 + roi.3
-                    && roi.1 < r.y + r.height
+                r.x < roi.x + roi.width
+                    && roi.x < r.x + r.width
+                    && r.y < roi.y + roi.height
+                    && roi.y < r.y + r.height
             });
             let view = EdgeView {
                 data: map,
                 width,
                 height,
-                roi_x: roi.0 as usize,
-                roi_y: roi.1 as usize,
+                roi_x: roi.x as usize,
+                roi_y: roi.y as usize,
             };
-            let (rows, cols) = mean_profiles(&view, roi.2 as usize, roi.3 as usize);
+            // Its edge must show across it as one clear peak (a line traced through
+            // texture does not), and it must pass the job's own first-frame check, as
+            // strict as any method's.
+            let (rows, cols) = mean_profiles(&view, roi.width as usize, roi.height as usize);
             let across = match edge.orientation {
                 Orientation::Horizontal => &rows,
                 Orientation::Vertical => &cols,
             };
-            if overlaps || strong_peaks(across, 0.2).len() != 1 {
+            if overlaps
+                || strong_peaks(across, 0.2).len() != 1
+                || check_single_edge(0, &roi, &view, false, Some(direction)).is_err()
+            {
                 passed_over += 1;
                 continue;
             }
             rois.push(SuggestedRoi {
                 name: format!("e{}_{:02}", k + 1, i),
-                x: roi.0,
-                y: roi.1,
-                width: roi.2,
-                height: roi.3,
+                x: roi.x,
+                y: roi.y,
+                width: roi.width,
+                height: roi.height,
                 edge: k,
-                direction: match edge.orientation {
-                    Orientation::Horizontal => Direction::Y,
-                    Orientation::Vertical => Direction::X,
-                },
+                direction,
             });
         }
     }
@@ -162,15 +171,15 @@ pub fn suggest_on_map(
     }
 }
 
-/// The ROI (x, y, width, height) centred on `edge` at `c` along it, inside the frame, or
-/// none where the frame is too small for it.
+/// The ROI centred on `edge` at `c` along it, inside the frame, or none where the frame is
+/// too small for it.
 fn place(
     edge: &StraightEdge,
     c: f64,
     options: &SuggestOptions,
     width: usize,
     height: usize,
-) -> Option<(u32, u32, u32, u32)> {
+) -> Option<Roi> {
     let v = edge.across_at(c);
     let (w, h, x, y) = match edge.orientation {
         Orientation::Horizontal => (options.along, options.across, c, v),
@@ -180,7 +189,13 @@ fn place(
         let start = (centre + 0.5 - size as f64 / 2.0).round();
         (size as usize <= limit).then(|| start.clamp(0.0, (limit - size as usize) as f64) as u32)
     };
-    Some((corner(x, w, width)?, corner(y, h, height)?, w, h))
+    Some(Roi {
+        name: String::new(),
+        x: corner(x, w, width)?,
+        y: corner(y, h, height)?,
+        width: w,
+        height: h,
+    })
 }
 
 #[cfg(test)]

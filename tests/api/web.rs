@@ -165,12 +165,15 @@ async fn the_page_and_its_assets_are_served_gzipped_with_etags_and_a_strict_poli
         "not_found",
     )
     .await;
-    assert_problem(
-        app.get("/assets/../Cargo.toml").await,
+    // Encoded slashes, so the client does not fold the `..` away: the asset handler
+    // itself sees `vendor/../../Cargo.toml` and serves only what its table names.
+    let escape = assert_problem(
+        app.get("/assets/vendor%2F..%2F..%2FCargo.toml").await,
         StatusCode::NOT_FOUND,
         "not_found",
     )
     .await;
+    assert_eq!(escape["detail"], "no such asset", "{escape}");
 }
 
 #[tokio::test]
@@ -225,7 +228,8 @@ async fn suggested_rois_lie_along_the_beams_edges_and_a_job_on_them_is_accepted(
     let (start, end) = (scene.clamp_x, scene.clamp_x + scene.length_px);
     for r in rois {
         let centre_y = r["y"].as_f64().unwrap() + r["height"].as_f64().unwrap() / 2.0;
-        let on_side = (centre_y - top).abs() <= 2.0 || (centre_y - bottom).abs() <= 2.0;
+        // Within the rounding of the ROI's corner and of the truth's.
+        let on_side = (centre_y - top).abs() <= 1.0 || (centre_y - bottom).abs() <= 1.0;
         assert!(on_side, "{r} is on neither side ({top}, {bottom})");
         let (x, w) = (r["x"].as_f64().unwrap(), r["width"].as_f64().unwrap());
         assert!(
