@@ -694,11 +694,12 @@ fn magnified_methods_compared_on_the_papers_square() {
                 trac(ideal, want),
                 amplitude_at(ideal, 5.0, 250.0)
             );
-            if s.band.is_some() && min_wavelength > 0.0 && method != "hed-pf" {
+            if s.band.is_some() && min_wavelength > 0.0 {
                 // With the levels that would clip left out, the magnified frames hold a
-                // blurred edge moving as the ideal does, and the area-based trackers read
-                // it (measured ≥ 0.9991).
-                assert!(to_ideal >= 0.995, "{method}: {to_ideal}");
+                // blurred edge moving as the ideal does, and every method reads it
+                // (measured 0.9991 threshold, 0.9993 hed-pf reading the map's ridge,
+                // 0.9997 template, 0.9998 pme; hed-pf on the map as it was, 0.922).
+                assert!(to_ideal >= 0.998, "{method}: {to_ideal}");
             }
             if s.band.is_none() {
                 // Unmagnified, every method reads the 1 px motion (measured ≥ 0.9986,

@@ -308,10 +308,21 @@ pub fn run_timed(
     }
     observer.progress("track", n, n);
 
-    // A magnified track's clipping is its ROI's, seen on the unmagnified frames.
+    // A magnified track's clipping and contrast are its ROI's, seen on the unmagnified
+    // frames (read on its own crops, its contrast was 0 and every magnified series
+    // `low_contrast`).
     let saturated: Vec<f64> = meters[..rois]
         .iter()
         .map(Meter::saturated_fraction)
+        .collect();
+    let contrasts: Vec<Option<f64>> = (0..rois)
+        .map(|t| {
+            let setup = trackers[t].setup();
+            setup
+                .reading
+                .map(|r| r.contrast)
+                .or_else(|| meters[t].contrast())
+        })
         .collect();
     let series = estimates
         .into_iter()
@@ -331,8 +342,15 @@ pub fn run_timed(
                 .iter()
                 .filter_map(|e| e.spread.map(|s| if across_y { s.1 } else { s.0 }))
                 .collect();
-            let assessment =
-                meters[t].finish(&setup, Some(saturated[t % rois]), &series, &ess, &spread);
+            let contrast = if t >= rois { contrasts[t % rois] } else { None };
+            let assessment = meters[t].finish(
+                &setup,
+                Some(saturated[t % rois]),
+                contrast,
+                &series,
+                &ess,
+                &spread,
+            );
             Series {
                 roi: job.rois[t % rois].name.clone(),
                 band: (t >= rois).then(|| (t / rois - 1) as u32),

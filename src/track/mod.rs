@@ -5,6 +5,7 @@
 pub mod particle_filter;
 pub mod pme;
 pub mod quality;
+pub mod ridge;
 pub mod series;
 pub mod subpixel;
 pub mod template;
@@ -14,6 +15,7 @@ use std::sync::Arc;
 
 use crate::rng::{NormalTable, Stream};
 use particle_filter::{EdgeView, FilterParams, ParticleFilter, Reading};
+use ridge::RidgeReading;
 use subpixel::{Across, EdgeReading, Setup, Unreadable};
 
 pub use series::{Direction, Displacements, Series, UNITS};
@@ -74,6 +76,10 @@ const SETTLE_PASSES: u32 = 4;
 enum ReadingState {
     Pending,
     Subpixel(Box<EdgeReading>),
+    /// Magnified crops: the map's ridge, located line by line; on the map as it is where
+    /// the first map shows no ridge to follow or a sharp one.
+    PendingRidge,
+    Ridge(Box<RidgeReading>),
     /// On the map: asked for, or (with why) because the first frame had no edge to read.
     Map(Option<Unreadable>),
 }
@@ -81,9 +87,8 @@ enum ReadingState {
 impl HedPf {
     /// A filter over a `width` × `height` ROI, reading its edge across `across` when the
     /// job says (otherwise across the axis its map varies more along). Magnified crops
-    /// are read on the map
-    /// whatever `params.reading` says: magnification's ghosts are no step between two
-    /// levels, and α·δ may be many pixels a frame.
+    /// are read by their map's ridge ([`ridge`]) where `params.reading` asks for the
+    /// sub-pixel reading: the area of a magnified edge moves as the unmagnified one does.
     pub fn new(
         params: FilterParams,
         width: usize,
@@ -93,21 +98,31 @@ impl HedPf {
         magnified: bool,
         across: Option<Across>,
     ) -> Self {
-        let params = if magnified {
+        // Magnified motion is many pixels a second: unless the job sets it, the cloud
+        // spreads by the map reading's process noise (2.5 px a frame), not the sub-pixel
+        // reading's (0.3 px lost the paper's square at α = 20 once it moved 1.2 px a frame).
+        let spread = if magnified {
             FilterParams {
-                reading: Reading::Map,
+                position_noise_px: Some(
+                    FilterParams {
+                        reading: Reading::Map,
+                        ..params
+                    }
+                    .position_noise(),
+                ),
                 ..params
             }
         } else {
             params
         };
         Self {
-            filter: ParticleFilter::new(params, width, height, stream, normals),
+            filter: ParticleFilter::new(spread, width, height, stream, normals),
             given: across,
             params,
             width,
             height,
             reading: match params.reading {
+                Reading::Subpixel if magnified => ReadingState::PendingRidge,
                 Reading::Subpixel => ReadingState::Pending,
                 Reading::Map => ReadingState::Map(None),
             },
@@ -135,6 +150,7 @@ impl HedPf {
     pub fn across(&self) -> Option<Across> {
         match &self.reading {
             ReadingState::Subpixel(r) => Some(r.across()),
+            ReadingState::Ridge(r) => Some(r.across()),
             _ => None,
         }
     }
@@ -153,6 +169,13 @@ impl HedPf {
                 Err(why) => ReadingState::Map(Some(why)),
             };
         }
+        if let ReadingState::PendingRidge = self.reading {
+            self.reading =
+                match RidgeReading::new(map, self.width, self.height, &self.params, self.given) {
+                    Ok(r) => ReadingState::Ridge(Box::new(r)),
+                    Err(_) => ReadingState::Map(None),
+                };
+        }
         let first = !self.stepped;
         self.stepped = true;
         let filter = &mut self.filter;
@@ -168,6 +191,11 @@ impl HedPf {
             ReadingState::Subpixel(r) => {
                 let across = r.across();
                 let (located, field) = r.read(gray);
+                (weigh(&field), Some((across, located)))
+            }
+            ReadingState::Ridge(r) => {
+                let across = r.across();
+                let (located, field) = r.read(map);
                 (weigh(&field), Some((across, located)))
             }
             _ => (weigh(map), None),

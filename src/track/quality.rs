@@ -177,14 +177,21 @@ impl Meter {
         }
     }
 
-    /// The record and verdict of a finished track. `saturated` overrides this track's
-    /// own count (a magnified track takes its ROI's); `series` is the motion in the
-    /// direction the ROI measures, `std` its standard errors, `ess` and `spread` HED-PF's
-    /// per-frame figures in that direction.
+    /// The first frame's contrast (the ROI's 95th less 5th percentile), once seen
+    /// unmagnified.
+    pub fn contrast(&self) -> Option<f64> {
+        self.contrast
+    }
+
+    /// The record and verdict of a finished track. `saturated` and `contrast` override
+    /// this track's own (a magnified track takes its ROI's: it sees no unmagnified
+    /// frame); `series` is the motion in the direction the ROI measures, `ess` and
+    /// `spread` HED-PF's per-frame figures in that direction.
     pub fn finish(
         &self,
         setup: &TrackerSetup,
         saturated: Option<f64>,
+        contrast: Option<f64>,
         series: &[f64],
         ess: &[f64],
         spread: &[f64],
@@ -192,10 +199,8 @@ impl Meter {
         let frames = series.len();
         let share = |n: usize| n as f64 / frames.max(1) as f64;
         let saturated = saturated.unwrap_or_else(|| self.saturated_fraction());
-        let contrast = setup
-            .reading
-            .as_ref()
-            .map(|r| r.contrast)
+        let contrast = contrast
+            .or(setup.reading.as_ref().map(|r| r.contrast))
             .or(self.contrast)
             .unwrap_or(0.0);
         let m = setup.particles.unwrap_or(1).max(1) as f64;
@@ -265,6 +270,9 @@ impl Meter {
                             "fewer than {MIN_LINES} lines across the edge with an unclipped window and a step of {MIN_CONTRAST} gray levels; {faint} too faint"
                         ),
                         Unreadable::Ambiguous(a) => a.to_string(),
+                        Unreadable::Sharp => {
+                            "a magnified crop's ridge is as narrow as a sharp edge's".into()
+                        }
                         Unreadable::NoEdge | Unreadable::Hidden { .. } => {
                             unreachable!("matched above")
                         }
@@ -485,6 +493,7 @@ mod tests {
             meter.finish(
                 &setup(others),
                 Some(0.0),
+                None,
                 &[0.0; 100],
                 &[900.0; 100],
                 &[0.1; 100],
@@ -516,6 +525,7 @@ mod tests {
                 unreadable: Some(Unreadable::NoEdge),
                 ..TrackerSetup::default()
             },
+            None,
             None,
             &[],
             &[],

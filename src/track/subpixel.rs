@@ -142,6 +142,8 @@ pub enum Unreadable {
         lines: usize,
         along: usize,
     },
+    /// A magnified crop's ridge is as narrow as a sharp edge's (see [`super::ridge`]).
+    Sharp,
 }
 
 /// The reading of one ROI, set up on its first frame.
@@ -898,7 +900,31 @@ impl EdgeReading {
     /// signed distance across the edge at (offset, slope) from the first frame's.
     fn fill_field(&mut self, offset: f64, slope: f64) {
         let (c0, s0) = self.base;
-        let (w, h) = (self.roi_w + 2, self.roi_h + 2);
+        let plane = Plane {
+            across: self.across,
+            centre: self.centre,
+            edge: (c0 + offset, s0 + slope),
+            target: self.target,
+            scale: self.scale,
+        };
+        plane.fill(&mut self.field, self.roi_w, self.roi_h);
+    }
+}
+
+/// The field a located edge gives the filter: T + scale·d (in 255ths), d the signed
+/// distance across the edge at (offset at `centre` along, slope), ROI pixels.
+pub(super) struct Plane {
+    pub(super) across: Across,
+    pub(super) centre: f64,
+    pub(super) edge: (f64, f64),
+    pub(super) target: f32,
+    pub(super) scale: f32,
+}
+
+impl Plane {
+    /// Fills `field`, the ROI and a pixel round it.
+    pub(super) fn fill(&self, field: &mut [f32], roi_w: usize, roi_h: usize) {
+        let (w, h) = (roi_w + 2, roi_h + 2);
         for j in 0..h {
             for i in 0..w {
                 // ROI coordinates of this value's pixel centre.
@@ -908,9 +934,8 @@ impl EdgeReading {
                     Across::X => (y, x),
                 };
                 let u = along - self.centre;
-                let edge = c0 + offset + (s0 + slope) * u;
-                let d = (across - edge) as f32;
-                self.field[j * w + i] = (self.target + self.scale * d) / 255.0;
+                let d = (across - self.edge.0 - self.edge.1 * u) as f32;
+                field[j * w + i] = (self.target + self.scale * d) / 255.0;
             }
         }
     }
@@ -1108,13 +1133,13 @@ pub fn choose_edge(profile: &[f32]) -> Option<Result<EdgeChoice, Ambiguity>> {
 }
 
 #[derive(Debug, Clone, Copy)]
-struct Fit {
-    offset: f64,
-    slope: f64,
-    std_err: f64,
+pub(super) struct Fit {
+    pub(super) offset: f64,
+    pub(super) slope: f64,
+    pub(super) std_err: f64,
     /// The robust scale of the residuals, px.
-    scale: f64,
-    used: usize,
+    pub(super) scale: f64,
+    pub(super) used: usize,
 }
 
 /// How sure the displacements' fit is that the edge moved as a whole, px²: the slope of
@@ -1125,7 +1150,7 @@ struct Fit {
 /// extrapolated to the ROI's centre, was 5× the lines' own (3 lines of 15: 0.16 px a
 /// frame). 15 lines spread 18.7 px²: their slope keeps 82 % of its value, and at their
 /// centre it changes nothing; 3 neighbouring lines (0.67 px²) keep 14 %.
-const SLOPE_PRIOR_PX2: f64 = 4.0;
+pub(super) const SLOPE_PRIOR_PX2: f64 = 4.0;
 
 /// Weighted least squares of c = offset + slope·u over (u, c, weight), the slope shrunk
 /// toward 0 as if `prior` px² of spread along had shown none (see [`SLOPE_PRIOR_PX2`];
@@ -1156,7 +1181,7 @@ fn weighted_line(points: &[(f64, f64, f64)], robust: &[f64], prior: f64) -> (f64
 /// A straight line through (u, c, weight) by iteratively reweighted least squares with
 /// Tukey's biweight (c = 4.685 robust scales, the scale 1.4826 × the median absolute
 /// residual, at least [`SCALE_FLOOR`]), from the plain weighted fit.
-fn robust_line(points: &[(f64, f64, f64)], prior: f64) -> Fit {
+pub(super) fn robust_line(points: &[(f64, f64, f64)], prior: f64) -> Fit {
     robust_fit(points, prior).0
 }
 
