@@ -38,7 +38,7 @@ pub(super) fn crop_into(
 /// one a user centres the ROI on) and reads its levels short of the others, so it is
 /// refused only where that choice is open or the edges are too close (see
 /// [`choose_edge`]); the series' assessment then names the edges it passed over. Every
-/// other reading of the map (the map likelihood, thresholding, magnified crops) would
+/// other reading of the map (the map likelihood, thresholding, magnified crops' ridge) would
 /// wander between two edges: peaks of the row- and column-mean profiles are counted.
 pub(super) fn check_single_edge(
     index: usize,
@@ -169,7 +169,8 @@ impl Layout {
             ))));
         }
         // HED-PF reading the image at sub-pixel level follows one edge; magnified crops
-        // are read on the map.
+        // are read on the map or by its ridge, looked for pixels about where the fits
+        // expect it, where a second ridge could take over.
         let follows_one = job.method == Method::HedPf
             && job.filter.reading == Reading::Subpixel
             && job.bands.is_empty();
