@@ -748,6 +748,25 @@ fn a_magnified_job_gives_bit_identical_series_on_one_and_two_threads() {
         one.displacements == two.displacements,
         "series differ between 1 and 2 threads"
     );
+    // A magnified series is assessed with its ROI's contrast, seen unmagnified (its own
+    // crops have no unmagnified frame: it read 0, and every one was `low_contrast`).
+    let series = &one.displacements.series;
+    for s in series.iter().filter(|s| s.band.is_some()) {
+        let roi = series
+            .iter()
+            .find(|u| u.band.is_none() && u.roi == s.roi)
+            .expect("its unmagnified series");
+        assert_eq!(s.assessment.edge_contrast, roi.assessment.edge_contrast);
+        assert!(s.assessment.edge_contrast > 20.0, "{:?}", s.assessment);
+        assert!(
+            s.assessment
+                .findings
+                .iter()
+                .all(|f| f.code != "low_contrast"),
+            "{:?}",
+            s.assessment.findings
+        );
+    }
     assert_eq!(one.previews, two.previews);
 }
 

@@ -316,13 +316,7 @@ pub fn run_timed(
         .map(Meter::saturated_fraction)
         .collect();
     let contrasts: Vec<Option<f64>> = (0..rois)
-        .map(|t| {
-            let setup = trackers[t].setup();
-            setup
-                .reading
-                .map(|r| r.contrast)
-                .or_else(|| meters[t].contrast())
-        })
+        .map(|t| meters[t].edge_contrast(&trackers[t].setup()))
         .collect();
     let series = estimates
         .into_iter()

@@ -14,7 +14,7 @@ pub mod threshold;
 use std::sync::Arc;
 
 use crate::rng::{NormalTable, Stream};
-use particle_filter::{EdgeView, FilterParams, ParticleFilter, Reading};
+use particle_filter::{EdgeView, FilterParams, MAP_POSITION_NOISE_PX, ParticleFilter, Reading};
 use ridge::RidgeReading;
 use subpixel::{Across, EdgeReading, Setup, Unreadable};
 
@@ -99,21 +99,13 @@ impl HedPf {
         across: Option<Across>,
     ) -> Self {
         // Magnified motion is many pixels a second: unless the job sets it, the cloud
-        // spreads by the map reading's process noise (2.5 px a frame), not the sub-pixel
-        // reading's (0.3 px lost the paper's square at α = 20 once it moved 1.2 px a frame).
-        let spread = if magnified {
-            FilterParams {
-                position_noise_px: Some(
-                    FilterParams {
-                        reading: Reading::Map,
-                        ..params
-                    }
-                    .position_noise(),
-                ),
-                ..params
-            }
-        } else {
-            params
+        // spreads by the map's process noise, not the sub-pixel reading's (0.3 px lost the
+        // paper's square at α = 20 once it moved 1.2 px a frame).
+        let spread = FilterParams {
+            position_noise_px: params
+                .position_noise_px
+                .or(magnified.then_some(MAP_POSITION_NOISE_PX)),
+            ..params
         };
         Self {
             filter: ParticleFilter::new(spread, width, height, stream, normals),

@@ -177,10 +177,10 @@ impl Meter {
         }
     }
 
-    /// The first frame's contrast (the ROI's 95th less 5th percentile), once seen
-    /// unmagnified.
-    pub fn contrast(&self) -> Option<f64> {
-        self.contrast
+    /// The first frame's contrast across the edge, gray levels: the sub-pixel reading's
+    /// lines' median step, else the ROI's 95th less 5th percentile once seen unmagnified.
+    pub fn edge_contrast(&self, setup: &TrackerSetup) -> Option<f64> {
+        setup.reading.as_ref().map(|r| r.contrast).or(self.contrast)
     }
 
     /// The record and verdict of a finished track. `saturated` and `contrast` override
@@ -200,8 +200,7 @@ impl Meter {
         let share = |n: usize| n as f64 / frames.max(1) as f64;
         let saturated = saturated.unwrap_or_else(|| self.saturated_fraction());
         let contrast = contrast
-            .or(setup.reading.as_ref().map(|r| r.contrast))
-            .or(self.contrast)
+            .or_else(|| self.edge_contrast(setup))
             .unwrap_or(0.0);
         let m = setup.particles.unwrap_or(1).max(1) as f64;
         let ess_share: Vec<f64> = ess.iter().map(|e| e / m).collect();

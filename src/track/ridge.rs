@@ -20,8 +20,7 @@
 
 use super::particle_filter::{EdgeView, FilterParams};
 use super::subpixel::{
-    Across, Fit, Located, MIN_LINES, Plane, SLOPE_PRIOR_PX2, Unreadable, across_of, choose_edge,
-    mean_profiles, robust_line,
+    Across, FirstEdge, Follow, Located, Unreadable, fewest_lines, map_at, robust_line,
 };
 
 /// The narrowest ridge read here: a parabola's half-width of 2 px, a ridge some 3.5 px
@@ -42,26 +41,26 @@ const RIDGE_SIGMA_PX: f32 = 0.2;
 /// The reading of one magnified ROI, set up on its first map.
 #[derive(Debug, Clone)]
 pub struct RidgeReading {
-    across: Across,
-    /// Per line that sees the edge: its index along the ROI, its offset from the ROI's
-    /// centre along (px), its first position across (ROI px), and its weight (the
-    /// ridge's height above the map's floor, squared).
-    lines: Vec<(usize, f64, f64, f64)>,
+    /// The line the lines' ridges are fitted to, frame to frame, and the filter's field.
+    follow: Follow,
+    /// The lines that see the edge.
+    lines: Vec<RidgeLine>,
     /// The parabola's half-width, px: half the first frame's ridge half-width at half
-    /// height, at least 1 (three points).
+    /// height.
     half: usize,
-    centre: f64,
-    /// The first frame's edge (position across at `centre`, slope).
-    base: (f64, f64),
-    /// The fits' mean squared miss of their prediction, px² (an exponential average).
-    miss: f64,
-    recent: [(f64, f64); 2],
-    last: Option<Located>,
-    roi_w: usize,
-    roi_h: usize,
-    field: Vec<f32>,
-    target: f32,
-    scale: f32,
+}
+
+/// One line across the edge that sees its ridge.
+#[derive(Debug, Clone, Copy)]
+struct RidgeLine {
+    /// Its index along the ROI.
+    index: usize,
+    /// Its offset from the ROI's centre along the edge, px.
+    along: f64,
+    /// Its ridge's position across on the first frame, ROI px.
+    first: f64,
+    /// The ridge's height above the map's floor, squared.
+    weight: f64,
 }
 
 impl RidgeReading {
@@ -75,16 +74,10 @@ impl RidgeReading {
         params: &FilterParams,
         given: Option<Across>,
     ) -> Result<Self, Unreadable> {
-        let (rows, cols) = mean_profiles(map, roi_w, roi_h);
-        let across = given.unwrap_or_else(|| across_of(&rows, &cols));
-        let (profile, n_across, n_along) = match across {
-            Across::Y => (&rows, roi_h, roi_w),
-            Across::X => (&cols, roi_w, roi_h),
-        };
-        let ridge = choose_edge(profile)
-            .ok_or(Unreadable::NoEdge)?
-            .map_err(Unreadable::Ambiguous)?
-            .ridge;
+        let first = FirstEdge::find(map, roi_w, roi_h, given)?;
+        let (across, (profile, _)) = (first.across, first.profiles());
+        let (n_across, n_along) = across.extents(roi_w, roi_h);
+        let ridge = first.choice.ridge;
         // The ridge's half-width at half height above the profile's floor.
         let floor = profile.iter().copied().fold(f32::MAX, f32::min);
         let level = floor + 0.5 * (profile[ridge] - floor);
@@ -104,123 +97,77 @@ impl RidgeReading {
         }
         let centre = n_along as f64 / 2.0;
         let at = |a: usize, c: usize| map_at(map, across, a, c);
-        let mut lines: Vec<(usize, f64, f64, f64)> = Vec::new();
+        let mut lines: Vec<RidgeLine> = Vec::new();
         for a in 0..n_along {
             let Some(first) = locate(&at, a, n_across, ridge as f64 + 0.5, 3.0, half) else {
                 continue;
             };
             let height = (at(a, (first as usize).min(n_across - 1)) - floor).max(0.0) as f64;
-            lines.push((a, a as f64 + 0.5 - centre, first, height * height));
+            lines.push(RidgeLine {
+                index: a,
+                along: a as f64 + 0.5 - centre,
+                first,
+                weight: height * height,
+            });
         }
         // A line whose ridge is much weaker than the median one does not see the edge.
-        let mut weights: Vec<f64> = lines.iter().map(|l| l.3).collect();
+        let mut weights: Vec<f64> = lines.iter().map(|l| l.weight).collect();
         weights.sort_by(f64::total_cmp);
         let median = weights.get(weights.len() / 2).copied().unwrap_or(0.0);
-        lines.retain(|l| l.3 > 0.25 * median && l.3 > 0.0);
-        if lines.len() < MIN_LINES.max(n_along.div_ceil(4)) {
+        lines.retain(|l| l.weight > 0.25 * median && l.weight > 0.0);
+        if lines.len() < fewest_lines(n_along) {
             return Err(Unreadable::TooFewLines {
                 clipped: 0,
                 faint: n_along - lines.len(),
             });
         }
-        let points: Vec<(f64, f64, f64)> = lines.iter().map(|l| (l.1, l.2, l.3)).collect();
+        let points: Vec<(f64, f64, f64)> =
+            lines.iter().map(|l| (l.along, l.first, l.weight)).collect();
         let fit = robust_line(&points, 0.0);
+        let edge_sigma = params.edge_sigma_px.max(RIDGE_SIGMA_PX);
         Ok(Self {
-            across,
+            follow: Follow::new(
+                across,
+                (fit.offset, fit.slope),
+                centre,
+                0.0,
+                roi_w,
+                roi_h,
+                params,
+                edge_sigma,
+            ),
             lines,
             half,
-            centre,
-            base: (fit.offset, fit.slope),
-            miss: 0.0,
-            recent: [(0.0, 0.0); 2],
-            last: None,
-            roi_w,
-            roi_h,
-            field: vec![0.0; (roi_w + 2) * (roi_h + 2)],
-            target: params.target,
-            scale: params.sigma_rgb / params.edge_sigma_px.max(RIDGE_SIGMA_PX),
         })
     }
 
     /// The axis across the edge.
     pub fn across(&self) -> Across {
-        self.across
+        self.follow.across
     }
 
     /// Reads one frame's map (the first included) and returns the field for the filter.
     pub fn read(&mut self, map: &EdgeView<'_>) -> (Located, EdgeView<'_>) {
-        let n_across = match self.across {
-            Across::Y => self.roi_h,
-            Across::X => self.roi_w,
-        };
-        let [(o1, s1), (o2, s2)] = self.recent;
-        let (offset_p, slope_p) = (2.0 * o1 - o2, 2.0 * s1 - s2);
+        let across = self.follow.across;
+        let (n_across, _) = self.follow.extents();
+        let (offset_p, slope_p) = self.follow.predicted();
         // How far from its prediction a ridge is looked for: the parabola's reach, two
         // pixels, and three times the fits' rms miss.
-        let search = self.half as f64 + 2.0 + 3.0 * self.miss.sqrt();
-        let at = |a: usize, c: usize| map_at(map, self.across, a, c);
+        let search = self.half as f64 + 2.0 + 3.0 * self.follow.miss.sqrt();
+        let at = |a: usize, c: usize| map_at(map, across, a, c);
         let points: Vec<(f64, f64, f64)> = self
             .lines
             .iter()
-            .filter_map(|&(a, u, first, weight)| {
-                let predicted = first + offset_p + slope_p * u;
-                let c = locate(&at, a, n_across, predicted, search, self.half)?;
-                Some((u, c - first, weight))
+            .filter_map(|l| {
+                let predicted = l.first + offset_p + slope_p * l.along;
+                let c = locate(&at, l.index, n_across, predicted, search, self.half)?;
+                Some((l.along, c - l.first, l.weight))
             })
             .collect();
-        let fit = if points.len() >= MIN_LINES {
-            robust_line(&points, SLOPE_PRIOR_PX2)
-        } else {
-            // Too few ridges this frame: hold the last reading, with the error of knowing
-            // only that the edge is in the ROI.
-            let (offset, slope) = self.last.map_or((0.0, 0.0), |l| (l.offset, l.slope));
-            Fit {
-                offset,
-                slope,
-                std_err: n_across as f64 / 12f64.sqrt(),
-                scale: 0.0,
-                used: 0,
-            }
-        };
-        if fit.used > 0 && self.last.is_some() {
-            let e = fit.offset - offset_p;
-            self.miss = 0.9 * self.miss + 0.1 * e * e;
-        }
-        self.recent = [(fit.offset, fit.slope), self.recent[0]];
-        let located = Located {
-            offset: fit.offset,
-            slope: fit.slope,
-            std_err: fit.std_err,
-            lines_used: fit.used,
-            scale: fit.scale,
-        };
-        self.last = Some(located);
-        let plane = Plane {
-            across: self.across,
-            centre: self.centre,
-            edge: (self.base.0 + fit.offset, self.base.1 + fit.slope),
-            target: self.target,
-            scale: self.scale,
-        };
-        plane.fill(&mut self.field, self.roi_w, self.roi_h);
-        let view = EdgeView {
-            data: &self.field,
-            width: self.roi_w + 2,
-            height: self.roi_h + 2,
-            roi_x: 1,
-            roi_y: 1,
-        };
-        (located, view)
+        // Too few ridges this frame: the last reading is held.
+        let fit = self.follow.fit(&points);
+        self.follow.conclude(fit)
     }
-}
-
-/// The map at (along `a`, across `c`), ROI pixels.
-fn map_at(map: &EdgeView<'_>, across: Across, a: usize, c: usize) -> f32 {
-    let (x, y) = match across {
-        Across::Y => (a, c),
-        Across::X => (c, a),
-    };
-    map.data[(map.roi_y + y) * map.width + map.roi_x + x]
 }
 
 /// The ridge's position across line `a` (ROI px, pixel centres at +0.5): the map's
@@ -242,8 +189,7 @@ fn locate(
         return None;
     }
     let top = (lo..=hi).max_by(|&i, &j| at(a, i).total_cmp(&at(a, j)))?;
-    let interior = |i: usize| i > 0 && i + 1 < n_across;
-    if (top == lo || top == hi) && !interior(top) {
+    if top == 0 || top + 1 == n_across {
         return None;
     }
     // The parabola through the values about the top pixel's centre, then again about
@@ -350,7 +296,10 @@ mod tests {
         let sharp = map(40.37, 1.0);
         let r = RidgeReading::new(&view(&sharp), 20, 80, &FilterParams::default(), None);
         assert!(matches!(r, Err(Unreadable::Sharp)), "{r:?}");
-        for width in [3.0, 8.0] {
+        // A parabola through a Gaussian's top misses its centre at some sub-pixel phases
+        // (peak locking), less on a wider ridge: measured 0.016 px at σ 3, 0.0024 px at
+        // σ 8, small beside α·δ.
+        for (width, bound) in [(3.0, 0.02), (8.0, 0.004)] {
             let start = 40.37;
             let first = map(start, width);
             let mut r = RidgeReading::new(&view(&first), 20, 80, &FilterParams::default(), None)
@@ -365,10 +314,7 @@ mod tests {
                 assert_eq!(loc.lines_used, 20, "σ {width}, frame {k}");
                 worst = worst.max((loc.offset - shift).abs());
             }
-            // A parabola through a Gaussian's top misses its centre at some sub-pixel
-            // phases (peak locking; measured 0.016 px at σ 3, 0.0024 px at σ 8),
-            // small beside α·δ.
-            assert!(worst < 0.02, "σ {width}: worst error {worst} px");
+            assert!(worst < bound, "σ {width}: worst error {worst} px");
         }
     }
 

@@ -40,6 +40,14 @@ use super::particle_filter::{EdgeView, FilterParams};
 use crate::raster::blurred_overlap;
 
 impl Across {
+    /// An ROI's extent across the edge and along it (its lines), px.
+    pub fn extents(self, roi_w: usize, roi_h: usize) -> (usize, usize) {
+        match self {
+            Across::Y => (roi_h, roi_w),
+            Across::X => (roi_w, roi_h),
+        }
+    }
+
     /// The direction of motion an edge across this axis measures.
     pub fn direction(self) -> Direction {
         match self {
@@ -149,7 +157,8 @@ pub enum Unreadable {
 /// The reading of one ROI, set up on its first frame.
 #[derive(Debug, Clone)]
 pub struct EdgeReading {
-    across: Across,
+    /// The line the lines are fitted to, frame to frame, and the filter's field.
+    follow: Follow,
     /// The window's reach before (low indices) and after the line's ridge pixel, px: the
     /// parameters' half-length, less on a side where another edge lies near.
     lo: usize,
@@ -161,9 +170,6 @@ pub struct EdgeReading {
     /// What the first frame showed: the chosen edge and any others, the lines' median
     /// contrast (gray levels) and how many lines see the edge.
     pub setup: Setup,
-    /// The first frame's edge: position across at `centre` along, and slope.
-    base: (f64, f64),
-    centre: f64,
     /// How far the edge's transition reaches from it, px: half a pixel (the pixel that
     /// holds a sharp edge) and three times the lens blur, fitted on the first frame and
     /// again after [`BLUR_FRAMES`].
@@ -172,25 +178,11 @@ pub struct EdgeReading {
     /// [`SLACK_PX`], fixed, so that the reference stays the same reading as the reach is
     /// refined.
     first_margin: f64,
-    /// The fits' mean squared miss of their prediction, px², an exponential average: it
-    /// sets how far from its predicted position an edge may be. (Not the lines' scatter
-    /// about the fit: each line is predicted from its own first position, so what
-    /// scatters is the lines' noise, not the edge; in low light, where a line's reading
-    /// scatters by 0.3 px, widening by it read twice the noise.)
-    miss: f64,
-    /// The last two frames' fits (offset, slope), the latest first.
-    recent: [(f64, f64); 2],
     /// The lines' profiles over the frames read so far (to [`BLUR_FRAMES`]): by each
     /// pixel's distance from the edge, in bins of [`BLUR_BIN_PX`] (the middle bin's
     /// lower end at 0), the sums of weight, weight·f and weight·f².
     blur_bins: Vec<[f64; 3]>,
     blur_frames: u32,
-    roi_w: usize,
-    roi_h: usize,
-    field: Vec<f32>,
-    target: f32,
-    scale: f32,
-    last: Option<Located>,
 }
 
 /// Frames of a line's levels a pixel's own plateau mean is weighed against: its levels
@@ -331,17 +323,10 @@ impl EdgeReading {
         given: Option<Across>,
     ) -> Result<Self, Unreadable> {
         let half = params.window_px as usize;
-        let e = |x: usize, y: usize| map.data[(map.roi_y + y) * map.width + map.roi_x + x];
-        let (rows, cols) = mean_profiles(map, roi_w, roi_h);
-        let across = given.unwrap_or_else(|| across_of(&rows, &cols));
-        let (profile, n_across, n_along) = match across {
-            Across::Y => (&rows, roi_h, roi_w),
-            Across::X => (&cols, roi_w, roi_h),
-        };
-        let choice = choose_edge(profile)
-            .ok_or(Unreadable::NoEdge)?
-            .map_err(Unreadable::Ambiguous)?;
-        let ridge = choice.ridge;
+        let first = FirstEdge::find(map, roi_w, roi_h, given)?;
+        let (across, (profile, other_axis)) = (first.across, first.profiles());
+        let (n_across, n_along) = across.extents(roi_w, roi_h);
+        let ridge = first.choice.ridge;
         // Each side's window and level pixels, short of any other edge on that side by
         // two pixels (its own transition and motion).
         let side = |room: Option<usize>| -> (usize, usize) {
@@ -353,15 +338,11 @@ impl EdgeReading {
                 _ => (half, LEVEL_PX),
             }
         };
-        let before = choice.others.iter().filter(|&&o| o < ridge).max();
-        let after = choice.others.iter().filter(|&&o| o > ridge).min();
+        let before = first.choice.others.iter().filter(|&&o| o < ridge).max();
+        let after = first.choice.others.iter().filter(|&&o| o > ridge).min();
         let (lo, level_lo) = side(before.map(|&o| (ridge - o).saturating_sub(2)));
         let (hi, level_hi) = side(after.map(|&o| (o - ridge).saturating_sub(2)));
-        // Map value at (along a, across c), ROI pixels.
-        let at = |a: usize, c: usize| match across {
-            Across::Y => e(a, c),
-            Across::X => e(c, a),
-        };
+        let at = |a: usize, c: usize| map_at(map, across, a, c);
         // The ridge line by line: each line's strongest map value within 3 px of the
         // profile's ridge, a robust straight line through those weighed by their strength
         // (so a slanted edge is
@@ -414,7 +395,7 @@ impl EdgeReading {
         // neighbours read 0.99, and cost the weakest mode's shape more than it gave;
         // read on the map instead, the cloud slid along the bar's edges, 3.5 px in a
         // second on a beam that moved 0.1 px.
-        let fewest = MIN_LINES.max(n_along.div_ceil(4));
+        let fewest = fewest_lines(n_along);
         let too_few = |lines: usize, clipped: usize, faint: usize| {
             if lines >= MIN_LINES {
                 Unreadable::Hidden {
@@ -659,64 +640,58 @@ impl EdgeReading {
             .map(|l| (l.along - centre, l.first, l.weight))
             .collect();
         let fit = robust_line(&points, 0.0);
-        let other_axis = match across {
-            Across::Y => &cols,
-            Across::X => &rows,
-        };
         let setup = Setup {
             ridge,
             crossed,
-            others: choice.others,
             crossing: strong_peaks(other_axis, 0.2),
+            others: first.choice.others,
             contrast: median_contrast(&lines),
             lines: lines.len(),
             along: n_along,
         };
         Ok(Self {
-            across,
+            // As if the fits had missed by 0.13 px: the first frames read generously.
+            follow: Follow::new(
+                across,
+                (fit.offset, fit.slope),
+                centre,
+                0.018,
+                roi_w,
+                roi_h,
+                params,
+                params.edge_sigma_px,
+            ),
             lo,
             hi,
             level_lo,
             level_hi,
             lines,
             setup,
-            base: (fit.offset, fit.slope),
-            centre,
             reach,
             first_margin: reach + SLACK_PX,
-            // As if the fits had missed by 0.13 px: the first frames read generously.
-            miss: 0.018,
-            recent: [(0.0, 0.0); 2],
             blur_bins: vec![[0.0; 3]; 2 * ((len + 1) as f64 / BLUR_BIN_PX) as usize],
             blur_frames: 0,
-            roi_w,
-            roi_h,
-            field: vec![0.0; (roi_w + 2) * (roi_h + 2)],
-            target: params.target,
-            scale: params.sigma_rgb / params.edge_sigma_px,
-            last: None,
         })
     }
 
     /// The axis across the edge.
     pub fn across(&self) -> Across {
-        self.across
+        self.follow.across
     }
 
     /// Reads one frame's crop (the first frame included) and returns the field for the
     /// filter: a map the size of the ROI plus a pixel on every side.
     pub fn read(&mut self, gray: &GrayView<'_>) -> (Located, EdgeView<'_>) {
-        let (across_off, crop_across) = match self.across {
+        let across = self.follow.across;
+        let (across_off, crop_across) = match across {
             Across::Y => (gray.roi_y, gray.height),
             Across::X => (gray.roi_x, gray.width),
         };
-        let across = self.across;
         let len = self.lo + self.hi + 1;
-        // This frame's fit predicted from the last two (constant velocity), and how far
-        // an edge may be from it: its reach, SLACK_PX, and three times the fits' rms miss.
-        let [(o1, s1), (o2, s2)] = self.recent;
-        let (offset_p, slope_p) = (2.0 * o1 - o2, 2.0 * s1 - s2);
-        let margin = self.reach + SLACK_PX + 3.0 * self.miss.sqrt();
+        // This frame's fit predicted from the last two, and how far an edge may be from
+        // it: its reach, SLACK_PX, and three times the fits' rms miss.
+        let (offset_p, slope_p) = self.follow.predicted();
+        let margin = self.reach + SLACK_PX + 3.0 * self.follow.miss.sqrt();
         // Pass 1: each line read about the prediction, with room for its misses.
         let mut read = Vec::with_capacity(self.lines.len());
         for (i, line) in self.lines.iter_mut().enumerate() {
@@ -735,7 +710,7 @@ impl EdgeReading {
                 self.first_margin,
                 |c| first_pixels[c - first_start],
             ) - across_off as f64;
-            let u = line.along - self.centre;
+            let u = line.along - self.follow.centre;
             let predicted = line.first + across_off as f64 + offset_p + slope_p * u;
             let c = position(line, line.start, len, predicted, margin, px) - across_off as f64;
             read.push((i, u, c));
@@ -766,25 +741,9 @@ impl EdgeReading {
                 *c = position(line, line.start, len, predicted, margin, px) - across_off as f64;
             }
         }
-        let points = pass(&read);
-        let fit = if points.len() >= MIN_LINES {
-            robust_line(&points, SLOPE_PRIOR_PX2)
-        } else {
-            // Too few lines this frame (a passing occluder, a clipped highlight): hold the
-            // last reading, with the error of knowing only that the edge is in the ROI.
-            let extent = match self.across {
-                Across::Y => self.roi_h,
-                Across::X => self.roi_w,
-            };
-            let (offset, slope) = self.last.map_or((0.0, 0.0), |l| (l.offset, l.slope));
-            Fit {
-                offset,
-                slope,
-                std_err: extent as f64 / 12f64.sqrt(),
-                scale: 0.0,
-                used: 0,
-            }
-        };
+        // Too few lines this frame (a passing occluder, a clipped highlight): the last
+        // reading is held.
+        let fit = self.follow.fit(&pass(&read));
         if fit.used > 0 {
             if self.blur_frames < BLUR_FRAMES {
                 self.add_blur_evidence(gray, &read, fit, len, across_off);
@@ -817,28 +776,7 @@ impl EdgeReading {
                 }
             }
         }
-        let located = Located {
-            offset: fit.offset,
-            slope: fit.slope,
-            std_err: fit.std_err,
-            lines_used: fit.used,
-            scale: fit.scale,
-        };
-        if fit.used > 0 {
-            let e = fit.offset - offset_p;
-            self.miss = 0.9 * self.miss + 0.1 * e * e;
-        }
-        self.recent = [(fit.offset, fit.slope), self.recent[0]];
-        self.last = Some(located);
-        self.fill_field(fit.offset, fit.slope);
-        let view = EdgeView {
-            data: &self.field,
-            width: self.roi_w + 2,
-            height: self.roi_h + 2,
-            roi_x: 1,
-            roi_y: 1,
-        };
-        (located, view)
+        self.follow.conclude(fit)
     }
 
     /// Adds one frame's lines to the evidence on the lens blur: each line's profile
@@ -857,9 +795,10 @@ impl EdgeReading {
         let half = self.blur_bins.len() / 2;
         for &(i, u, _) in read {
             let line = &self.lines[i];
-            let px = line_pixels(gray, self.across, line.along_px);
+            let px = line_pixels(gray, self.follow.across, line.along_px);
             let span = line.high - line.low;
-            let at = self.base.0 + self.base.1 * u + fit.offset + fit.slope * u + across_off as f64;
+            let (c0, s0) = self.follow.base;
+            let at = c0 + s0 * u + fit.offset + fit.slope * u + across_off as f64;
             for c in line.start..line.start + len {
                 let x = c as f64 + 0.5 - at;
                 let b = (x / BLUR_BIN_PX).floor() as isize + half as isize;
@@ -895,36 +834,111 @@ impl EdgeReading {
             self.reach = 0.5 + 3.0 * best;
         }
     }
-
-    /// The plane T + σ_RGB·d/s (in 255ths) over the ROI and a pixel round it, d the
-    /// signed distance across the edge at (offset, slope) from the first frame's.
-    fn fill_field(&mut self, offset: f64, slope: f64) {
-        let (c0, s0) = self.base;
-        let plane = Plane {
-            across: self.across,
-            centre: self.centre,
-            edge: (c0 + offset, s0 + slope),
-            target: self.target,
-            scale: self.scale,
-        };
-        plane.fill(&mut self.field, self.roi_w, self.roi_h);
-    }
 }
 
-/// The field a located edge gives the filter: T + scale·d (in 255ths), d the signed
-/// distance across the edge at (offset at `centre` along, slope), ROI pixels.
-pub(super) struct Plane {
+/// What a reading carries from frame to frame about the straight line its lines are fitted
+/// to, and the field that line gives the filter; the sub-pixel reading and the
+/// [ridge reading](super::ridge) alike.
+#[derive(Debug, Clone)]
+pub(super) struct Follow {
     pub(super) across: Across,
+    /// The first frame's edge: position across at `centre` along, and slope.
+    pub(super) base: (f64, f64),
     pub(super) centre: f64,
-    pub(super) edge: (f64, f64),
-    pub(super) target: f32,
-    pub(super) scale: f32,
+    /// The fits' mean squared miss of their prediction, px², an exponential average: it
+    /// sets how far from its predicted position an edge may be. (Not the lines' scatter
+    /// about the fit: each line is predicted from its own first position, so what
+    /// scatters is the lines' noise, not the edge; in low light, where a line's reading
+    /// scatters by 0.3 px, widening by it read twice the noise.)
+    pub(super) miss: f64,
+    /// The last two frames' fits (offset, slope), the latest first.
+    recent: [(f64, f64); 2],
+    last: Option<Located>,
+    roi_w: usize,
+    roi_h: usize,
+    field: Vec<f32>,
+    target: f32,
+    scale: f32,
 }
 
-impl Plane {
-    /// Fills `field`, the ROI and a pixel round it.
-    pub(super) fn fill(&self, field: &mut [f32], roi_w: usize, roi_h: usize) {
-        let (w, h) = (roi_w + 2, roi_h + 2);
+impl Follow {
+    /// From the first frame's edge (`base`, at `centre` along) and a first `miss`; the
+    /// field is the plane T + σ_RGB·d/s with s = `edge_sigma_px`.
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn new(
+        across: Across,
+        base: (f64, f64),
+        centre: f64,
+        miss: f64,
+        roi_w: usize,
+        roi_h: usize,
+        params: &FilterParams,
+        edge_sigma_px: f32,
+    ) -> Self {
+        Self {
+            across,
+            base,
+            centre,
+            miss,
+            recent: [(0.0, 0.0); 2],
+            last: None,
+            roi_w,
+            roi_h,
+            field: vec![0.0; (roi_w + 2) * (roi_h + 2)],
+            target: params.target,
+            scale: params.sigma_rgb / edge_sigma_px,
+        }
+    }
+
+    /// The ROI's extent across the edge and along it, px.
+    pub(super) fn extents(&self) -> (usize, usize) {
+        self.across.extents(self.roi_w, self.roi_h)
+    }
+
+    /// This frame's fit (offset, slope) predicted from the last two, at constant
+    /// velocity.
+    pub(super) fn predicted(&self) -> (f64, f64) {
+        let [(o1, s1), (o2, s2)] = self.recent;
+        (2.0 * o1 - o2, 2.0 * s1 - s2)
+    }
+
+    /// The robust line through this frame's (along, displacement, weight) points; with
+    /// fewer than [`MIN_LINES`], the last reading held, with the error of knowing only
+    /// that the edge is in the ROI.
+    pub(super) fn fit(&self, points: &[(f64, f64, f64)]) -> Fit {
+        if points.len() >= MIN_LINES {
+            return robust_line(points, SLOPE_PRIOR_PX2);
+        }
+        let (extent, _) = self.extents();
+        let (offset, slope) = self.last.map_or((0.0, 0.0), |l| (l.offset, l.slope));
+        Fit {
+            offset,
+            slope,
+            std_err: extent as f64 / 12f64.sqrt(),
+            scale: 0.0,
+            used: 0,
+        }
+    }
+
+    /// Ends a frame on its fit: the miss, the last two fits, and the field for the filter
+    /// (the ROI and a pixel round it), the plane T + σ_RGB·d/s (in 255ths) with d the
+    /// signed distance across the fitted edge.
+    pub(super) fn conclude(&mut self, fit: Fit) -> (Located, EdgeView<'_>) {
+        if fit.used > 0 {
+            let e = fit.offset - self.predicted().0;
+            self.miss = 0.9 * self.miss + 0.1 * e * e;
+        }
+        self.recent = [(fit.offset, fit.slope), self.recent[0]];
+        let located = Located {
+            offset: fit.offset,
+            slope: fit.slope,
+            std_err: fit.std_err,
+            lines_used: fit.used,
+            scale: fit.scale,
+        };
+        self.last = Some(located);
+        let (c0, s0) = self.base;
+        let (w, h) = (self.roi_w + 2, self.roi_h + 2);
         for j in 0..h {
             for i in 0..w {
                 // ROI coordinates of this value's pixel centre.
@@ -934,11 +948,78 @@ impl Plane {
                     Across::X => (y, x),
                 };
                 let u = along - self.centre;
-                let d = (across - self.edge.0 - self.edge.1 * u) as f32;
-                field[j * w + i] = (self.target + self.scale * d) / 255.0;
+                let edge = c0 + fit.offset + (s0 + fit.slope) * u;
+                let d = (across - edge) as f32;
+                self.field[j * w + i] = (self.target + self.scale * d) / 255.0;
             }
         }
+        let view = EdgeView {
+            data: &self.field,
+            width: w,
+            height: h,
+            roi_x: 1,
+            roi_y: 1,
+        };
+        (located, view)
     }
+}
+
+/// What both readings set up on: the axis across an ROI's edge (`given`, or the one its
+/// map varies more along), the map's mean profiles, and the edge chosen on the profile
+/// across.
+pub(super) struct FirstEdge {
+    pub(super) across: Across,
+    rows: Vec<f32>,
+    cols: Vec<f32>,
+    pub(super) choice: EdgeChoice,
+}
+
+impl FirstEdge {
+    pub(super) fn find(
+        map: &EdgeView<'_>,
+        roi_w: usize,
+        roi_h: usize,
+        given: Option<Across>,
+    ) -> Result<Self, Unreadable> {
+        let (rows, cols) = mean_profiles(map, roi_w, roi_h);
+        let across = given.unwrap_or_else(|| across_of(&rows, &cols));
+        let profile = match across {
+            Across::Y => &rows,
+            Across::X => &cols,
+        };
+        let choice = choose_edge(profile)
+            .ok_or(Unreadable::NoEdge)?
+            .map_err(Unreadable::Ambiguous)?;
+        Ok(Self {
+            across,
+            rows,
+            cols,
+            choice,
+        })
+    }
+
+    /// The mean profile across the edge, and the other axis's.
+    pub(super) fn profiles(&self) -> (&[f32], &[f32]) {
+        match self.across {
+            Across::Y => (&self.rows, &self.cols),
+            Across::X => (&self.cols, &self.rows),
+        }
+    }
+}
+
+/// The map at (along `a`, across `c`), ROI pixels.
+pub(super) fn map_at(map: &EdgeView<'_>, across: Across, a: usize, c: usize) -> f32 {
+    let (x, y) = match across {
+        Across::Y => (a, c),
+        Across::X => (c, a),
+    };
+    map.data[(map.roi_y + y) * map.width + map.roi_x + x]
+}
+
+/// The fewest lines an ROI of `n_along` lines must see its edge on: [`MIN_LINES`], and a
+/// quarter of them (see [`Unreadable::Hidden`]).
+pub(super) fn fewest_lines(n_along: usize) -> usize {
+    MIN_LINES.max(n_along.div_ceil(4))
 }
 
 /// The edge's position across one line (crop pixels, pixel k covering [k, k + 1)):
@@ -1350,7 +1431,7 @@ mod tests {
             let start = 19.37;
             let mut r = reading_with(start, psf, half);
             assert_eq!(r.across(), Across::Y);
-            let (first, _) = r.base;
+            let (first, _) = r.follow.base;
             assert!(
                 (first - (start - 10.0)).abs() < 1e-4,
                 "psf {psf}: first {first}"

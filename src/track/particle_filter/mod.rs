@@ -150,15 +150,19 @@ impl FilterParams {
     }
 
     /// The position noise per frame, px: as set, or the reading's own default (0.3 px on
-    /// the sub-pixel field, 2.5 px on the map; see above).
+    /// the sub-pixel field, [`MAP_POSITION_NOISE_PX`] on the map; see above).
     #[inline(always)]
     pub fn position_noise(&self) -> f32 {
         self.position_noise_px.unwrap_or(match self.reading {
             Reading::Subpixel => 0.3,
-            Reading::Map => 2.5,
+            Reading::Map => MAP_POSITION_NOISE_PX,
         })
     }
 }
+
+/// The position noise per frame on the map, px (and on magnified crops, whatever they
+/// are read by: their motion is α times the structure's).
+pub const MAP_POSITION_NOISE_PX: f32 = 2.5;
 
 /// A view of one edge map (values in [0, 1]) and where the ROI sits inside it.
 #[derive(Debug, Clone, Copy)]
