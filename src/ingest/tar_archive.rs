@@ -43,10 +43,11 @@ pub fn read_frames<R: Read>(
     let first_failure = AtomicUsize::new(usize::MAX);
 
     let read_result = std::thread::scope(|scope| {
+        let mut handles = Vec::with_capacity(workers);
         for _ in 0..workers {
             let done_tx = done_tx.clone();
             let (work_rx, first_failure) = (&work_rx, &first_failure);
-            scope.spawn(move || {
+            handles.push(scope.spawn(move || {
                 loop {
                     let job = work_rx.lock().map(|rx| rx.recv());
                     let Ok(Ok(Spooled { index, name, temp })) = job else {
@@ -63,11 +64,20 @@ pub fn read_frames<R: Read>(
                         break;
                     }
                 }
-            });
+            }));
         }
         drop(done_tx);
         let result = feed_entries(entries, files, limits, &work_tx, &first_failure);
         drop(work_tx);
+        // Joined, not left to the scope: the scope returns once each closure has
+        // returned, while the thread may still be freeing its own state (its handle on
+        // the scope, its thread-locals). A join waits for the thread to end, so nothing
+        // of a read outlives it.
+        for handle in handles {
+            if let Err(panic) = handle.join() {
+                std::panic::resume_unwind(panic);
+            }
+        }
         result
     });
 
