@@ -13,7 +13,7 @@ use tokio_util::sync::CancellationToken;
 use crate::api::{self, AppState};
 use crate::config::{Config, HttpConfig};
 use crate::queue::Queue;
-use crate::store::{SqliteStore, Store};
+use crate::store::{PgStore, SqliteStore, Store};
 use crate::tools::ToolsConfig;
 
 pub struct Application {
@@ -33,9 +33,14 @@ impl Application {
                 config.tools
             );
         }
-        let mut sqlite = SqliteStore::open(&config.data_dir).await?;
-        sqlite.crash_after_rename(config.crash_after_frame_rename);
-        let store: Store = Arc::new(sqlite);
+        let store: Store = match config.database.url.as_deref() {
+            Some(url) => Arc::new(PgStore::open(url, &config.data_dir).await?),
+            None => {
+                let mut sqlite = SqliteStore::open(&config.data_dir).await?;
+                sqlite.crash_after_rename(config.crash_after_frame_rename);
+                Arc::new(sqlite)
+            }
+        };
         let edges = config.edges.clone();
         let models = tokio::task::spawn_blocking(move || {
             crate::onnxruntime::init().map_err(anyhow::Error::msg)?;

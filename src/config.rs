@@ -19,6 +19,7 @@ pub struct Config {
     pub bind: SocketAddr,
     /// Folder holding the SQLite file and the frame store.
     pub data_dir: PathBuf,
+    pub database: DatabaseConfig,
     /// Bearer keys accepted on `/v1`; empty means no authentication (loopback only).
     pub api_keys: Vec<String>,
     pub limits: Limits,
@@ -31,6 +32,16 @@ pub struct Config {
     #[doc(hidden)]
     #[serde(skip)]
     pub crash_after_frame_rename: bool,
+}
+
+/// Where the index and the queue are kept.
+#[derive(Debug, Clone, Default, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct DatabaseConfig {
+    /// `postgres://user:password@host:port/database` for a PostgreSQL server
+    /// (`HEDPF_DATABASE_URL`); none (the default) keeps everything in a SQLite file in
+    /// the data dir. Frame files stay in the data dir either way.
+    pub url: Option<String>,
 }
 
 /// Where edge models come from and how they run.
@@ -172,6 +183,7 @@ impl Default for Config {
         Self {
             bind: SocketAddr::from(([127, 0, 0, 1], 8080)),
             data_dir: PathBuf::from("hedpf-data"),
+            database: DatabaseConfig::default(),
             api_keys: Vec::new(),
             limits: Limits::default(),
             jobs: JobsConfig::default(),
@@ -247,6 +259,9 @@ impl Config {
         }
         self.crash_after_frame_rename =
             env("HEDPF_CRASH_AFTER_FRAME_RENAME").as_deref() == Some("1");
+        if let Some(v) = env("HEDPF_DATABASE_URL").filter(|v| !v.is_empty()) {
+            self.database.url = Some(v);
+        }
         if let Some(v) = env("HEDPF_DATA_DIR") {
             self.data_dir = PathBuf::from(v);
         }
@@ -338,7 +353,14 @@ impl Config {
         }
         let j = &self.jobs;
         let positive = |x: f64| x.is_finite() && x > 0.0;
-        let problem = if j.workers == 0 {
+        let problem = if self
+            .database
+            .url
+            .as_deref()
+            .is_some_and(|u| !(u.starts_with("postgres://") || u.starts_with("postgresql://")))
+        {
+            Some("database.url must be a postgres:// (or postgresql://) URL")
+        } else if j.workers == 0 {
             Some("jobs.workers must be at least 1")
         } else if !positive(j.lease_secs) {
             Some("jobs.lease_secs must be > 0")
@@ -419,6 +441,35 @@ mod tests {
             Limits::default().max_body_bytes
         );
         assert_eq!(config.api_keys, vec!["a", "b"]);
+    }
+
+    #[test]
+    fn the_database_url_comes_from_the_file_then_its_variable_and_must_be_postgres() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("hedpf.toml");
+        std::fs::write(&file, "[database]\nurl = \"postgres://lab@db/hedpf\"\n").unwrap();
+        let config = Config::load_with(Some(&file), env_of(&[])).unwrap();
+        assert_eq!(
+            config.database.url.as_deref(),
+            Some("postgres://lab@db/hedpf")
+        );
+        config.validate().unwrap();
+        let config = Config::load_with(
+            Some(&file),
+            env_of(&[("HEDPF_DATABASE_URL", "postgresql://other/hedpf")]),
+        )
+        .unwrap();
+        assert_eq!(
+            config.database.url.as_deref(),
+            Some("postgresql://other/hedpf")
+        );
+        assert_eq!(Config::default().database.url, None, "SQLite by default");
+        let config =
+            Config::load_with(None, env_of(&[("HEDPF_DATABASE_URL", "mysql://db/x")])).unwrap();
+        assert!(matches!(
+            config.validate(),
+            Err(ConfigError::Invalid(m)) if m.contains("database.url")
+        ));
     }
 
     #[test]

@@ -43,6 +43,20 @@ pub struct ModalDocuments {
 }
 
 impl ModalDocuments {
+    /// The three documents as stored, when all three are (a job that succeeded before
+    /// they were kept has none).
+    pub fn complete(
+        spectra: Option<String>,
+        frequencies: Option<String>,
+        report: Option<String>,
+    ) -> Option<Self> {
+        Some(Self {
+            spectra: spectra?,
+            frequencies: frequencies?,
+            report: report?,
+        })
+    }
+
     pub fn new(results: &ModalResults) -> serde_json::Result<Self> {
         Ok(Self {
             spectra: serde_json::to_string(&results.spectra)?,

@@ -1,7 +1,9 @@
 //! The contract of the store and the queue, checked through their traits alone: what
 //! every backend must do for the API and the workers to be right on it. Each test runs
-//! on every backend of [`backends`] (today SQLite; a second backend adds itself there and
-//! passes the same assertions).
+//! on every backend of [`backends`] (SQLite and PostgreSQL), with the same assertions.
+
+#[path = "common/postgres.rs"]
+mod postgres;
 
 use std::sync::Arc;
 use std::time::Duration;
@@ -10,15 +12,24 @@ use hedpf::error_code::ErrorCode;
 use hedpf::ingest::NewFrame;
 use hedpf::report::{Documents, ModalDocuments, Preview};
 use hedpf::store::{
-    JobRow, JobState, Lease, NewJob, NewRecording, Progress, PutOutcome, SourceWarning,
+    JobRow, JobState, Lease, NewJob, NewRecording, PgStore, Progress, PutOutcome, SourceWarning,
     SqliteStore, Store, StoreError, Swept, now_ms,
 };
 
-/// A fresh, empty store of each backend, with what keeps it alive.
+/// A fresh, empty store of each backend, with what keeps it alive: SQLite, and
+/// PostgreSQL on the test process's own server (see `common/postgres.rs`).
 async fn backends() -> Vec<(&'static str, Store, tempfile::TempDir)> {
     let dir = tempfile::tempdir().unwrap();
     let sqlite = SqliteStore::open(dir.path()).await.unwrap();
-    vec![("sqlite", Arc::new(sqlite), dir)]
+    let mut all: Vec<(&'static str, Store, tempfile::TempDir)> =
+        vec![("sqlite", Arc::new(sqlite), dir)];
+    if let Some(server) = postgres::server() {
+        let dir = tempfile::tempdir().unwrap();
+        let url = server.fresh_database().await;
+        let pg = PgStore::open(&url, dir.path()).await.unwrap();
+        all.push(("postgres", Arc::new(pg), dir));
+    }
+    all
 }
 
 /// A frame of `bytes`, spooled through the store's own folder as an upload is.
@@ -659,4 +670,219 @@ async fn the_sweep_requeues_a_dead_workers_job_until_its_attempts_run_out() {
         assert!(row.finished_at.is_some());
         assert!(store.sweep_expired_leases().await.unwrap().is_empty());
     }
+}
+
+/// Several workers (processes, on PostgreSQL) claiming at once: every job is taken, and
+/// none twice.
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn concurrent_claims_take_each_job_once() {
+    for (backend, store, _dir) in backends().await {
+        let recording = sealed(&store, 3).await;
+        let mut made = Vec::new();
+        for _ in 0..24 {
+            made.push(queued(&store, &recording, 3).await.id);
+        }
+        let claimers: Vec<_> = (0..6)
+            .map(|w| {
+                let store = store.clone();
+                tokio::spawn(async move {
+                    let mut taken = Vec::new();
+                    while let Some(job) = store.claim_job(&format!("w{w}"), 60_000).await.unwrap() {
+                        assert_eq!(job.worker_id, Some(format!("w{w}")));
+                        taken.push(job.id);
+                    }
+                    taken
+                })
+            })
+            .collect();
+        let mut taken = Vec::new();
+        for c in claimers {
+            taken.extend(c.await.unwrap());
+        }
+        taken.sort();
+        made.sort();
+        assert_eq!(taken, made, "{backend}: each job claimed exactly once");
+    }
+}
+
+/// A delete and a job's admission racing on one recording: either the job came first
+/// (and the delete is refused) or the delete did (and the job is refused); never a job
+/// admitted onto a recording that is then deleted under it.
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn a_delete_and_a_new_job_on_one_recording_never_both_succeed() {
+    for (backend, store, _dir) in backends().await {
+        let (mut jobs_first, mut deletes_first) = (0, 0);
+        for _ in 0..12 {
+            let recording = sealed(&store, 2).await;
+            let (job, deleted) = tokio::join!(
+                {
+                    let (store, recording) = (store.clone(), recording.clone());
+                    tokio::spawn(async move {
+                        store.create_job(new_job(&recording, "{}", None, 3)).await
+                    })
+                },
+                {
+                    let (store, recording) = (store.clone(), recording.clone());
+                    tokio::spawn(async move { store.delete_recording(&recording).await })
+                }
+            );
+            match (job.unwrap(), deleted.unwrap()) {
+                (Ok((job, true)), Err(StoreError::RecordingInUse { jobs: 1, .. })) => {
+                    assert_eq!(store.job(&job.id).await.unwrap().state(), JobState::Queued);
+                    jobs_first += 1;
+                }
+                (Err(StoreError::RecordingNotFound(_)), Ok(())) => {
+                    let (_, total) = store
+                        .list_jobs(None, Some(&recording), 10, 0)
+                        .await
+                        .unwrap();
+                    assert_eq!(total, 0, "{backend}");
+                    deletes_first += 1;
+                }
+                other => panic!("{backend}: job and delete gave {other:?}"),
+            }
+        }
+        eprintln!("{backend}: job first {jobs_first}, delete first {deletes_first}");
+        assert_eq!(jobs_first + deletes_first, 12, "{backend}");
+    }
+}
+
+/// Writers racing on one recording: two frames for one index store one (the other is a
+/// conflict), two appends take distinct indices, and a seal takes in exactly the frames
+/// committed before it.
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn racing_writers_of_one_recording_keep_its_index_whole() {
+    for (backend, store, _dir) in backends().await {
+        let id = store
+            .create_recording(new_recording("r"))
+            .await
+            .unwrap()
+            .0
+            .id;
+        let put = |bytes: &'static [u8]| {
+            let (store, id) = (store.clone(), id.clone());
+            tokio::spawn(async move {
+                let f = frame(&store, bytes, 4, 3);
+                store.put_frame(&id, 0, f, 100).await
+            })
+        };
+        let (a, b) = tokio::join!(put(b"first"), put(b"second"));
+        let outcomes = [a.unwrap(), b.unwrap()];
+        let created = outcomes
+            .iter()
+            .filter(|o| matches!(o, Ok(PutOutcome::Created)))
+            .count();
+        let conflicts = outcomes
+            .iter()
+            .filter(|o| matches!(o, Err(StoreError::FrameConflict { index: 0, .. })))
+            .count();
+        assert_eq!((created, conflicts), (1, 1), "{backend}: {outcomes:?}");
+
+        let append = |tag: &'static str| {
+            let (store, id) = (store.clone(), id.clone());
+            tokio::spawn(async move {
+                let batch = (0..5)
+                    .map(|i| frame(&store, format!("{tag} {i}").as_bytes(), 4, 3))
+                    .collect();
+                store.append_frames(&id, batch, 100, &[]).await
+            })
+        };
+        let (a, b) = tokio::join!(append("a"), append("b"));
+        let counts = [a.unwrap().unwrap(), b.unwrap().unwrap()];
+        let mut finals: Vec<u64> = counts.iter().map(|(_, count)| *count).collect();
+        finals.sort();
+        assert_eq!(
+            finals,
+            vec![6, 11],
+            "{backend}: the appends one after the other"
+        );
+        let (frames, total) = store.list_frames(&id, 100, 0).await.unwrap();
+        let indices: Vec<i64> = frames.iter().map(|f| f.idx).collect();
+        assert_eq!(indices, (0..11).collect::<Vec<i64>>(), "{backend}");
+        assert_eq!(total, 11);
+
+        let (sealed, late) = tokio::join!(
+            {
+                let (store, id) = (store.clone(), id.clone());
+                tokio::spawn(async move { store.seal(&id).await })
+            },
+            put(b"late")
+        );
+        let sealed = sealed.unwrap().unwrap();
+        let stored = store.list_frames(&id, 100, 0).await.unwrap().1;
+        match late.unwrap() {
+            Ok(PutOutcome::Created) => panic!("{backend}: frame 0 was already stored"),
+            Err(StoreError::Sealed(_)) | Err(StoreError::FrameConflict { .. }) => {}
+            other => panic!("{backend}: a put racing the seal gave {other:?}"),
+        }
+        assert_eq!(
+            (sealed.frame_count as u64, stored),
+            (11, 11),
+            "{backend}: the seal counts what is stored"
+        );
+        assert_eq!(store.integrity_check().await.unwrap(), "ok", "{backend}");
+    }
+}
+
+/// What one process commits reaches the others' feeds (PostgreSQL's LISTEN/NOTIFY), so
+/// that a worker wakes for a job another process queued and an event stream follows a
+/// job another process runs. SQLite, one process, has no feed.
+#[tokio::test]
+async fn changes_committed_by_one_process_reach_the_others() {
+    for (backend, store, _dir) in backends().await {
+        if backend == "sqlite" {
+            assert!(store.job_changes().await.unwrap().is_none());
+        }
+    }
+    let Some(server) = postgres::server() else {
+        return;
+    };
+    let url = server.fresh_database().await;
+    let (dir_a, dir_b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let a: Store = Arc::new(PgStore::open(&url, dir_a.path()).await.unwrap());
+    let b: Store = Arc::new(PgStore::open(&url, dir_b.path()).await.unwrap());
+    let mut feed = b
+        .job_changes()
+        .await
+        .unwrap()
+        .expect("PostgreSQL has a feed");
+    let recording = sealed(&a, 2).await;
+    let job = queued(&a, &recording, 3).await;
+    let change = next_change(&mut feed).await;
+    assert_eq!(
+        (change.id.as_str(), change.state),
+        (job.id.as_str(), JobState::Queued)
+    );
+    a.claim_job("elsewhere", 60_000).await.unwrap().unwrap();
+    let change = next_change(&mut feed).await;
+    assert_eq!(
+        (change.id.as_str(), change.state),
+        (job.id.as_str(), JobState::Running)
+    );
+    // A change rolled back is never announced: a finish by a worker without the lease.
+    assert!(
+        !a.finish_succeeded(&job.id, "nobody", &documents(), &progress("done", 3))
+            .await
+            .unwrap()
+    );
+    a.request_cancel(&job.id).await.unwrap();
+    let change = next_change(&mut feed).await;
+    assert_eq!(
+        (change.id.as_str(), change.state),
+        (job.id.as_str(), JobState::Running)
+    );
+    assert!(
+        a.job(&job.id).await.unwrap().cancel_requested,
+        "the cancel asked for is what was announced"
+    );
+}
+
+/// The next change on `feed`, within 5 s.
+async fn next_change(
+    feed: &mut tokio::sync::mpsc::Receiver<hedpf::store::JobChange>,
+) -> hedpf::store::JobChange {
+    tokio::time::timeout(Duration::from_secs(5), feed.recv())
+        .await
+        .expect("a change within 5 s")
+        .unwrap()
 }

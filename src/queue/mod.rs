@@ -25,7 +25,8 @@ use attempt::{Stop, StopFlag};
 /// How often a running job's progress is written (and its lease renewed when due).
 const PROGRESS_INTERVAL: Duration = Duration::from_millis(250);
 /// How long an idle worker sleeps before looking at the queue again (posting a job
-/// wakes it at once; this catches jobs whose backoff ended and other processes' jobs).
+/// wakes it at once, and so does another process's on a backend that announces changes;
+/// this catches jobs whose backoff ended, and other processes' jobs on SQLite).
 const IDLE_POLL: Duration = Duration::from_secs(1);
 
 pub struct Queue {
@@ -119,6 +120,11 @@ impl Queue {
             let stop = stop.clone();
             tokio::spawn(async move { queue.sweeper(stop).await })
         };
+        let feed = {
+            let queue = self.clone();
+            let stop = stop.clone();
+            tokio::spawn(async move { queue.follow_other_processes(stop).await })
+        };
         stop.cancelled().await;
         *self.shutdown_at.lock().unwrap_or_else(|e| e.into_inner()) = Some(Instant::now());
         self.wake.notify_waiters();
@@ -126,6 +132,31 @@ impl Queue {
             let _ = w.await;
         }
         let _ = sweeper.await;
+        let _ = feed.await;
+    }
+
+    /// Passes on the changes other processes commit, where the backend announces them:
+    /// a queued job wakes an idle worker, any change wakes the job's event streams.
+    async fn follow_other_processes(&self, stop: CancellationToken) {
+        let mut feed = match self.store.job_changes().await {
+            Ok(Some(feed)) => feed,
+            Ok(None) => return,
+            Err(e) => {
+                tracing::warn!("no feed of job changes (polling instead): {e}");
+                return;
+            }
+        };
+        loop {
+            let change = tokio::select! {
+                _ = stop.cancelled() => return,
+                change = feed.recv() => change,
+            };
+            let Some(change) = change else { return };
+            self.changed(&change.id);
+            if change.state == JobState::Queued {
+                self.wake.notify_one();
+            }
+        }
     }
 
     async fn sweeper(&self, stop: CancellationToken) {

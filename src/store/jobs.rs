@@ -114,18 +114,6 @@ pub struct Swept {
     pub state: JobState,
 }
 
-macro_rules! select_jobs {
-    ($tail:literal) => {
-        concat!(
-            "SELECT id, recording_id, spec, idempotency_key, state, attempts, max_attempts, \
-             not_before_ms, worker_id, lease_until_ms, heartbeat_ms, cancel_requested, \
-             progress_stage, progress_done, progress_total, error_code, error_detail, \
-             created_at, started_at, finished_at, method FROM jobs ",
-            $tail
-        )
-    };
-}
-
 /// Unix time in milliseconds.
 pub fn now_ms() -> i64 {
     std::time::SystemTime::now()
@@ -167,13 +155,7 @@ impl JobStore for SqliteStore {
             .fetch_optional(&self.pool)
             .await?
             .ok_or_else(not_found)?;
-        if first.spec != new.spec || first.recording_id != new.recording_id {
-            return Err(StoreError::IdempotencyKeyReused {
-                key,
-                first: format!("job {}", first.id),
-            });
-        }
-        Ok((first, false))
+        super::shared::same_job_again(first, &new, key)
     }
 
     async fn job(&self, id: &str) -> Result<JobRow, StoreError> {
@@ -451,7 +433,7 @@ mod tests {
             .connect_with(SqliteConnectOptions::from_str("sqlite::memory:").unwrap())
             .await
             .unwrap();
-        let mut before = sqlx::migrate!("./migrations");
+        let mut before = sqlx::migrate!("./migrations/sqlite");
         before.migrations = Cow::Owned(
             before
                 .migrations
@@ -460,7 +442,7 @@ mod tests {
                 .cloned()
                 .collect(),
         );
-        assert!(before.migrations.len() < sqlx::migrate!("./migrations").migrations.len());
+        assert!(before.migrations.len() < sqlx::migrate!("./migrations/sqlite").migrations.len());
         before.run(&pool).await.unwrap();
         sqlx::query(
             "INSERT INTO recordings (id, name, fps, created_at) VALUES ('r', 'r', 100, 'now')",
@@ -483,7 +465,10 @@ mod tests {
             .await
             .unwrap();
         }
-        sqlx::migrate!("./migrations").run(&pool).await.unwrap();
+        sqlx::migrate!("./migrations/sqlite")
+            .run(&pool)
+            .await
+            .unwrap();
         let methods: Vec<(String, String)> =
             sqlx::query_as("SELECT id, method FROM jobs ORDER BY id")
                 .fetch_all(&pool)

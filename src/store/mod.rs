@@ -1,16 +1,67 @@
 //! Persistence behind traits: [`RecordingStore`], [`FrameStore`], [`JobStore`],
 //! [`ResultStore`] and the workers' [`JobQueue`], together a [`Backend`]. Callers hold a
-//! [`Store`] (a shared `dyn Backend`) and never name the implementation, so a second
-//! backend is added beside [`SqliteStore`] without touching them.
+//! [`Store`] (a shared `dyn Backend`) and never name the implementation: [`SqliteStore`]
+//! (the default, one process) or [`PgStore`] (PostgreSQL, for several processes on one
+//! database; `database.url`). What both do alike around their SQL is in `shared`; the
+//! contract both keep is `tests/store.rs`, run on each.
 //!
-//! [`SqliteStore`] keeps a data dir: the SQLite database (the only place with SQL) and
+//! [`SqliteStore`] keeps a data dir: the SQLite database and
 //! the frame files beside it. Layout of a data dir: `hedpf.sqlite` (WAL), `frames/<recording>/<index>.<ext>`, and
 //! `tmp/` for uploads in flight (emptied at start; files are renamed out of it only once
 //! complete, so no half-written frame is ever visible).
 
+/// The columns of a [`RecordingRow`], in its order, as a literal for `concat!`.
+macro_rules! recording_columns {
+    () => {
+        "id, name, fps, pixel_size_mm, notes, state, width, height, channels, frame_count, \
+         bytes, created_at, sealed_at, warnings"
+    };
+}
+
+/// The columns of a [`FrameRow`].
+macro_rules! frame_columns {
+    () => {
+        "recording_id, idx, sha256, size, width, height, bit_depth, channels, format, file"
+    };
+}
+
+/// The columns of a [`JobRow`].
+macro_rules! job_columns {
+    () => {
+        "id, recording_id, spec, idempotency_key, state, attempts, max_attempts, \
+         not_before_ms, worker_id, lease_until_ms, heartbeat_ms, cancel_requested, \
+         progress_stage, progress_done, progress_total, error_code, error_detail, \
+         created_at, started_at, finished_at, method"
+    };
+}
+
+/// `SELECT <every recording column> FROM recordings <tail>`, as a static string (the same
+/// on both backends but for the placeholders in `tail`).
+macro_rules! select_recordings {
+    ($tail:literal) => {
+        concat!("SELECT ", recording_columns!(), " FROM recordings ", $tail)
+    };
+}
+
+/// `SELECT <every frame column> FROM frames <tail>`.
+macro_rules! select_frames {
+    ($tail:literal) => {
+        concat!("SELECT ", frame_columns!(), " FROM frames ", $tail)
+    };
+}
+
+/// `SELECT <every job column> FROM jobs <tail>`.
+macro_rules! select_jobs {
+    ($tail:literal) => {
+        concat!("SELECT ", job_columns!(), " FROM jobs ", $tail)
+    };
+}
+
 mod jobs;
+mod postgres;
 mod recordings;
 mod results;
+mod shared;
 
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
@@ -20,12 +71,14 @@ use std::time::Duration;
 use async_trait::async_trait;
 use sqlx::SqlitePool;
 use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
+use tokio::sync::mpsc;
 
 use crate::error_code::ErrorCode;
 use crate::ingest::{FrameFiles, NewFrame};
 use crate::report::{Documents, ModalDocuments, Preview};
 
 pub use jobs::{JobRow, JobState, Lease, NewJob, Progress, Swept, now_ms};
+pub use postgres::PgStore;
 pub use recordings::{
     FrameRow, NewRecording, PutOutcome, RecordingRow, RecordingState, SourceWarning, StoreError,
 };
@@ -224,6 +277,21 @@ pub trait Backend: RecordingStore + FrameStore + JobStore + JobQueue + ResultSto
 
     /// Closes its connections; the calls after this fail.
     async fn close(&self);
+
+    /// A feed of the job changes that any process commits on this backend, where it has
+    /// one (PostgreSQL: LISTEN/NOTIFY). They are hints, which may be dropped (a full
+    /// feed, a lost connection): readers look at the store, and poll as well. SQLite has
+    /// none, as its one process's queue sees its own changes.
+    async fn job_changes(&self) -> Result<Option<mpsc::Receiver<JobChange>>, StoreError> {
+        Ok(None)
+    }
+}
+
+/// A job's row changed: its id and its state now.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct JobChange {
+    pub id: String,
+    pub state: JobState,
 }
 
 /// The backend the service runs on, shared by the API and the workers.
@@ -256,19 +324,14 @@ impl SqliteStore {
             .max_connections(8)
             .connect_with(options)
             .await?;
-        sqlx::migrate!("./migrations").run(&pool).await?;
+        sqlx::migrate!("./migrations/sqlite").run(&pool).await?;
         let store = Self {
             pool,
             files,
             commit_lock: Default::default(),
             crash_after_rename: false,
         };
-        let removed = store.remove_orphan_files().await?;
-        if removed > 0 {
-            tracing::warn!(
-                "removed {removed} frame file(s) that no committed frame references (left by a process that stopped mid-upload)"
-            );
-        }
+        store.remove_orphan_files().await?;
         Ok(store)
     }
 
@@ -285,15 +348,10 @@ impl SqliteStore {
     /// files into place and committing their rows leaves such files; run at start,
     /// before any request is served. Returns how many files were removed.
     pub async fn remove_orphan_files(&self) -> anyhow::Result<u64> {
-        let referenced: Vec<(String,)> = sqlx::query_as("SELECT file FROM frames")
+        let referenced = sqlx::query_as("SELECT file FROM frames")
             .fetch_all(&self.pool)
             .await?;
-        let referenced: std::collections::HashSet<String> =
-            referenced.into_iter().map(|(f,)| f).collect();
-        let files = self.files.clone();
-        let removed =
-            tokio::task::spawn_blocking(move || files.remove_unreferenced(&referenced)).await??;
-        Ok(removed)
+        shared::remove_orphans(&self.files, referenced).await
     }
 }
 

@@ -3,7 +3,7 @@
 use async_trait::async_trait;
 use sqlx::FromRow;
 
-use super::{FrameStore, JobStore, RecordingStore, SqliteStore};
+use super::{FrameStore, JobStore, RecordingStore, SqliteStore, shared};
 use crate::ingest::{FrameFiles, NewFrame};
 
 #[derive(Debug, thiserror::Error)]
@@ -133,32 +133,11 @@ pub struct NewRecording {
     pub idempotency_key: Option<String>,
 }
 
-impl NewFrame {
-    fn shape(&self) -> String {
-        shape(self.width as i64, self.height as i64, self.channels as i64)
-    }
-}
-
-fn shape(width: i64, height: i64, channels: i64) -> String {
-    format!("{width}×{height}, {channels} channel(s)")
-}
-
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum PutOutcome {
     Created,
     /// The same bytes were already stored at that index.
     Unchanged,
-}
-
-/// `SELECT <every recording column> FROM recordings <tail>`, as a static string.
-macro_rules! select_recordings {
-    ($tail:literal) => {
-        concat!(
-            "SELECT id, name, fps, pixel_size_mm, notes, state, width, height, channels, \
-             frame_count, bytes, created_at, sealed_at, warnings FROM recordings ",
-            $tail
-        )
-    };
 }
 
 #[async_trait]
@@ -187,22 +166,14 @@ impl RecordingStore for SqliteStore {
         }
         let key = new
             .idempotency_key
+            .clone()
             .expect("only the key's unique index makes an insert do nothing");
         let (first,): (String,) =
             sqlx::query_as("SELECT id FROM recordings WHERE idempotency_key = ?")
                 .bind(&key)
                 .fetch_one(&self.pool)
                 .await?;
-        let first = self.recording(&first).await?;
-        if (&first.name, first.fps, first.pixel_size_mm, &first.notes)
-            != (&new.name, new.fps, new.pixel_size_mm, &new.notes)
-        {
-            return Err(StoreError::IdempotencyKeyReused {
-                key,
-                first: format!("recording {}", first.id),
-            });
-        }
-        Ok((first, false))
+        shared::same_recording_again(self.recording(&first).await?, &new, key)
     }
 
     async fn recording(&self, id: &str) -> Result<RecordingRow, StoreError> {
@@ -258,15 +229,12 @@ impl RecordingStore for SqliteStore {
                     .bind(id)
                     .fetch_one(&self.pool)
                     .await?;
-            return Err(StoreError::FramesMissing {
-                count: count as u64,
-                max_index: max as u64,
-                first_missing: if has_zero == 0 {
-                    0
-                } else {
-                    first_missing as u64
-                },
-            });
+            return Err(shared::frames_missing(
+                count,
+                max,
+                has_zero > 0,
+                first_missing,
+            ));
         }
         sqlx::query("UPDATE recordings SET state = 'sealed', sealed_at = ? WHERE id = ?")
             .bind(crate::time_now())
@@ -348,17 +316,15 @@ impl FrameStore for SqliteStore {
 
     async fn frame(&self, recording: &str, index: u64) -> Result<FrameRow, StoreError> {
         self.recording(recording).await?;
-        sqlx::query_as(
-            "SELECT recording_id, idx, sha256, size, width, height, bit_depth, channels, format, file FROM frames WHERE recording_id = ? AND idx = ?",
-        )
-        .bind(recording)
-        .bind(index as i64)
-        .fetch_optional(&self.pool)
-        .await?
-        .ok_or_else(|| StoreError::FrameNotFound {
-            recording: recording.to_owned(),
-            index,
-        })
+        sqlx::query_as(select_frames!("WHERE recording_id = ? AND idx = ?"))
+            .bind(recording)
+            .bind(index as i64)
+            .fetch_optional(&self.pool)
+            .await?
+            .ok_or_else(|| StoreError::FrameNotFound {
+                recording: recording.to_owned(),
+                index,
+            })
     }
 
     async fn put_frame(
@@ -466,41 +432,16 @@ impl SqliteStore {
         frames: Vec<(u64, NewFrame)>,
         warnings: &[SourceWarning],
     ) -> Result<u64, StoreError> {
-        let Some((_, first)) = frames.first() else {
+        if frames.is_empty() {
             return Ok(rec.frame_count as u64);
-        };
-        let (width, height, channels) = match (rec.width, rec.height, rec.channels) {
-            (Some(w), Some(h), Some(c)) => (w, h, c),
-            _ => (
-                first.width as i64,
-                first.height as i64,
-                first.channels as i64,
-            ),
-        };
-        for (index, f) in &frames {
-            if (f.width as i64, f.height as i64, f.channels as i64) != (width, height, channels) {
-                return Err(StoreError::SizeMismatch {
-                    index: *index,
-                    expected: shape(width, height, channels),
-                    got: f.shape(),
-                });
-            }
         }
-
+        let shape = shared::batch_shape(rec, &frames)?;
         let mut placed = Vec::with_capacity(frames.len());
         let result = self
-            .place_and_index(
-                rec,
-                frames,
-                (width, height, channels),
-                warnings,
-                &mut placed,
-            )
+            .place_and_index(rec, frames, shape, warnings, &mut placed)
             .await;
         if result.is_err() {
-            for path in placed {
-                let _ = std::fs::remove_file(path);
-            }
+            shared::remove_placed(placed);
         }
         result
     }
@@ -514,47 +455,27 @@ impl SqliteStore {
         placed: &mut Vec<std::path::PathBuf>,
     ) -> Result<u64, StoreError> {
         let added_bytes: i64 = frames.iter().map(|(_, f)| f.size as i64).sum();
-        let files = self.files.clone();
-        let id = rec.id.clone();
-        // Renames and the flush to stable storage, in one trip to the blocking pool.
-        let (rows, moved, result) = tokio::task::spawn_blocking(move || {
-            let mut rows = Vec::with_capacity(frames.len());
-            let mut moved = Vec::with_capacity(frames.len());
-            for (index, f) in frames {
-                let relative = FrameFiles::relative_path(&id, index, f.format);
-                match files.persist(f.temp, &relative) {
-                    Ok(path) => moved.push(path),
-                    Err(e) => return (rows, moved, Err(e)),
-                }
-                rows.push((index, f.sha256, f.size, f.bit_depth, f.format, relative));
-            }
-            let result = files.make_durable(&moved);
-            (rows, moved, result)
-        })
-        .await
-        .map_err(std::io::Error::other)?;
-        placed.extend(moved);
-        result?;
+        let rows = shared::place_files(&self.files, &rec.id, frames, placed).await?;
         if self.crash_after_rename {
             tracing::error!("crash_after_rename: aborting before the frames' rows commit");
             std::process::abort();
         }
 
         let mut tx = self.pool.begin().await?;
-        for (index, sha256, size, bit_depth, format, relative) in &rows {
+        for row in &rows {
             sqlx::query(
                 "INSERT INTO frames (recording_id, idx, sha256, size, width, height, bit_depth, channels, format, file) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
             )
             .bind(&rec.id)
-            .bind(*index as i64)
-            .bind(sha256)
-            .bind(*size as i64)
+            .bind(row.index as i64)
+            .bind(&row.sha256)
+            .bind(row.size as i64)
             .bind(width)
             .bind(height)
-            .bind(*bit_depth as i64)
+            .bind(row.bit_depth as i64)
             .bind(channels)
-            .bind(*format)
-            .bind(relative)
+            .bind(row.format)
+            .bind(&row.relative)
             .execute(&mut *tx)
             .await?;
         }
@@ -570,16 +491,9 @@ impl SqliteStore {
         .bind(&rec.id)
         .fetch_one(&mut *tx)
         .await?;
-        let mut all = rec.warnings();
-        let before = all.len();
-        for w in warnings {
-            if !all.contains(w) {
-                all.push(w.clone());
-            }
-        }
-        if all.len() > before {
+        if let Some(all) = shared::merged_warnings(rec, warnings) {
             sqlx::query("UPDATE recordings SET warnings = ? WHERE id = ?")
-                .bind(serde_json::to_string(&all).expect("warnings serialise"))
+                .bind(all)
                 .bind(&rec.id)
                 .execute(&mut *tx)
                 .await?;

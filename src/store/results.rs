@@ -102,18 +102,10 @@ impl ResultStore for SqliteStore {
         .bind(id)
         .fetch_one(&self.pool)
         .await?;
-        let modal = match (spectra, frequencies, report) {
-            (Some(spectra), Some(frequencies), Some(report)) => Some(ModalDocuments {
-                spectra,
-                frequencies,
-                report,
-            }),
-            _ => None,
-        };
         Ok(StoredResults {
             spec: job.spec,
             displacements,
-            modal,
+            modal: ModalDocuments::complete(spectra, frequencies, report),
         })
     }
 

@@ -1,6 +1,9 @@
-//! Integration tests over real HTTP on loopback, against a real SQLite file in a temp dir.
+//! Integration tests over real HTTP on loopback, against a real SQLite file in a temp dir
+//! (and, in `postgres`, a real PostgreSQL server).
 
 mod helpers;
+#[path = "../common/postgres.rs"]
+mod postgres;
 
 mod auth;
 mod cine;
@@ -10,6 +13,7 @@ mod jobs;
 mod limits;
 mod openapi;
 mod photron;
+mod postgres_backend;
 mod recordings;
 mod results;
 mod tar_uploads;

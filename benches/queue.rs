@@ -1,0 +1,344 @@
+//! The queue on each backend (SQLite, and PostgreSQL on a private server started as the
+//! tests start theirs): how many jobs a second the workers claim and finish, and how long
+//! a submitted job waits before a worker starts it. `cargo bench --bench queue`.
+//!
+//! 1. The queue alone, through the store's traits: 200 queued jobs, 1, 2 and 4 workers
+//!    each claiming and finishing (with a small result) until none is left.
+//! 2. Short real jobs through the service: a 16-frame 96×64 square, one ROI, 100
+//!    particles; 24 submitted at once over HTTP to a service with 1, 2 and 4 workers.
+//! 3. Submit-to-running latency (the job row's `started_at` − `created_at`) of 30 jobs
+//!    one after another, to an idle worker: posted to the service's own API (its queue
+//!    wakes a worker in-process), and made by another process's store handle (as another
+//!    API node would): PostgreSQL's NOTIFY wakes the worker, SQLite's worker finds it on
+//!    its next one-second poll.
+
+#[path = "../tests/common/postgres.rs"]
+mod postgres;
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use hedpf::app::Application;
+use hedpf::config::Config;
+use hedpf::report::{Documents, ModalDocuments};
+use hedpf::store::{NewJob, NewRecording, PgStore, Progress, SqliteStore, Store};
+use hedpf::synth::{Scene, Square};
+use serde_json::{Value, json};
+
+/// A backend's name, how to open a second handle on it, and its config.
+struct Backend {
+    name: &'static str,
+    url: Option<String>,
+}
+
+impl Backend {
+    /// The same backend, empty: a new database on PostgreSQL (SQLite's are new data dirs).
+    async fn fresh(&self) -> Backend {
+        let url = match &self.url {
+            Some(_) => Some(postgres::server().unwrap().fresh_database().await),
+            None => None,
+        };
+        Backend {
+            name: self.name,
+            url,
+        }
+    }
+
+    async fn open(&self, dir: &std::path::Path) -> Store {
+        match &self.url {
+            Some(url) => Arc::new(PgStore::open(url, dir).await.unwrap()),
+            None => Arc::new(SqliteStore::open(dir).await.unwrap()),
+        }
+    }
+}
+
+async fn backends() -> Vec<Backend> {
+    let mut all = vec![Backend {
+        name: "SQLite",
+        url: None,
+    }];
+    if let Some(server) = postgres::server() {
+        all.push(Backend {
+            name: "PostgreSQL",
+            url: Some(server.fresh_database().await),
+        });
+    }
+    all
+}
+
+fn documents() -> Documents {
+    Documents {
+        displacements: r#"{"series":[]}"#.into(),
+        modal: ModalDocuments {
+            spectra: "[]".into(),
+            frequencies: r#"{"modes":[]}"#.into(),
+            report: r#"{"rois":[]}"#.into(),
+        },
+        previews: Vec::new(),
+    }
+}
+
+/// Part 1: jobs a second claimed and finished by `workers` tasks on `store`.
+async fn queue_alone(store: &Store, workers: usize) -> f64 {
+    let recording = store
+        .create_recording(NewRecording {
+            name: "bench".into(),
+            fps: 100.0,
+            pixel_size_mm: None,
+            notes: None,
+            idempotency_key: None,
+        })
+        .await
+        .unwrap()
+        .0
+        .id;
+    const JOBS: usize = 200;
+    for _ in 0..JOBS {
+        store
+            .create_job(NewJob {
+                recording_id: recording.clone(),
+                spec: "{}".into(),
+                method: "hed-pf".into(),
+                idempotency_key: None,
+                max_attempts: 3,
+                frames: 1,
+            })
+            .await
+            .unwrap();
+    }
+    let started = Instant::now();
+    let tasks: Vec<_> = (0..workers)
+        .map(|w| {
+            let store = store.clone();
+            tokio::spawn(async move {
+                let worker = format!("bench-{w}");
+                let done = Progress {
+                    stage: "done".into(),
+                    done: 1,
+                    total: 1,
+                };
+                let mut n = 0;
+                while let Some(job) = store.claim_job(&worker, 60_000).await.unwrap() {
+                    assert!(
+                        store
+                            .finish_succeeded(&job.id, &worker, &documents(), &done)
+                            .await
+                            .unwrap()
+                    );
+                    n += 1;
+                }
+                n
+            })
+        })
+        .collect();
+    let mut total = 0;
+    for t in tasks {
+        total += t.await.unwrap();
+    }
+    assert_eq!(total, JOBS);
+    JOBS as f64 / started.elapsed().as_secs_f64()
+}
+
+/// A service on `backend` with `workers` workers, over a fresh data dir.
+async fn service(backend: &Backend, workers: usize) -> (String, tempfile::TempDir) {
+    let dir = tempfile::tempdir().unwrap();
+    let mut config = Config {
+        bind: "127.0.0.1:0".parse().unwrap(),
+        data_dir: dir.path().to_path_buf(),
+        ..Config::default()
+    };
+    config.jobs.workers = workers;
+    config.database.url = backend.url.clone();
+    let app = Application::build(config).await.unwrap();
+    let base = format!("http://127.0.0.1:{}", app.port());
+    tokio::spawn(app.run_until_stopped(std::future::pending()));
+    (base, dir)
+}
+
+/// Uploads and seals the short square; returns the recording and a job spec for it.
+async fn short_square(client: &reqwest::Client, base: &str) -> (String, Value) {
+    let scene = Square {
+        width: 96,
+        height: 64,
+        side: 40.0,
+        frames: 16,
+        ..Square::default()
+    };
+    let truth = scene.truth();
+    let rec: Value = client
+        .post(format!("{base}/v1/recordings"))
+        .json(&json!({ "name": "bench", "fps": truth.fps }))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    let id = rec["id"].as_str().unwrap().to_owned();
+    let mut tar = tar::Builder::new(Vec::new());
+    for i in 0..scene.frame_count() {
+        let png = hedpf::synth::frame_png(&scene, i);
+        let mut header = tar::Header::new_gnu();
+        header.set_size(png.len() as u64);
+        header.set_mode(0o644);
+        header.set_cksum();
+        tar.append_data(&mut header, format!("{i:04}.png"), png.as_slice())
+            .unwrap();
+    }
+    let r = client
+        .post(format!("{base}/v1/recordings/{id}/frames"))
+        .header("content-type", "application/x-tar")
+        .body(tar.into_inner().unwrap())
+        .send()
+        .await
+        .unwrap();
+    assert!(r.status().is_success(), "{}", r.text().await.unwrap());
+    let r = client
+        .post(format!("{base}/v1/recordings/{id}/seal"))
+        .send()
+        .await
+        .unwrap();
+    assert!(r.status().is_success());
+    let roi = &truth.rois[0];
+    let spec = json!({
+        "recording_id": id,
+        "rois": [{ "name": roi.name, "x": roi.x, "y": roi.y, "width": roi.width, "height": roi.height }],
+        "particles": 100,
+        "seed": 1,
+    });
+    (id, spec)
+}
+
+async fn post_job(client: &reqwest::Client, base: &str, spec: &Value) -> String {
+    let job: Value = client
+        .post(format!("{base}/v1/jobs"))
+        .json(spec)
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    match job["id"].as_str() {
+        Some(id) => id.to_owned(),
+        None => panic!("the bench's job was refused: {job}"),
+    }
+}
+
+/// Waits for job `id` to end; returns it.
+async fn finished(client: &reqwest::Client, base: &str, id: &str) -> Value {
+    loop {
+        let job: Value = client
+            .get(format!("{base}/v1/jobs/{id}"))
+            .send()
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
+        match job["state"].as_str() {
+            Some("succeeded") => return job,
+            Some("failed" | "cancelled") => panic!("the bench's job ended {job}"),
+            _ => tokio::time::sleep(Duration::from_millis(5)).await,
+        }
+    }
+}
+
+fn seconds(rfc3339: &Value) -> f64 {
+    let t = time::OffsetDateTime::parse(
+        rfc3339.as_str().unwrap(),
+        &time::format_description::well_known::Rfc3339,
+    )
+    .unwrap();
+    t.unix_timestamp_nanos() as f64 * 1e-9
+}
+
+fn percentile(sorted: &[f64], p: f64) -> f64 {
+    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
+}
+
+#[tokio::main(flavor = "multi_thread", worker_threads = 4)]
+async fn main() {
+    let client = reqwest::Client::new();
+    println!(
+        "| backend | queue alone, 1 / 2 / 4 workers (jobs/s) | short jobs, 1 / 2 / 4 workers (jobs/s) | submit → running, own API: p50 / p99 (ms) | made by another process: p50 / p99 (ms) |"
+    );
+    println!("|---|---|---|---|---|");
+    for backend in backends().await {
+        let mut alone = Vec::new();
+        for workers in [1, 2, 4] {
+            let dir = tempfile::tempdir().unwrap();
+            let store = backend.fresh().await.open(dir.path()).await;
+            alone.push(queue_alone(&store, workers).await);
+            store.close().await;
+        }
+
+        let mut short = Vec::new();
+        for workers in [1, 2, 4] {
+            let (base, _dir) = service(&backend.fresh().await, workers).await;
+            let (_, spec) = short_square(&client, &base).await;
+            let started = Instant::now();
+            let mut ids = Vec::new();
+            for _ in 0..24 {
+                ids.push(post_job(&client, &base, &spec).await);
+            }
+            for id in &ids {
+                finished(&client, &base, id).await;
+            }
+            short.push(ids.len() as f64 / started.elapsed().as_secs_f64());
+        }
+
+        let backend = backend.fresh().await;
+        let (base, dir) = service(&backend, 1).await;
+        let (recording, spec) = short_square(&client, &base).await;
+        let mut own = Vec::new();
+        let mut accepted = String::new();
+        for _ in 0..30 {
+            let id = post_job(&client, &base, &spec).await;
+            let job = finished(&client, &base, &id).await;
+            own.push((seconds(&job["started_at"]) - seconds(&job["created_at"])) * 1e3);
+            accepted = job["spec"].to_string();
+        }
+        // Another process's handle on the same database (and, for SQLite, file).
+        let other = backend.open(dir.path()).await;
+        let mut elsewhere = Vec::new();
+        for _ in 0..30 {
+            // Idle first: the worker is waiting, not in the middle of its last job's end.
+            tokio::time::sleep(Duration::from_millis(50)).await;
+            let (job, _) = other
+                .create_job(NewJob {
+                    recording_id: recording.clone(),
+                    spec: accepted.clone(),
+                    method: "hed-pf".into(),
+                    idempotency_key: None,
+                    max_attempts: 3,
+                    frames: 16,
+                })
+                .await
+                .unwrap();
+            let job = finished(&client, &base, &job.id).await;
+            elsewhere.push((seconds(&job["started_at"]) - seconds(&job["created_at"])) * 1e3);
+        }
+        own.sort_by(f64::total_cmp);
+        elsewhere.sort_by(f64::total_cmp);
+        let list = |v: &[f64]| {
+            v.iter()
+                .map(|x| format!("{x:.0}"))
+                .collect::<Vec<_>>()
+                .join(" / ")
+        };
+        println!(
+            "| {} | {} | {} | {:.1} / {:.1} | {:.1} / {:.1} |",
+            backend.name,
+            list(&alone),
+            list(&short),
+            percentile(&own, 0.5),
+            percentile(&own, 0.99),
+            percentile(&elsewhere, 0.5),
+            percentile(&elsewhere, 0.99),
+        );
+    }
+    if postgres::server().is_none() {
+        println!("(PostgreSQL is not installed here: SQLite alone)");
+    }
+}

@@ -1,0 +1,180 @@
+//! What the backends do alike around their SQL: the checks on a batch of frames before it
+//! is indexed, moving its files into place, merging source warnings, and the answers to
+//! an idempotent retry and to a seal over a gap.
+
+use std::path::PathBuf;
+
+use super::{NewRecording, RecordingRow, SourceWarning, StoreError};
+use crate::ingest::{FrameFiles, NewFrame};
+
+/// A frame's index row, once its file is in place.
+pub(super) struct PlacedFrame {
+    pub index: u64,
+    pub sha256: String,
+    pub size: u64,
+    pub bit_depth: u8,
+    pub format: &'static str,
+    /// Its file, relative to the frames folder.
+    pub relative: String,
+}
+
+/// The shape every frame of `rec` has (its stored one, or the first new frame's for a
+/// recording without frames), checked against each of `frames`.
+pub(super) fn batch_shape(
+    rec: &RecordingRow,
+    frames: &[(u64, NewFrame)],
+) -> Result<(i64, i64, i64), StoreError> {
+    let Some((_, first)) = frames.first() else {
+        return Ok((
+            rec.width.unwrap_or(0),
+            rec.height.unwrap_or(0),
+            rec.channels.unwrap_or(0),
+        ));
+    };
+    let shape = match (rec.width, rec.height, rec.channels) {
+        (Some(w), Some(h), Some(c)) => (w, h, c),
+        _ => (
+            first.width as i64,
+            first.height as i64,
+            first.channels as i64,
+        ),
+    };
+    for (index, f) in frames {
+        if (f.width as i64, f.height as i64, f.channels as i64) != shape {
+            return Err(StoreError::SizeMismatch {
+                index: *index,
+                expected: describe(shape),
+                got: describe((f.width as i64, f.height as i64, f.channels as i64)),
+            });
+        }
+    }
+    Ok(shape)
+}
+
+/// A frame shape as people read it.
+fn describe((width, height, channels): (i64, i64, i64)) -> String {
+    format!("{width}×{height}, {channels} channel(s)")
+}
+
+/// Moves each frame's temporary file to its place under `frames/` and flushes them to
+/// stable storage, in one trip to the blocking pool. Every file moved is added to
+/// `placed` (also on failure), so that the caller can remove them if it does not commit.
+pub(super) async fn place_files(
+    files: &FrameFiles,
+    recording: &str,
+    frames: Vec<(u64, NewFrame)>,
+    placed: &mut Vec<PathBuf>,
+) -> Result<Vec<PlacedFrame>, StoreError> {
+    let files = files.clone();
+    let id = recording.to_owned();
+    let (rows, moved, result) = tokio::task::spawn_blocking(move || {
+        let mut rows = Vec::with_capacity(frames.len());
+        let mut moved = Vec::with_capacity(frames.len());
+        for (index, f) in frames {
+            let relative = FrameFiles::relative_path(&id, index, f.format);
+            match files.persist(f.temp, &relative) {
+                Ok(path) => moved.push(path),
+                Err(e) => return (rows, moved, Err(e)),
+            }
+            rows.push(PlacedFrame {
+                index,
+                sha256: f.sha256,
+                size: f.size,
+                bit_depth: f.bit_depth,
+                format: f.format,
+                relative,
+            });
+        }
+        let result = files.make_durable(&moved);
+        (rows, moved, result)
+    })
+    .await
+    .map_err(std::io::Error::other)?;
+    placed.extend(moved);
+    result?;
+    Ok(rows)
+}
+
+/// Removes every file under `frames/` that none of `referenced` (every frame row's
+/// file) names, and says so when there were some. Returns how many were removed.
+pub(super) async fn remove_orphans(
+    files: &FrameFiles,
+    referenced: Vec<(String,)>,
+) -> anyhow::Result<u64> {
+    let referenced: std::collections::HashSet<String> =
+        referenced.into_iter().map(|(f,)| f).collect();
+    let files = files.clone();
+    let removed =
+        tokio::task::spawn_blocking(move || files.remove_unreferenced(&referenced)).await??;
+    if removed > 0 {
+        tracing::warn!(
+            "removed {removed} frame file(s) that no committed frame references (left by a process that stopped mid-upload)"
+        );
+    }
+    Ok(removed)
+}
+
+/// Removes files moved into place for a batch that was not committed.
+pub(super) fn remove_placed(placed: Vec<PathBuf>) {
+    for path in placed {
+        let _ = std::fs::remove_file(path);
+    }
+}
+
+/// `rec`'s warnings with those of `new` that it lacks, as the stored JSON; `None` when
+/// nothing is new.
+pub(super) fn merged_warnings(rec: &RecordingRow, new: &[SourceWarning]) -> Option<String> {
+    let mut all = rec.warnings();
+    let before = all.len();
+    for w in new {
+        if !all.contains(w) {
+            all.push(w.clone());
+        }
+    }
+    (all.len() > before).then(|| serde_json::to_string(&all).expect("warnings serialise"))
+}
+
+/// The answer to a create whose idempotency key made `first`: `first` again when the
+/// request is the same, else the key's reuse.
+pub(super) fn same_recording_again(
+    first: RecordingRow,
+    new: &NewRecording,
+    key: String,
+) -> Result<(RecordingRow, bool), StoreError> {
+    if (&first.name, first.fps, first.pixel_size_mm, &first.notes)
+        != (&new.name, new.fps, new.pixel_size_mm, &new.notes)
+    {
+        return Err(StoreError::IdempotencyKeyReused {
+            key,
+            first: format!("recording {}", first.id),
+        });
+    }
+    Ok((first, false))
+}
+
+/// The answer to a create whose idempotency key made job `first`: `first` again when the
+/// request is the same, else the key's reuse.
+pub(super) fn same_job_again(
+    first: super::JobRow,
+    new: &super::NewJob,
+    key: String,
+) -> Result<(super::JobRow, bool), StoreError> {
+    if first.spec != new.spec || first.recording_id != new.recording_id {
+        return Err(StoreError::IdempotencyKeyReused {
+            key,
+            first: format!("job {}", first.id),
+        });
+    }
+    Ok((first, false))
+}
+
+/// Why a recording with `count` frames up to index `max` cannot be sealed:
+/// `first_gap` is the first index after a stored frame that is missing, and `has_zero`
+/// whether frame 0 is stored.
+pub(super) fn frames_missing(count: i64, max: i64, has_zero: bool, first_gap: i64) -> StoreError {
+    StoreError::FramesMissing {
+        count: count as u64,
+        max_index: max as u64,
+        first_missing: if has_zero { first_gap as u64 } else { 0 },
+    }
+}
