@@ -886,3 +886,33 @@ async fn next_change(
         .expect("a change within 5 s")
         .unwrap()
 }
+
+/// A seal over gaps names the first index missing after frame 0, and how many are stored.
+#[tokio::test]
+async fn a_seal_over_gaps_names_the_first_missing_frame() {
+    for (backend, store, _dir) in backends().await {
+        let id = store
+            .create_recording(new_recording("gaps"))
+            .await
+            .unwrap()
+            .0
+            .id;
+        for index in [0, 1, 3, 4, 6] {
+            let f = frame(&store, format!("frame {index}").as_bytes(), 4, 3);
+            store.put_frame(&id, index, f, 100).await.unwrap();
+        }
+        match store.seal(&id).await {
+            Err(StoreError::FramesMissing {
+                count: 5,
+                max_index: 6,
+                first_missing: 2,
+            }) => {}
+            other => panic!("{backend}: sealing frames 0, 1, 3, 4, 6 gave {other:?}"),
+        }
+        assert_eq!(
+            store.recording(&id).await.unwrap().state,
+            "open",
+            "{backend}"
+        );
+    }
+}
