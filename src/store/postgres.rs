@@ -120,18 +120,6 @@ impl PgStore {
         }
         result
     }
-
-    /// Job `id`, if it has succeeded.
-    async fn succeeded_job(&self, id: &str) -> Result<JobRow, StoreError> {
-        let job = self.job(id).await?;
-        if job.state() != JobState::Succeeded {
-            return Err(StoreError::JobNotFinished {
-                id: id.to_owned(),
-                state: job.state().as_str(),
-            });
-        }
-        Ok(job)
-    }
 }
 
 /// Inserts the rows of placed frames and updates their recording's shape, size, count and
@@ -302,12 +290,7 @@ impl RecordingStore for PgStore {
             .execute(&mut *tx)
             .await?;
         tx.commit().await?;
-        let files = self.files.clone();
-        let id = id.to_owned();
-        tokio::task::spawn_blocking(move || files.remove_recording(&id))
-            .await
-            .map_err(std::io::Error::other)??;
-        Ok(())
+        shared::remove_recording_files(&self.files, id).await
     }
 }
 
@@ -759,7 +742,7 @@ impl JobQueue for PgStore {
 #[async_trait]
 impl ResultStore for PgStore {
     async fn displacements(&self, id: &str) -> Result<String, StoreError> {
-        self.succeeded_job(id).await?;
+        shared::succeeded_job(self, id).await?;
         let (text,): (String,) =
             sqlx::query_as("SELECT displacements FROM job_results WHERE job_id = $1")
                 .bind(id)
@@ -774,7 +757,7 @@ impl ResultStore for PgStore {
         band: u32,
         roi: Option<&str>,
     ) -> Result<Option<Preview>, StoreError> {
-        self.succeeded_job(id).await?;
+        shared::succeeded_job(self, id).await?;
         // Without an ROI, the job's first: the strips of a band are written in ROI order.
         let row: Option<(String, String, Vec<u8>)> = sqlx::query_as(
             "SELECT roi, frames, png FROM job_previews WHERE job_id = $1 AND band = $2 \
@@ -798,7 +781,7 @@ impl ResultStore for PgStore {
         id: &str,
         part: ModalPart,
     ) -> Result<Option<String>, StoreError> {
-        self.succeeded_job(id).await?;
+        shared::succeeded_job(self, id).await?;
         let query = match part {
             ModalPart::Spectra => "SELECT spectra FROM job_results WHERE job_id = $1",
             ModalPart::Frequencies => "SELECT frequencies FROM job_results WHERE job_id = $1",
@@ -810,7 +793,7 @@ impl ResultStore for PgStore {
     }
 
     async fn results(&self, id: &str) -> Result<StoredResults, StoreError> {
-        let job = self.succeeded_job(id).await?;
+        let job = shared::succeeded_job(self, id).await?;
         let (displacements, spectra, frequencies, report): (
             String,
             Option<String>,

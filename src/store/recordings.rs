@@ -276,12 +276,7 @@ impl RecordingStore for SqliteStore {
             }
             // Its last active job ended between the two statements: try again.
         }
-        let files = self.files.clone();
-        let id = id.to_owned();
-        tokio::task::spawn_blocking(move || files.remove_recording(&id))
-            .await
-            .map_err(std::io::Error::other)??;
-        Ok(())
+        shared::remove_recording_files(&self.files, id).await
     }
 }
 

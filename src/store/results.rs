@@ -3,7 +3,7 @@
 
 use async_trait::async_trait;
 
-use super::{JobRow, JobState, JobStore, ResultStore, SqliteStore, StoreError};
+use super::{ResultStore, SqliteStore, StoreError};
 use crate::report::{ModalDocuments, Preview};
 
 /// Which of the modal documents.
@@ -22,24 +22,10 @@ pub struct StoredResults {
     pub modal: Option<ModalDocuments>,
 }
 
-impl SqliteStore {
-    /// Job `id`, if it has succeeded.
-    async fn succeeded_job(&self, id: &str) -> Result<JobRow, StoreError> {
-        let job = self.job(id).await?;
-        if job.state() != JobState::Succeeded {
-            return Err(StoreError::JobNotFinished {
-                id: id.to_owned(),
-                state: job.state().as_str(),
-            });
-        }
-        Ok(job)
-    }
-}
-
 #[async_trait]
 impl ResultStore for SqliteStore {
     async fn displacements(&self, id: &str) -> Result<String, StoreError> {
-        self.succeeded_job(id).await?;
+        super::shared::succeeded_job(self, id).await?;
         let (text,): (String,) =
             sqlx::query_as("SELECT displacements FROM job_results WHERE job_id = ?")
                 .bind(id)
@@ -54,7 +40,7 @@ impl ResultStore for SqliteStore {
         band: u32,
         roi: Option<&str>,
     ) -> Result<Option<Preview>, StoreError> {
-        self.succeeded_job(id).await?;
+        super::shared::succeeded_job(self, id).await?;
         // Without an ROI, the job's first: the strips of a band are written in ROI order.
         let row: Option<(String, String, Vec<u8>)> = sqlx::query_as(
             "SELECT roi, frames, png FROM job_previews WHERE job_id = ?1 AND band = ?2 \
@@ -78,7 +64,7 @@ impl ResultStore for SqliteStore {
         id: &str,
         part: ModalPart,
     ) -> Result<Option<String>, StoreError> {
-        self.succeeded_job(id).await?;
+        super::shared::succeeded_job(self, id).await?;
         let query = match part {
             ModalPart::Spectra => "SELECT spectra FROM job_results WHERE job_id = ?",
             ModalPart::Frequencies => "SELECT frequencies FROM job_results WHERE job_id = ?",
@@ -90,7 +76,7 @@ impl ResultStore for SqliteStore {
     }
 
     async fn results(&self, id: &str) -> Result<StoredResults, StoreError> {
-        let job = self.succeeded_job(id).await?;
+        let job = super::shared::succeeded_job(self, id).await?;
         let (displacements, spectra, frequencies, report): (
             String,
             Option<String>,

@@ -4,7 +4,7 @@
 
 use std::path::PathBuf;
 
-use super::{NewRecording, RecordingRow, SourceWarning, StoreError};
+use super::{JobStore, NewRecording, RecordingRow, SourceWarning, StoreError};
 use crate::ingest::{FrameFiles, NewFrame};
 
 /// A frame's index row, once its file is in place.
@@ -18,33 +18,23 @@ pub(super) struct PlacedFrame {
     pub relative: String,
 }
 
-/// The shape every frame of `rec` has (its stored one, or the first new frame's for a
-/// recording without frames), checked against each of `frames`.
+/// The shape every frame of `rec` has (its stored one, or for a recording without
+/// frames the first of `frames`, which is not empty), checked against each of `frames`.
 pub(super) fn batch_shape(
     rec: &RecordingRow,
     frames: &[(u64, NewFrame)],
 ) -> Result<(i64, i64, i64), StoreError> {
-    let Some((_, first)) = frames.first() else {
-        return Ok((
-            rec.width.unwrap_or(0),
-            rec.height.unwrap_or(0),
-            rec.channels.unwrap_or(0),
-        ));
-    };
+    let of = |f: &NewFrame| (f.width as i64, f.height as i64, f.channels as i64);
     let shape = match (rec.width, rec.height, rec.channels) {
         (Some(w), Some(h), Some(c)) => (w, h, c),
-        _ => (
-            first.width as i64,
-            first.height as i64,
-            first.channels as i64,
-        ),
+        _ => of(&frames[0].1),
     };
     for (index, f) in frames {
-        if (f.width as i64, f.height as i64, f.channels as i64) != shape {
+        if of(f) != shape {
             return Err(StoreError::SizeMismatch {
                 index: *index,
                 expected: describe(shape),
-                got: describe((f.width as i64, f.height as i64, f.channels as i64)),
+                got: describe(of(f)),
             });
         }
     }
@@ -112,6 +102,34 @@ pub(super) async fn remove_orphans(
         );
     }
     Ok(removed)
+}
+
+/// Removes every frame file of `recording`, on the blocking pool.
+pub(super) async fn remove_recording_files(
+    files: &FrameFiles,
+    recording: &str,
+) -> Result<(), StoreError> {
+    let files = files.clone();
+    let id = recording.to_owned();
+    tokio::task::spawn_blocking(move || files.remove_recording(&id))
+        .await
+        .map_err(std::io::Error::other)??;
+    Ok(())
+}
+
+/// Job `id` of `jobs`, if it has succeeded (its results exist only then).
+pub(super) async fn succeeded_job(
+    jobs: &(impl JobStore + ?Sized),
+    id: &str,
+) -> Result<super::JobRow, StoreError> {
+    let job = jobs.job(id).await?;
+    if job.state() != super::JobState::Succeeded {
+        return Err(StoreError::JobNotFinished {
+            id: id.to_owned(),
+            state: job.state().as_str(),
+        });
+    }
+    Ok(job)
 }
 
 /// Removes files moved into place for a batch that was not committed.
