@@ -4,8 +4,9 @@
 //!
 //! 1. The queue alone, through the store's traits: 200 queued jobs, 1, 2 and 4 workers
 //!    each claiming and finishing (with a small result) until none is left.
-//! 2. Short real jobs through the service: a 16-frame 96×64 square, one ROI, 100
-//!    particles; 24 submitted at once over HTTP to a service with 1, 2 and 4 workers.
+//! 2. Short real jobs through the real `hedpf serve`: a 16-frame 96×96 square, its two
+//!    edge ROIs, 100 particles; 24 submitted at once over HTTP to a service with 1, 2
+//!    and 4 workers, timed from the first job's creation to the last one's finish.
 //! 3. Submit-to-running latency (the job row's `started_at` − `created_at`) of 30 jobs
 //!    one after another, to an idle worker: posted to the service's own API (its queue
 //!    wakes a worker in-process), and made by another process's store handle (as another
@@ -14,16 +15,17 @@
 
 #[path = "../tests/common/postgres.rs"]
 mod postgres;
+#[path = "../tests/common/server.rs"]
+mod server;
 
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use hedpf::app::Application;
-use hedpf::config::Config;
 use hedpf::report::{Documents, ModalDocuments};
 use hedpf::store::{NewJob, NewRecording, PgStore, Progress, SqliteStore, Store};
 use hedpf::synth::{Scene, Square};
-use serde_json::{Value, json};
+use serde_json::Value;
+use server::{Server, job_spec};
 
 /// A backend's name, how to open a second handle on it, and its config.
 struct Backend {
@@ -139,108 +141,24 @@ async fn queue_alone(store: &Store, workers: usize) -> f64 {
     JOBS as f64 / started.elapsed().as_secs_f64()
 }
 
-/// A service on `backend` with `workers` workers, over a fresh data dir.
-async fn service(backend: &Backend, workers: usize) -> (String, tempfile::TempDir) {
-    let dir = tempfile::tempdir().unwrap();
-    let mut config = Config {
-        bind: "127.0.0.1:0".parse().unwrap(),
-        data_dir: dir.path().to_path_buf(),
-        ..Config::default()
-    };
-    config.jobs.workers = workers;
-    config.database.url = backend.url.clone();
-    let app = Application::build(config).await.unwrap();
-    let base = format!("http://127.0.0.1:{}", app.port());
-    tokio::spawn(app.run_until_stopped(std::future::pending()));
-    (base, dir)
+/// The real `hedpf serve` on `backend` with `workers` workers, over `dir`.
+fn service(backend: &Backend, workers: usize, dir: &std::path::Path) -> Server {
+    let workers = workers.to_string();
+    let mut env = vec![("HEDPF_WORKERS", workers.as_str())];
+    if let Some(url) = &backend.url {
+        env.push(("HEDPF_DATABASE_URL", url));
+    }
+    server::start(dir, &env)
 }
 
-/// Uploads and seals the short square; returns the recording and a job spec for it.
-async fn short_square(client: &reqwest::Client, base: &str) -> (String, Value) {
-    let scene = Square {
+/// The short square: 16 frames of 96×96, its two edge ROIs.
+fn short_square() -> Square {
+    Square {
         width: 96,
-        height: 64,
+        height: 96,
         side: 40.0,
         frames: 16,
         ..Square::default()
-    };
-    let truth = scene.truth();
-    let rec: Value = client
-        .post(format!("{base}/v1/recordings"))
-        .json(&json!({ "name": "bench", "fps": truth.fps }))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
-    let id = rec["id"].as_str().unwrap().to_owned();
-    let mut tar = tar::Builder::new(Vec::new());
-    for i in 0..scene.frame_count() {
-        let png = hedpf::synth::frame_png(&scene, i);
-        let mut header = tar::Header::new_gnu();
-        header.set_size(png.len() as u64);
-        header.set_mode(0o644);
-        header.set_cksum();
-        tar.append_data(&mut header, format!("{i:04}.png"), png.as_slice())
-            .unwrap();
-    }
-    let r = client
-        .post(format!("{base}/v1/recordings/{id}/frames"))
-        .header("content-type", "application/x-tar")
-        .body(tar.into_inner().unwrap())
-        .send()
-        .await
-        .unwrap();
-    assert!(r.status().is_success(), "{}", r.text().await.unwrap());
-    let r = client
-        .post(format!("{base}/v1/recordings/{id}/seal"))
-        .send()
-        .await
-        .unwrap();
-    assert!(r.status().is_success());
-    let roi = &truth.rois[0];
-    let spec = json!({
-        "recording_id": id,
-        "rois": [{ "name": roi.name, "x": roi.x, "y": roi.y, "width": roi.width, "height": roi.height }],
-        "particles": 100,
-        "seed": 1,
-    });
-    (id, spec)
-}
-
-async fn post_job(client: &reqwest::Client, base: &str, spec: &Value) -> String {
-    let job: Value = client
-        .post(format!("{base}/v1/jobs"))
-        .json(spec)
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
-    match job["id"].as_str() {
-        Some(id) => id.to_owned(),
-        None => panic!("the bench's job was refused: {job}"),
-    }
-}
-
-/// Waits for job `id` to end; returns it.
-async fn finished(client: &reqwest::Client, base: &str, id: &str) -> Value {
-    loop {
-        let job: Value = client
-            .get(format!("{base}/v1/jobs/{id}"))
-            .send()
-            .await
-            .unwrap()
-            .json()
-            .await
-            .unwrap();
-        match job["state"].as_str() {
-            Some("succeeded") => return job,
-            Some("failed" | "cancelled") => panic!("the bench's job ended {job}"),
-            _ => tokio::time::sleep(Duration::from_millis(5)).await,
-        }
     }
 }
 
@@ -253,13 +171,17 @@ fn seconds(rfc3339: &Value) -> f64 {
     t.unix_timestamp_nanos() as f64 * 1e-9
 }
 
+/// How long a finished job waited for a worker, ms.
+fn waited_ms(job: &Value) -> f64 {
+    (seconds(&job["started_at"]) - seconds(&job["created_at"])) * 1e3
+}
+
 fn percentile(sorted: &[f64], p: f64) -> f64 {
     sorted[((sorted.len() - 1) as f64 * p).round() as usize]
 }
 
 #[tokio::main(flavor = "multi_thread", worker_threads = 4)]
 async fn main() {
-    let client = reqwest::Client::new();
     println!(
         "| backend | queue alone, 1 / 2 / 4 workers (jobs/s) | short jobs, 1 / 2 / 4 workers (jobs/s) | submit → running, own API: p50 / p99 (ms) | made by another process: p50 / p99 (ms) |"
     );
@@ -275,28 +197,39 @@ async fn main() {
 
         let mut short = Vec::new();
         for workers in [1, 2, 4] {
-            let (base, _dir) = service(&backend.fresh().await, workers).await;
-            let (_, spec) = short_square(&client, &base).await;
-            let started = Instant::now();
+            let dir = tempfile::tempdir().unwrap();
+            let mut server = service(&backend.fresh().await, workers, dir.path());
+            let scene = short_square();
+            let recording = server.upload(&scene).await;
+            let spec = job_spec(&recording, &scene.truth(), 100);
             let mut ids = Vec::new();
             for _ in 0..24 {
-                ids.push(post_job(&client, &base, &spec).await);
+                ids.push(server.submit(&spec).await);
             }
+            // From the first job's creation to the last one's finish, as the rows say.
+            let (mut first, mut last) = (f64::INFINITY, f64::NEG_INFINITY);
             for id in &ids {
-                finished(&client, &base, id).await;
+                let job = server.wait_finished(id).await;
+                assert_eq!(job["state"], "succeeded", "{job}");
+                first = first.min(seconds(&job["created_at"]));
+                last = last.max(seconds(&job["finished_at"]));
             }
-            short.push(ids.len() as f64 / started.elapsed().as_secs_f64());
+            short.push(ids.len() as f64 / (last - first));
+            server.terminate();
         }
 
         let backend = backend.fresh().await;
-        let (base, dir) = service(&backend, 1).await;
-        let (recording, spec) = short_square(&client, &base).await;
+        let dir = tempfile::tempdir().unwrap();
+        let mut server = service(&backend, 1, dir.path());
+        let scene = short_square();
+        let recording = server.upload(&scene).await;
+        let spec = job_spec(&recording, &scene.truth(), 100);
         let mut own = Vec::new();
         let mut accepted = String::new();
         for _ in 0..30 {
-            let id = post_job(&client, &base, &spec).await;
-            let job = finished(&client, &base, &id).await;
-            own.push((seconds(&job["started_at"]) - seconds(&job["created_at"])) * 1e3);
+            let id = server.submit(&spec).await;
+            let job = server.wait_finished(&id).await;
+            own.push(waited_ms(&job));
             accepted = job["spec"].to_string();
         }
         // Another process's handle on the same database (and, for SQLite, file).
@@ -316,9 +249,9 @@ async fn main() {
                 })
                 .await
                 .unwrap();
-            let job = finished(&client, &base, &job.id).await;
-            elsewhere.push((seconds(&job["started_at"]) - seconds(&job["created_at"])) * 1e3);
+            elsewhere.push(waited_ms(&server.wait_finished(&job.id).await));
         }
+        server.terminate();
         own.sort_by(f64::total_cmp);
         elsewhere.sort_by(f64::total_cmp);
         let list = |v: &[f64]| {
