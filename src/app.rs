@@ -12,6 +12,8 @@ use tokio_util::sync::CancellationToken;
 
 use crate::api::{self, AppState};
 use crate::config::{Config, HttpConfig};
+use crate::ingest::FrameFiles;
+use crate::objects::ObjectFrames;
 use crate::queue::Queue;
 use crate::store::{PgStore, SqliteStore, Store};
 use crate::tools::ToolsConfig;
@@ -33,25 +35,12 @@ impl Application {
                 config.tools
             );
         }
-        let store: Store = match config.database.url.as_deref() {
-            Some(url) => Arc::new(PgStore::open(url, &config.data_dir).await?),
-            None => {
-                let mut sqlite = SqliteStore::open(&config.data_dir).await?;
-                sqlite.crash_after_rename(config.crash_after_frame_rename);
-                Arc::new(sqlite)
-            }
-        };
-        let edges = config.edges.clone();
-        let models = tokio::task::spawn_blocking(move || {
-            crate::onnxruntime::init().map_err(anyhow::Error::msg)?;
-            edges.registry().map_err(anyhow::Error::from)
-        })
-        .await??;
+        let store = open_store(&config, Role::Api).await?;
         let queue = Arc::new(Queue::new(
             store.clone(),
             config.jobs,
             config.limits,
-            Arc::new(models),
+            Arc::new(load_models(&config).await?),
         ));
         let listener = TcpListener::bind(config.bind)
             .await
@@ -102,6 +91,86 @@ impl Application {
         store.close().await;
         result
     }
+}
+
+/// What a process is to the data dir and the queue.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Role {
+    /// `hedpf serve`: takes uploads (it clears the data dir's `tmp/` at start and removes
+    /// frame files no row references) and runs `jobs.workers` workers.
+    Api,
+    /// `hedpf worker`: runs jobs only, beside an API process on the same database and
+    /// frames (the same data dir, or the same object store).
+    Worker,
+}
+
+/// The store `config` names (SQLite in the data dir, or PostgreSQL), with its frames in
+/// the data dir or the object store.
+pub async fn open_store(config: &Config, role: Role) -> anyhow::Result<Store> {
+    std::fs::create_dir_all(&config.data_dir)?;
+    let mut files = match role {
+        Role::Api => FrameFiles::open(&config.data_dir)?,
+        Role::Worker => FrameFiles::attach(&config.data_dir)?,
+    };
+    if config.object_store.bucket.is_some() {
+        let objects = ObjectFrames::connect(&config.object_store)
+            .await
+            .map_err(|e| anyhow::anyhow!("cannot use the object store: {e}"))?;
+        files = files.with_objects(objects, config.object_store.cache_mib << 20);
+    }
+    Ok(match config.database.url.as_deref() {
+        Some(url) => Arc::new(PgStore::open_with(url, files).await?),
+        None => {
+            let mut sqlite = SqliteStore::open_with(&config.data_dir, files).await?;
+            sqlite.crash_after_rename(config.crash_after_frame_rename);
+            Arc::new(sqlite)
+        }
+    })
+}
+
+/// The edge models `config` names, with ONNX Runtime loaded for them.
+async fn load_models(config: &Config) -> anyhow::Result<crate::models::Registry> {
+    let edges = config.edges.clone();
+    tokio::task::spawn_blocking(move || {
+        crate::onnxruntime::init().map_err(anyhow::Error::msg)?;
+        edges.registry().map_err(anyhow::Error::from)
+    })
+    .await?
+}
+
+/// `hedpf worker`: runs `config.jobs.workers` job workers (and the lease sweeper) on the
+/// store `config` names, with no HTTP API, until `shutdown` resolves; then drains as
+/// [`Application::run_until_stopped`] does.
+pub async fn run_worker(
+    config: Config,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> anyhow::Result<()> {
+    config.validate()?;
+    if config.jobs.workers == 0 {
+        anyhow::bail!("configuration: a worker process needs jobs.workers of at least 1");
+    }
+    crate::ingest::decode::budget::set_capacity(config.limits.max_decode_bytes);
+    config.tools.clone().install();
+    let store = open_store(&config, Role::Worker).await?;
+    let queue = Arc::new(Queue::new(
+        store.clone(),
+        config.jobs,
+        config.limits,
+        Arc::new(load_models(&config).await?),
+    ));
+    let stop = CancellationToken::new();
+    let workers = tokio::spawn(queue.run(stop.clone()));
+    tracing::info!(
+        "hedpf worker running {} job worker(s), no HTTP API",
+        config.jobs.workers
+    );
+    shutdown.await;
+    stop.cancel();
+    if let Err(e) = workers.await {
+        tracing::error!("job workers: {e}");
+    }
+    store.close().await;
+    Ok(())
 }
 
 /// Accepts connections and serves `router` on each until `shutdown` resolves, then

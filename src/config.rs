@@ -20,6 +20,8 @@ pub struct Config {
     /// Folder holding the SQLite file and the frame store.
     pub data_dir: PathBuf,
     pub database: DatabaseConfig,
+    /// Where frame files are kept when not in the data dir.
+    pub object_store: ObjectStoreConfig,
     /// Bearer keys accepted on `/v1`; empty means no authentication (loopback only).
     pub api_keys: Vec<String>,
     pub limits: Limits,
@@ -42,6 +44,59 @@ pub struct DatabaseConfig {
     /// (`HEDPF_DATABASE_URL`); none (the default) keeps everything in a SQLite file in
     /// the data dir. Frame files stay in the data dir either way.
     pub url: Option<String>,
+}
+
+/// Frames in an S3-compatible object store: unset (the default) keeps them under
+/// `data_dir/frames`. Credentials come from the environment (`AWS_ACCESS_KEY_ID`,
+/// `AWS_SECRET_ACCESS_KEY`, `AWS_SESSION_TOKEN`), as do settings left unset here.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct ObjectStoreConfig {
+    /// The bucket (`HEDPF_OBJECT_STORE_BUCKET`); setting it turns the object store on.
+    pub bucket: Option<String>,
+    /// The endpoint of an S3-compatible server, `http(s)://host:port`
+    /// (`HEDPF_OBJECT_STORE_ENDPOINT`); none means AWS itself.
+    pub endpoint: Option<String>,
+    /// The region (`HEDPF_OBJECT_STORE_REGION`); none takes `AWS_REGION`, else us-east-1.
+    pub region: Option<String>,
+    /// Keys start with this (`HEDPF_OBJECT_STORE_PREFIX`).
+    pub prefix: String,
+    /// Files this large or larger go up as multipart uploads in parts of this size, MiB
+    /// (S3 takes parts of 5 MiB and more).
+    pub part_size_mib: u64,
+    /// The most a process keeps of downloaded frames for its jobs, MiB; the recordings
+    /// used least recently are removed first.
+    pub cache_mib: u64,
+    /// An access key, where the environment's `AWS_ACCESS_KEY_ID` is not to be used.
+    pub access_key_id: Option<String>,
+    /// Its secret (never printed); prefer `AWS_SECRET_ACCESS_KEY`.
+    pub secret_access_key: Option<Secret>,
+}
+
+/// A value kept out of logs and debug output.
+#[derive(Clone, Deserialize, PartialEq)]
+#[serde(transparent)]
+pub struct Secret(pub String);
+
+impl std::fmt::Debug for Secret {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("\"…\"")
+    }
+}
+
+impl Default for ObjectStoreConfig {
+    fn default() -> Self {
+        Self {
+            bucket: None,
+            endpoint: None,
+            region: None,
+            prefix: "frames".into(),
+            part_size_mib: 8,
+            cache_mib: 4096,
+            access_key_id: None,
+            secret_access_key: None,
+        }
+    }
 }
 
 /// Where edge models come from and how they run.
@@ -144,7 +199,8 @@ fn deserialize_bind<'de, D: serde::Deserializer<'de>>(d: D) -> Result<SocketAddr
 #[derive(Debug, Clone, Copy, Deserialize, PartialEq)]
 #[serde(default, deny_unknown_fields)]
 pub struct JobsConfig {
-    /// Jobs run at once by this process (each uses every core for its own work).
+    /// Jobs run at once by this process (each uses every core for its own work); 0 makes
+    /// an API-only node, whose jobs `hedpf worker` processes run.
     pub workers: usize,
     /// How long a running job's lease lasts without a heartbeat, seconds. A job whose
     /// worker died is requeued this long after its last heartbeat.
@@ -184,6 +240,7 @@ impl Default for Config {
             bind: SocketAddr::from(([127, 0, 0, 1], 8080)),
             data_dir: PathBuf::from("hedpf-data"),
             database: DatabaseConfig::default(),
+            object_store: ObjectStoreConfig::default(),
             api_keys: Vec::new(),
             limits: Limits::default(),
             jobs: JobsConfig::default(),
@@ -261,6 +318,19 @@ impl Config {
             env("HEDPF_CRASH_AFTER_FRAME_RENAME").as_deref() == Some("1");
         if let Some(v) = env("HEDPF_DATABASE_URL").filter(|v| !v.is_empty()) {
             self.database.url = Some(v);
+        }
+        let store = &mut self.object_store;
+        for (name, field) in [
+            ("HEDPF_OBJECT_STORE_BUCKET", &mut store.bucket),
+            ("HEDPF_OBJECT_STORE_ENDPOINT", &mut store.endpoint),
+            ("HEDPF_OBJECT_STORE_REGION", &mut store.region),
+        ] {
+            if let Some(v) = env(name).filter(|v| !v.is_empty()) {
+                *field = Some(v);
+            }
+        }
+        if let Some(v) = env("HEDPF_OBJECT_STORE_PREFIX") {
+            store.prefix = v;
         }
         if let Some(v) = env("HEDPF_DATA_DIR") {
             self.data_dir = PathBuf::from(v);
@@ -360,8 +430,15 @@ impl Config {
             .is_some_and(|u| !(u.starts_with("postgres://") || u.starts_with("postgresql://")))
         {
             Some("database.url must be a postgres:// (or postgresql://) URL")
-        } else if j.workers == 0 {
-            Some("jobs.workers must be at least 1")
+        } else if self
+            .object_store
+            .endpoint
+            .as_deref()
+            .is_some_and(|e| !(e.starts_with("http://") || e.starts_with("https://")))
+        {
+            Some("object_store.endpoint must be an http:// or https:// URL")
+        } else if self.object_store.part_size_mib < 5 {
+            Some("object_store.part_size_mib must be at least 5 (S3's smallest part)")
         } else if !positive(j.lease_secs) {
             Some("jobs.lease_secs must be > 0")
         } else if j.max_attempts == 0 {

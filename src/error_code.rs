@@ -52,6 +52,7 @@ error_codes! {
     NotFound = "not_found",
     MethodNotAllowed = "method_not_allowed",
     NotReady = "not_ready",
+    StorageUnavailable = "storage_unavailable",
     InternalError = "internal_error",
     // Recordings and their frames.
     InvalidRecording = "invalid_recording",
@@ -63,6 +64,7 @@ error_codes! {
     NothingInCommon = "nothing_in_common",
     FrameNotFound = "frame_not_found",
     FrameConflict = "frame_conflict",
+    FrameCorrupt = "frame_corrupt",
     FrameSizeMismatch = "frame_size_mismatch",
     FramesMissing = "frames_missing",
     TooManyFrames = "too_many_frames",

@@ -32,6 +32,7 @@ pub mod cli;
 pub mod config;
 pub mod ffmpeg;
 pub mod models;
+pub mod objects;
 pub mod onnxruntime;
 pub mod queue;
 pub mod store;

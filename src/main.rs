@@ -25,6 +25,26 @@ enum Command {
         /// TOML config file, read before the HEDPF_* environment [env HEDPF_CONFIG].
         #[arg(long, env = "HEDPF_CONFIG")]
         config: Option<PathBuf>,
+        /// Jobs this process runs at once; 0 makes an API-only node whose jobs `hedpf
+        /// worker` processes run [default 1; env HEDPF_WORKERS].
+        #[arg(long)]
+        workers: Option<usize>,
+    },
+    /// Run jobs, with no HTTP API: a worker beside `hedpf serve` on the same database
+    /// (PostgreSQL, or the same data dir's SQLite file) and the same frames (the same
+    /// object store, or the same data dir). Start as many as the machines allow; SIGTERM
+    /// lets running jobs finish within jobs.shutdown_grace_secs, then releases them.
+    Worker {
+        /// Folder for the frames (or, with an object store, the local copies jobs read)
+        /// [default ./hedpf-data; env HEDPF_DATA_DIR].
+        #[arg(long)]
+        data_dir: Option<PathBuf>,
+        /// TOML config file, read before the HEDPF_* environment [env HEDPF_CONFIG].
+        #[arg(long, env = "HEDPF_CONFIG")]
+        config: Option<PathBuf>,
+        /// Jobs this process runs at once [default 1; env HEDPF_WORKERS].
+        #[arg(long)]
+        workers: Option<usize>,
     },
     /// Upload a recording to a hedpf service, run a job on it and print its results.
     ///
@@ -177,6 +197,7 @@ async fn main() -> anyhow::Result<()> {
             bind,
             data_dir,
             config,
+            workers,
         } => {
             let mut config = Config::load(config.as_deref())?;
             if let Some(bind) = bind {
@@ -185,6 +206,9 @@ async fn main() -> anyhow::Result<()> {
             if let Some(dir) = data_dir {
                 config.data_dir = dir;
             }
+            if let Some(n) = workers {
+                config.jobs.workers = n;
+            }
             // The tools the config names, before anything looks for them.
             config.tools.clone().install();
             let runtime = load_runtime().await?;
@@ -192,6 +216,23 @@ async fn main() -> anyhow::Result<()> {
             let app = Application::build(config).await?;
             tracing::info!("hedpf listening on http://{}", app.local_addr());
             app.run_until_stopped(shutdown_signal()).await?;
+        }
+        Command::Worker {
+            data_dir,
+            config,
+            workers,
+        } => {
+            let mut config = Config::load(config.as_deref())?;
+            if let Some(dir) = data_dir {
+                config.data_dir = dir;
+            }
+            if let Some(n) = workers {
+                config.jobs.workers = n;
+            }
+            config.tools.clone().install();
+            let runtime = load_runtime().await?;
+            tracing::info!("ONNX Runtime loaded from {}", runtime.path.display());
+            hedpf::app::run_worker(config, shutdown_signal()).await?;
         }
         Command::Submit(options) => {
             let json = options.json;

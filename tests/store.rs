@@ -1,23 +1,28 @@
 //! The contract of the store and the queue, checked through their traits alone: what
 //! every backend must do for the API and the workers to be right on it. Each test runs
-//! on every backend of [`backends`] (SQLite and PostgreSQL), with the same assertions.
+//! on every backend of [`backends`] (SQLite, PostgreSQL, PostgreSQL with an object
+//! store), with the same assertions.
 
 #[path = "common/postgres.rs"]
 mod postgres;
+#[path = "common/s3.rs"]
+mod s3;
 
 use std::sync::Arc;
 use std::time::Duration;
 
 use hedpf::error_code::ErrorCode;
-use hedpf::ingest::NewFrame;
+use hedpf::ingest::{FrameFiles, NewFrame};
+use hedpf::objects::{ObjectError, ObjectFrames};
 use hedpf::report::{Documents, ModalDocuments, Preview};
 use hedpf::store::{
     JobRow, JobState, Lease, NewJob, NewRecording, PgStore, Progress, PutOutcome, SourceWarning,
     SqliteStore, Store, StoreError, Swept, now_ms,
 };
 
-/// A fresh, empty store of each backend, with what keeps it alive: SQLite, and
-/// PostgreSQL on the test process's own server (see `common/postgres.rs`).
+/// A fresh, empty store of each backend, with what keeps it alive: SQLite, PostgreSQL on
+/// the test process's own server (see `common/postgres.rs`), and PostgreSQL with the
+/// frames in a bucket of the test process's S3 server (see `common/s3.rs`).
 async fn backends() -> Vec<(&'static str, Store, tempfile::TempDir)> {
     let dir = tempfile::tempdir().unwrap();
     let sqlite = SqliteStore::open(dir.path()).await.unwrap();
@@ -28,7 +33,22 @@ async fn backends() -> Vec<(&'static str, Store, tempfile::TempDir)> {
         let url = server.fresh_database().await;
         let pg = PgStore::open(&url, dir.path()).await.unwrap();
         all.push(("postgres", Arc::new(pg), dir));
+        // PostgreSQL with the frames in an object store.
+        if let Some(s3) = s3::server() {
+            let dir = tempfile::tempdir().unwrap();
+            let objects = ObjectFrames::connect(&s3.fresh_bucket().await)
+                .await
+                .unwrap();
+            let files = FrameFiles::open(dir.path())
+                .unwrap()
+                .with_objects(objects, 1 << 30);
+            let url = server.fresh_database().await;
+            let pg = PgStore::open_with(&url, files).await.unwrap();
+            all.push(("postgres+s3", Arc::new(pg), dir));
+        }
     }
+    let names: Vec<&str> = all.iter().map(|(name, ..)| *name).collect();
+    eprintln!("backends: {names:?}");
     all
 }
 
@@ -234,18 +254,19 @@ async fn a_recording_fills_seals_and_is_deleted_with_its_files() {
             Err(StoreError::Sealed(_))
         ));
 
-        // The files, in index order, hold the bytes given.
+        // The files, in index order, hold the bytes given, checked against their rows.
         let files = store.frame_files(&id).await.unwrap();
-        let contents: Vec<Vec<u8>> = files
-            .iter()
-            .map(|(p, _)| std::fs::read(p).unwrap())
-            .collect();
+        let mut contents = Vec::new();
+        for f in &files {
+            let bytes = store.files().read(&f.file, f.size as u64, &f.sha256).await;
+            contents.push(bytes.unwrap());
+        }
         assert_eq!(
             contents,
             vec![b"zero".to_vec(), b"one".to_vec()],
             "{backend}"
         );
-        assert!(files.iter().all(|(_, depth)| *depth == 8));
+        assert!(files.iter().all(|f| f.bit_depth == 8));
 
         // Deleting takes the row and the files; nothing else is touched.
         let kept = sealed(&store, 2).await;
@@ -257,10 +278,14 @@ async fn a_recording_fills_seals_and_is_deleted_with_its_files() {
             store.recording(&id).await,
             Err(StoreError::RecordingNotFound(_))
         ));
-        assert!(
-            files.iter().all(|(p, _)| !p.exists()),
-            "{backend}: files left"
-        );
+        for f in &files {
+            let read = store.files().read(&f.file, f.size as u64, &f.sha256).await;
+            assert!(
+                matches!(read, Err(ObjectError::Missing(_))),
+                "{backend}: {} left",
+                f.file
+            );
+        }
         assert_eq!(store.frame_files(&kept).await.unwrap().len(), 2);
         assert_eq!(store.integrity_check().await.unwrap(), "ok");
     }

@@ -8,6 +8,7 @@ use utoipa::ToSchema;
 
 use crate::error_code::ErrorCode;
 use crate::ingest::IngestError;
+use crate::objects::ObjectError;
 use crate::store::StoreError;
 
 /// An RFC 9457 problem document.
@@ -139,6 +140,23 @@ impl From<StoreError> for ApiError {
             ),
             StoreError::Db(e) => Self::internal(e),
             StoreError::Io(e) => Self::internal(e),
+            StoreError::Objects(ObjectError::Unavailable(e)) => {
+                tracing::error!("object store: {e}");
+                Self::new(
+                    S::SERVICE_UNAVAILABLE,
+                    ErrorCode::StorageUnavailable,
+                    "the object store holding the frames did not answer; try again",
+                )
+            }
+            StoreError::Objects(e @ (ObjectError::Corrupt { .. } | ObjectError::Missing(_))) => {
+                tracing::error!("stored frame: {e}");
+                Self::new(
+                    S::INTERNAL_SERVER_ERROR,
+                    ErrorCode::FrameCorrupt,
+                    e.to_string(),
+                )
+            }
+            StoreError::Objects(ObjectError::Io(e)) => Self::internal(e),
         }
     }
 }

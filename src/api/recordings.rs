@@ -824,10 +824,14 @@ pub async fn get_frame(
     ApiPath((id, index)): ApiPath<(String, u64)>,
 ) -> ApiResult<Response> {
     let frame = state.store.frame(&id, index).await?;
-    let path = state.store.files().absolute(&frame.file);
+    let bytes = state
+        .store
+        .files()
+        .read(&frame.file, frame.size as u64, &frame.sha256)
+        .await
+        .map_err(crate::store::StoreError::from)?;
     let limits = state.config.limits;
     let png = blocking(move || {
-        let bytes = std::fs::read(&path)?;
         if frame.format == "png" {
             return Ok(bytes);
         }

@@ -109,10 +109,16 @@ pub async fn suggest(
         ));
     }
     let first = state.store.frame(&id, 0).await?;
-    let mut source = FolderSource::from_files(
-        vec![state.store.files().absolute(&first.file)],
-        state.config.limits,
-    );
+    let (paths, pin) = state
+        .store
+        .files()
+        .local_copies(
+            &id,
+            vec![(first.file.clone(), first.size as u64, first.sha256.clone())],
+        )
+        .await
+        .map_err(crate::store::StoreError::from)?;
+    let mut source = FolderSource::from_files(paths, state.config.limits);
     if first.bit_depth > 8 {
         source.bit_depth16 = first.bit_depth as u8;
     }
@@ -122,6 +128,7 @@ pub async fn suggest(
         let frame = source.frame(0).map_err(Refusal::Frame)?;
         let model = queue.models().get(&name).map_err(Refusal::Edges)?;
         let s = suggest_rois(&frame, model.as_ref(), &options).map_err(Refusal::Edges)?;
+        drop(pin);
         Ok::<_, Refusal>((frame.width, frame.height, s))
     })
     .await

@@ -17,7 +17,7 @@ pub mod tar_archive;
 pub mod video;
 
 pub use decode::{FrameFormat, FrameInfo};
-pub use files::{FrameFiles, NewFrame, TempFile};
+pub use files::{FrameFiles, NewFrame, Pin, TempFile};
 pub use frames::{FolderSource, FrameError, FrameSource, GrayImage, RecordingInfo, frame_files};
 pub use limits::{DEFAULT_MAX_DECODE_BYTES, Limits};
 

@@ -5,7 +5,7 @@ use std::sync::Arc;
 
 use super::Queue;
 use crate::edges::{EdgeError, EdgeModel};
-use crate::ingest::{FolderSource, FrameError, RecordingInfo};
+use crate::ingest::{FolderSource, FrameError, Pin, RecordingInfo};
 use crate::job::{Job, JobSpec, SpecError};
 use crate::pipeline::{self, PipelineError};
 use crate::store::{RecordingState, StoreError};
@@ -35,9 +35,12 @@ pub enum Refusal {
 /// A job ready to run: validated against its recording, with its frames and model.
 pub struct Prepared {
     pub job: Job,
+    /// The frames, as local files: all of them for a run, the first for a preflight.
     pub source: FolderSource,
     pub model: Arc<dyn EdgeModel>,
     pub recording_id: String,
+    /// Keeps the frames' local copies (of an object store's) while the job reads them.
+    pub pin: Pin,
 }
 
 impl Queue {
@@ -92,10 +95,23 @@ impl Queue {
             |m| self.models.contains(m),
             &self.job_limits(),
         )?;
-        let frames = self.store.frame_files(&recording_id).await?;
-        let depth = frames.first().map_or(16, |f| f.1);
-        let mut source =
-            FolderSource::from_files(frames.into_iter().map(|f| f.0).collect(), self.limits);
+        let mut frames = self.store.frame_files(&recording_id).await?;
+        let depth = frames.first().map_or(16, |f| f.bit_depth as u8);
+        if preflight {
+            // Only the first frame is read: an object store's others stay where they are.
+            frames.truncate(1);
+        }
+        let wanted = frames
+            .into_iter()
+            .map(|f| (f.file, f.size as u64, f.sha256))
+            .collect();
+        let (paths, pin) = self
+            .store
+            .files()
+            .local_copies(&recording_id, wanted)
+            .await
+            .map_err(StoreError::from)?;
+        let mut source = FolderSource::from_files(paths, self.limits);
         if depth > 8 {
             source.bit_depth16 = depth;
         }
@@ -116,6 +132,7 @@ impl Queue {
                 source,
                 model,
                 recording_id,
+                pin,
             }),
             Err(PipelineError::Roi { index, message }) => Err(SpecError {
                 field: format!("rois[{index}]"),

@@ -9,6 +9,7 @@ use super::{PROGRESS_INTERVAL, Prepared, Queue, Refusal};
 use crate::error_code::ErrorCode;
 use crate::ingest::FrameError;
 use crate::job::JobSpec;
+use crate::objects::ObjectError;
 use crate::pipeline::{self, Observer, PipelineError};
 use crate::report::Documents;
 use crate::store::{JobRow, JobState, Lease, Progress, StoreError};
@@ -119,12 +120,20 @@ impl Queue {
                 let code = ErrorCode::InvalidJobSpec;
                 return (Outcome::Invalid { code, detail }, before);
             }
+            // The stored bytes are not those indexed: no retry brings them back.
+            Err(Refusal::Store(StoreError::Objects(
+                e @ (ObjectError::Corrupt { .. } | ObjectError::Missing(_)),
+            ))) => {
+                let detail = e.to_string();
+                let code = ErrorCode::FrameCorrupt;
+                return (Outcome::Invalid { code, detail }, before);
+            }
             Err(e) => {
                 let detail = e.to_string();
-                let code = if matches!(e, Refusal::EdgeModel(_)) {
-                    ErrorCode::EdgeModelUnavailable
-                } else {
-                    ErrorCode::InternalError
+                let code = match e {
+                    Refusal::EdgeModel(_) => ErrorCode::EdgeModelUnavailable,
+                    Refusal::Store(StoreError::Objects(_)) => ErrorCode::StorageUnavailable,
+                    _ => ErrorCode::InternalError,
                 };
                 return (Outcome::Transient { code, detail }, before);
             }

@@ -151,11 +151,9 @@ pub trait FrameStore: Send + Sync {
         warnings: &[SourceWarning],
     ) -> Result<(u64, u64), StoreError>;
 
-    /// The stored files of a sealed recording's frames, in index order, with bit depths.
-    async fn frame_files(
-        &self,
-        recording: &str,
-    ) -> Result<Vec<(std::path::PathBuf, u8)>, StoreError>;
+    /// Every frame row of `recording`, in index order (its files are read through
+    /// [`FrameStore::files`]).
+    async fn frame_files(&self, recording: &str) -> Result<Vec<FrameRow>, StoreError>;
 }
 
 /// Jobs as the API sees them: submitted, listed, read, cancelled.
@@ -312,7 +310,13 @@ impl SqliteStore {
     /// Opens (creating if needed) the data dir and applies pending migrations.
     pub async fn open(data_dir: &Path) -> anyhow::Result<Self> {
         std::fs::create_dir_all(data_dir)?;
-        let files = FrameFiles::open(data_dir)?;
+        Self::open_with(data_dir, FrameFiles::open(data_dir)?).await
+    }
+
+    /// As [`SqliteStore::open`], with the frame files `files` (of `data_dir`, or an
+    /// object store's).
+    pub async fn open_with(data_dir: &Path, files: FrameFiles) -> anyhow::Result<Self> {
+        std::fs::create_dir_all(data_dir)?;
         let db_path: PathBuf = data_dir.join("hedpf.sqlite");
         let options = SqliteConnectOptions::from_str(&format!("sqlite://{}", db_path.display()))?
             .create_if_missing(true)

@@ -38,6 +38,13 @@ impl PgStore {
     /// advisory lock, so processes starting together apply them once) and opens the data
     /// dir for frames.
     pub async fn open(url: &str, data_dir: &Path) -> anyhow::Result<Self> {
+        std::fs::create_dir_all(data_dir)?;
+        Self::open_with(url, FrameFiles::open(data_dir)?).await
+    }
+
+    /// As [`PgStore::open`], with the frame files `files` (of a data dir, or an object
+    /// store's).
+    pub async fn open_with(url: &str, files: FrameFiles) -> anyhow::Result<Self> {
         let options: PgConnectOptions = url
             .parse()
             .map_err(|e| anyhow::anyhow!("database.url is not a PostgreSQL URL: {e}"))?;
@@ -54,8 +61,6 @@ impl PgStore {
             .await
             .map_err(|e| anyhow::anyhow!("cannot connect to PostgreSQL: {e}"))?;
         sqlx::migrate!("./migrations/postgres").run(&pool).await?;
-        std::fs::create_dir_all(data_dir)?;
-        let files = FrameFiles::open(data_dir)?;
         let store = Self { pool, files };
         store.remove_orphan_files().await?;
         Ok(store)
@@ -116,7 +121,7 @@ impl PgStore {
         }
         .await;
         if result.is_err() {
-            shared::remove_placed(placed);
+            self.files.remove_files(placed).await;
         }
         result
     }
@@ -415,20 +420,13 @@ impl FrameStore for PgStore {
         Ok((added, count))
     }
 
-    async fn frame_files(
-        &self,
-        recording: &str,
-    ) -> Result<Vec<(std::path::PathBuf, u8)>, StoreError> {
-        let rows: Vec<(String, i64)> = sqlx::query_as(
-            "SELECT file, bit_depth FROM frames WHERE recording_id = $1 ORDER BY idx",
+    async fn frame_files(&self, recording: &str) -> Result<Vec<FrameRow>, StoreError> {
+        Ok(
+            sqlx::query_as(select_frames!("WHERE recording_id = $1 ORDER BY idx"))
+                .bind(recording)
+                .fetch_all(&self.pool)
+                .await?,
         )
-        .bind(recording)
-        .fetch_all(&self.pool)
-        .await?;
-        Ok(rows
-            .into_iter()
-            .map(|(file, depth)| (self.files.absolute(&file), depth as u8))
-            .collect())
     }
 }
 

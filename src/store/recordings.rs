@@ -51,6 +51,18 @@ pub enum StoreError {
     Db(#[from] sqlx::Error),
     #[error(transparent)]
     Io(#[from] std::io::Error),
+    /// The object store failed, or a stored frame's bytes are not those indexed.
+    #[error(transparent)]
+    Objects(crate::objects::ObjectError),
+}
+
+impl From<crate::objects::ObjectError> for StoreError {
+    fn from(e: crate::objects::ObjectError) -> Self {
+        match e {
+            crate::objects::ObjectError::Io(e) => Self::Io(e),
+            e => Self::Objects(e),
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -393,20 +405,13 @@ impl FrameStore for SqliteStore {
         Ok((added, count))
     }
 
-    async fn frame_files(
-        &self,
-        recording: &str,
-    ) -> Result<Vec<(std::path::PathBuf, u8)>, StoreError> {
-        let rows: Vec<(String, i64)> = sqlx::query_as(
-            "SELECT file, bit_depth FROM frames WHERE recording_id = ? ORDER BY idx",
+    async fn frame_files(&self, recording: &str) -> Result<Vec<FrameRow>, StoreError> {
+        Ok(
+            sqlx::query_as(select_frames!("WHERE recording_id = ? ORDER BY idx"))
+                .bind(recording)
+                .fetch_all(&self.pool)
+                .await?,
         )
-        .bind(recording)
-        .fetch_all(&self.pool)
-        .await?;
-        Ok(rows
-            .into_iter()
-            .map(|(file, depth)| (self.files.absolute(&file), depth as u8))
-            .collect())
     }
 }
 
@@ -436,7 +441,7 @@ impl SqliteStore {
             .place_and_index(rec, frames, shape, warnings, &mut placed)
             .await;
         if result.is_err() {
-            shared::remove_placed(placed);
+            self.files.remove_files(placed).await;
         }
         result
     }
@@ -447,7 +452,7 @@ impl SqliteStore {
         frames: Vec<(u64, NewFrame)>,
         (width, height, channels): (i64, i64, i64),
         warnings: &[SourceWarning],
-        placed: &mut Vec<std::path::PathBuf>,
+        placed: &mut Vec<String>,
     ) -> Result<u64, StoreError> {
         let added_bytes: i64 = frames.iter().map(|(_, f)| f.size as i64).sum();
         let rows = shared::place_files(&self.files, &rec.id, frames, placed).await?;

@@ -2,8 +2,6 @@
 //! is indexed, moving its files into place, merging source warnings, and the answers to
 //! an idempotent retry and to a seal over a gap.
 
-use std::path::PathBuf;
-
 use super::{JobStore, NewRecording, RecordingRow, SourceWarning, StoreError};
 use crate::ingest::{FrameFiles, NewFrame};
 
@@ -14,7 +12,7 @@ pub(super) struct PlacedFrame {
     pub size: u64,
     pub bit_depth: u8,
     pub format: &'static str,
-    /// Its file, relative to the frames folder.
+    /// Its file: relative to the frames folder, or its object key.
     pub relative: String,
 }
 
@@ -46,56 +44,45 @@ fn describe((width, height, channels): (i64, i64, i64)) -> String {
     format!("{width}×{height}, {channels} channel(s)")
 }
 
-/// Moves each frame's temporary file to its place under `frames/` and flushes them to
-/// stable storage, in one trip to the blocking pool. Every file moved is added to
-/// `placed` (also on failure), so that the caller can remove them if it does not commit.
+/// Moves (or uploads) each frame's temporary file to its place, durably. Every file
+/// placed is added to `placed` (also on failure), so that the caller can remove them
+/// with [`FrameFiles::remove_files`] if it does not commit.
 pub(super) async fn place_files(
     files: &FrameFiles,
     recording: &str,
     frames: Vec<(u64, NewFrame)>,
-    placed: &mut Vec<PathBuf>,
+    placed: &mut Vec<String>,
 ) -> Result<Vec<PlacedFrame>, StoreError> {
-    let files = files.clone();
-    let id = recording.to_owned();
-    let (rows, moved, result) = tokio::task::spawn_blocking(move || {
-        let mut rows = Vec::with_capacity(frames.len());
-        let mut moved = Vec::with_capacity(frames.len());
-        for (index, f) in frames {
-            let relative = FrameFiles::relative_path(&id, index, f.format);
-            match files.persist(f.temp, &relative) {
-                Ok(path) => moved.push(path),
-                Err(e) => return (rows, moved, Err(e)),
-            }
-            rows.push(PlacedFrame {
-                index,
-                sha256: f.sha256,
-                size: f.size,
-                bit_depth: f.bit_depth,
-                format: f.format,
-                relative,
-            });
-        }
-        let result = files.make_durable(&moved);
-        (rows, moved, result)
-    })
-    .await
-    .map_err(std::io::Error::other)?;
-    placed.extend(moved);
-    result?;
+    let mut rows = Vec::with_capacity(frames.len());
+    let mut items = Vec::with_capacity(frames.len());
+    for (index, f) in frames {
+        let relative = files.file_name(recording, index, f.format);
+        items.push((f.temp, relative.clone()));
+        rows.push(PlacedFrame {
+            index,
+            sha256: f.sha256,
+            size: f.size,
+            bit_depth: f.bit_depth,
+            format: f.format,
+            relative,
+        });
+    }
+    files.place(items, placed).await?;
     Ok(rows)
 }
 
-/// Removes every file under `frames/` that none of `referenced` (every frame row's
-/// file) names, and says so when there were some. Returns how many were removed.
+/// Removes every file (or object) that none of `referenced` (every frame row's file)
+/// names, and says so when there were some: for the process that owns the data dir.
+/// Returns how many were removed.
 pub(super) async fn remove_orphans(
     files: &FrameFiles,
     referenced: Vec<(String,)>,
 ) -> anyhow::Result<u64> {
-    let referenced: std::collections::HashSet<String> =
-        referenced.into_iter().map(|(f,)| f).collect();
-    let files = files.clone();
-    let removed =
-        tokio::task::spawn_blocking(move || files.remove_unreferenced(&referenced)).await??;
+    if !files.is_owner() {
+        return Ok(0);
+    }
+    let referenced = referenced.into_iter().map(|(f,)| f).collect();
+    let removed = files.remove_unreferenced_files(referenced).await?;
     if removed > 0 {
         tracing::warn!(
             "removed {removed} frame file(s) that no committed frame references (left by a process that stopped mid-upload)"
@@ -104,17 +91,12 @@ pub(super) async fn remove_orphans(
     Ok(removed)
 }
 
-/// Removes every frame file of `recording`, on the blocking pool.
+/// Removes every frame file of `recording`.
 pub(super) async fn remove_recording_files(
     files: &FrameFiles,
     recording: &str,
 ) -> Result<(), StoreError> {
-    let files = files.clone();
-    let id = recording.to_owned();
-    tokio::task::spawn_blocking(move || files.remove_recording(&id))
-        .await
-        .map_err(std::io::Error::other)??;
-    Ok(())
+    Ok(files.remove_recording_files(recording).await?)
 }
 
 /// Job `id` of `jobs`, if it has succeeded (its results exist only then).
@@ -130,13 +112,6 @@ pub(super) async fn succeeded_job(
         });
     }
     Ok(job)
-}
-
-/// Removes files moved into place for a batch that was not committed.
-pub(super) fn remove_placed(placed: Vec<PathBuf>) {
-    for path in placed {
-        let _ = std::fs::remove_file(path);
-    }
 }
 
 /// `rec`'s warnings with those of `new` that it lacks, as the stored JSON; `None` when

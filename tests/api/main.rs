@@ -1,9 +1,12 @@
 //! Integration tests over real HTTP on loopback, against a real SQLite file in a temp dir
-//! (and, in `postgres`, a real PostgreSQL server).
+//! (and, in `postgres_backend`, a real PostgreSQL server; in `object_store`, a real
+//! S3-compatible one).
 
 mod helpers;
 #[path = "../common/postgres.rs"]
 mod postgres;
+#[path = "../common/s3.rs"]
+mod s3;
 
 mod auth;
 mod cine;
@@ -11,6 +14,7 @@ mod edge_models;
 mod frames;
 mod jobs;
 mod limits;
+mod object_store;
 mod openapi;
 mod photron;
 mod postgres_backend;
