@@ -22,40 +22,64 @@ pub fn start(data_dir: &std::path::Path, env: &[(&str, &str)]) -> Server {
 
 /// As [`start`], listening on `bind` (which may name a host, as `localhost:0`).
 pub fn start_on(bind: &str, data_dir: &std::path::Path, env: &[(&str, &str)]) -> Server {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_hedpf"))
+    let mut command = Command::new(env!("CARGO_BIN_EXE_hedpf"));
+    command
         .args(["serve", "--bind", bind, "--data-dir"])
-        .arg(data_dir)
-        .env("HEDPF_LOG", "hedpf=info")
-        .env("NO_COLOR", "1")
-        .envs(env.iter().copied())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("hedpf serve starts");
-    let stderr = child.stderr.take().unwrap();
-    let (tx, rx) = std::sync::mpsc::channel();
-    // Reads the log until the listening line, then keeps draining it (to our stderr).
-    std::thread::spawn(move || {
-        let mut sent = false;
-        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-            eprintln!("[server] {line}");
-            if !sent && let Some(at) = line.find("listening on http://") {
-                let addr: String = line[at + "listening on ".len()..]
-                    .chars()
-                    .take_while(|c| !c.is_whitespace() && *c != '\u{1b}')
-                    .collect();
-                let _ = tx.send(addr);
-                sent = true;
-            }
-        }
-    });
-    let base = rx
-        .recv_timeout(Duration::from_secs(60))
-        .expect("the server says where it listens");
+        .arg(data_dir);
+    let (child, line) = spawn(command, env, "listening on http://", "[server]");
+    let at = line.find("listening on ").unwrap() + "listening on ".len();
+    let base = line[at..]
+        .chars()
+        .take_while(|c| !c.is_whitespace() && *c != '\u{1b}')
+        .collect();
     Server {
         child,
         base,
         client: reqwest::Client::new(),
     }
+}
+
+/// Starts `hedpf worker` over `data_dir`, once it says it runs (its `base` is empty: it
+/// serves no HTTP).
+pub fn start_worker(data_dir: &std::path::Path, env: &[(&str, &str)], name: &str) -> Server {
+    let mut command = Command::new(env!("CARGO_BIN_EXE_hedpf"));
+    command.args(["worker", "--data-dir"]).arg(data_dir);
+    let (child, _) = spawn(command, env, "hedpf worker running", &format!("[{name}]"));
+    Server {
+        child,
+        base: String::new(),
+        client: reqwest::Client::new(),
+    }
+}
+
+/// Runs `command` with `env`, its log copied to our stderr under `tag`, until a line
+/// holding `ready` (returned).
+fn spawn(mut command: Command, env: &[(&str, &str)], ready: &str, tag: &str) -> (Child, String) {
+    let mut child = command
+        .env("HEDPF_LOG", "hedpf=info")
+        .env("NO_COLOR", "1")
+        .envs(env.iter().copied())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("hedpf starts");
+    let stderr = child.stderr.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    let (ready, tag) = (ready.to_owned(), tag.to_owned());
+    // Reads the log until the ready line, then keeps draining it (to our stderr).
+    std::thread::spawn(move || {
+        let mut sent = false;
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            eprintln!("{tag} {line}");
+            if !sent && line.contains(&ready) {
+                let _ = tx.send(line);
+                sent = true;
+            }
+        }
+    });
+    let line = rx
+        .recv_timeout(Duration::from_secs(60))
+        .expect("the process says it is ready");
+    (child, line)
 }
 
 impl Server {
