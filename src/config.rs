@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 use serde::Deserialize;
 
 use crate::ingest::Limits;
+pub use crate::objects::{ObjectStoreConfig, Secret};
 pub use crate::tools::ToolsConfig;
 
 /// Everything the service needs to start.
@@ -44,59 +45,6 @@ pub struct DatabaseConfig {
     /// (`HEDPF_DATABASE_URL`); none (the default) keeps everything in a SQLite file in
     /// the data dir. Frame files stay in the data dir either way.
     pub url: Option<String>,
-}
-
-/// Frames in an S3-compatible object store: unset (the default) keeps them under
-/// `data_dir/frames`. Credentials come from the environment (`AWS_ACCESS_KEY_ID`,
-/// `AWS_SECRET_ACCESS_KEY`, `AWS_SESSION_TOKEN`), as do settings left unset here.
-#[derive(Debug, Clone, Deserialize, PartialEq)]
-#[serde(default, deny_unknown_fields)]
-pub struct ObjectStoreConfig {
-    /// The bucket (`HEDPF_OBJECT_STORE_BUCKET`); setting it turns the object store on.
-    pub bucket: Option<String>,
-    /// The endpoint of an S3-compatible server, `http(s)://host:port`
-    /// (`HEDPF_OBJECT_STORE_ENDPOINT`); none means AWS itself.
-    pub endpoint: Option<String>,
-    /// The region (`HEDPF_OBJECT_STORE_REGION`); none takes `AWS_REGION`, else us-east-1.
-    pub region: Option<String>,
-    /// Keys start with this (`HEDPF_OBJECT_STORE_PREFIX`).
-    pub prefix: String,
-    /// Files this large or larger go up as multipart uploads in parts of this size, MiB
-    /// (S3 takes parts of 5 MiB and more).
-    pub part_size_mib: u64,
-    /// The most a process keeps of downloaded frames for its jobs, MiB; the recordings
-    /// used least recently are removed first.
-    pub cache_mib: u64,
-    /// An access key, where the environment's `AWS_ACCESS_KEY_ID` is not to be used.
-    pub access_key_id: Option<String>,
-    /// Its secret (never printed); prefer `AWS_SECRET_ACCESS_KEY`.
-    pub secret_access_key: Option<Secret>,
-}
-
-/// A value kept out of logs and debug output.
-#[derive(Clone, Deserialize, PartialEq)]
-#[serde(transparent)]
-pub struct Secret(pub String);
-
-impl std::fmt::Debug for Secret {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str("\"…\"")
-    }
-}
-
-impl Default for ObjectStoreConfig {
-    fn default() -> Self {
-        Self {
-            bucket: None,
-            endpoint: None,
-            region: None,
-            prefix: "frames".into(),
-            part_size_mib: 8,
-            cache_mib: 4096,
-            access_key_id: None,
-            secret_access_key: None,
-        }
-    }
 }
 
 /// Where edge models come from and how they run.

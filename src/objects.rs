@@ -14,10 +14,62 @@ use futures_util::{StreamExt, TryStreamExt};
 use object_store::aws::AmazonS3Builder;
 use object_store::path::Path as Key;
 use object_store::{ObjectStore, ObjectStoreExt, PutPayload, WriteMultipart};
+use serde::Deserialize;
 use sha2::{Digest, Sha256};
 use tokio::io::AsyncReadExt;
 
-use crate::config::ObjectStoreConfig;
+/// Frames in an S3-compatible object store: unset (the default) keeps them under
+/// `data_dir/frames`. Credentials come from the environment (`AWS_ACCESS_KEY_ID`,
+/// `AWS_SECRET_ACCESS_KEY`, `AWS_SESSION_TOKEN`), as do settings left unset here.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct ObjectStoreConfig {
+    /// The bucket (`HEDPF_OBJECT_STORE_BUCKET`); setting it turns the object store on.
+    pub bucket: Option<String>,
+    /// The endpoint of an S3-compatible server, `http(s)://host:port`
+    /// (`HEDPF_OBJECT_STORE_ENDPOINT`); none means AWS itself.
+    pub endpoint: Option<String>,
+    /// The region (`HEDPF_OBJECT_STORE_REGION`); none takes `AWS_REGION`, else us-east-1.
+    pub region: Option<String>,
+    /// Keys start with this (`HEDPF_OBJECT_STORE_PREFIX`).
+    pub prefix: String,
+    /// Files this large or larger go up as multipart uploads in parts of this size, MiB
+    /// (S3 takes parts of 5 MiB and more).
+    pub part_size_mib: u64,
+    /// The most a process keeps of downloaded frames for its jobs, MiB; the recordings
+    /// used least recently are removed first.
+    pub cache_mib: u64,
+    /// An access key, where the environment's `AWS_ACCESS_KEY_ID` is not to be used.
+    pub access_key_id: Option<String>,
+    /// Its secret (never printed); prefer `AWS_SECRET_ACCESS_KEY`.
+    pub secret_access_key: Option<Secret>,
+}
+
+/// A value kept out of logs and debug output.
+#[derive(Clone, Deserialize, PartialEq)]
+#[serde(transparent)]
+pub struct Secret(pub String);
+
+impl std::fmt::Debug for Secret {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("\"…\"")
+    }
+}
+
+impl Default for ObjectStoreConfig {
+    fn default() -> Self {
+        Self {
+            bucket: None,
+            endpoint: None,
+            region: None,
+            prefix: "frames".into(),
+            part_size_mib: 8,
+            cache_mib: 4096,
+            access_key_id: None,
+            secret_access_key: None,
+        }
+    }
+}
 
 /// What went wrong with the object store.
 #[derive(Debug, thiserror::Error)]
