@@ -89,6 +89,7 @@ async fn queue_alone(store: &Store, workers: usize) -> f64 {
             pixel_size_mm: None,
             notes: None,
             idempotency_key: None,
+            lab: hedpf::store::DEFAULT_LAB.into(),
         })
         .await
         .unwrap()
@@ -104,6 +105,7 @@ async fn queue_alone(store: &Store, workers: usize) -> f64 {
                 idempotency_key: None,
                 max_attempts: 3,
                 frames: 1,
+                lab: hedpf::store::DEFAULT_LAB.into(),
             })
             .await
             .unwrap();
@@ -246,6 +248,7 @@ async fn main() {
                     idempotency_key: None,
                     max_attempts: 3,
                     frames: 16,
+                    lab: hedpf::store::DEFAULT_LAB.into(),
                 })
                 .await
                 .unwrap();

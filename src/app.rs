@@ -11,11 +11,11 @@ use tokio::net::TcpListener;
 use tokio_util::sync::CancellationToken;
 
 use crate::api::{self, AppState};
-use crate::config::{Config, HttpConfig};
+use crate::config::{Config, ConfigError, HttpConfig};
 use crate::ingest::FrameFiles;
 use crate::objects::ObjectFrames;
 use crate::queue::Queue;
-use crate::store::{PgStore, SqliteStore, Store};
+use crate::store::{NewAudit, PgStore, SqliteStore, Store};
 use crate::tools::ToolsConfig;
 
 pub struct Application {
@@ -26,7 +26,13 @@ pub struct Application {
 impl Application {
     /// Opens the data dir (applying migrations) and binds the listener.
     pub async fn build(config: Config) -> anyhow::Result<Self> {
-        config.validate()?;
+        let open = match config.validate() {
+            Err(ConfigError::OpenWithoutKeys(addr)) => Some(addr),
+            other => {
+                other?;
+                None
+            }
+        };
         crate::ingest::decode::budget::set_capacity(config.limits.max_decode_bytes);
         if !config.tools.clone().install() && ToolsConfig::current() != &config.tools {
             tracing::warn!(
@@ -36,6 +42,12 @@ impl Application {
             );
         }
         let store = open_store(&config, Role::Api).await?;
+        if let Some(addr) = open
+            && !store.has_keys().await?
+        {
+            store.close().await;
+            return Err(ConfigError::OpenWithoutKeys(addr).into());
+        }
         let queue = Arc::new(Queue::new(
             store.clone(),
             config.jobs,
@@ -145,7 +157,11 @@ pub async fn run_worker(
     config: Config,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> anyhow::Result<()> {
-    config.validate()?;
+    // A worker listens on nothing: the listener's rule is not its own.
+    match config.validate() {
+        Ok(()) | Err(ConfigError::OpenWithoutKeys(_)) => {}
+        Err(e) => return Err(e.into()),
+    }
     if config.jobs.workers == 0 {
         anyhow::bail!("configuration: a worker process needs jobs.workers of at least 1");
     }
@@ -170,6 +186,112 @@ pub async fn run_worker(
         tracing::error!("job workers: {e}");
     }
     store.close().await;
+    Ok(())
+}
+
+/// What `hedpf keys` does.
+#[derive(Debug, Clone)]
+pub enum KeysAction {
+    /// A new key of `lab` (an admin key sees every lab); the key is printed once.
+    Create {
+        lab: String,
+        admin: bool,
+    },
+    List,
+    Revoke {
+        id: String,
+    },
+}
+
+/// `hedpf keys`: manages the labs' API keys in the store `config` names, printing to
+/// stdout. A key is 32 random bytes from the operating system, shown once; the store
+/// keeps its sha256.
+pub async fn keys(config: &Config, action: KeysAction) -> anyhow::Result<()> {
+    let store = open_store(config, Role::Worker).await?;
+    let result = async {
+        match action {
+            KeysAction::Create { lab, admin } => {
+                let lab = lab.trim();
+                if lab.is_empty() || lab.len() > 100 || lab.chars().any(char::is_control) {
+                    anyhow::bail!("--lab: a name of 1 to 100 characters, no control characters");
+                }
+                let mut secret = [0u8; 32];
+                std::io::Read::read_exact(&mut std::fs::File::open("/dev/urandom")?, &mut secret)?;
+                let key = format!("hedpf_{}", hex::encode(secret));
+                let row = store
+                    .create_key(lab, admin, &crate::api::auth::key_hash(&key))
+                    .await?;
+                store
+                    .audit(NewAudit {
+                        key_id: None,
+                        lab: row.lab.clone(),
+                        action: "key.created",
+                        target: row.id.clone(),
+                    })
+                    .await?;
+                println!(
+                    "key {} of lab {:?}{}",
+                    row.id,
+                    row.lab,
+                    if admin {
+                        " (admin: sees every lab)"
+                    } else {
+                        ""
+                    }
+                );
+                println!("{key}");
+                eprintln!("the key is shown this once; the service keeps only its sha256");
+            }
+            KeysAction::List => {
+                for k in store.keys().await? {
+                    let state = match &k.revoked_at {
+                        Some(at) => format!("revoked {at}"),
+                        None => "active".into(),
+                    };
+                    println!(
+                        "{}\t{}\t{}\tcreated {}\t{state}",
+                        k.id,
+                        k.lab,
+                        if k.admin { "admin" } else { "lab" },
+                        k.created_at
+                    );
+                }
+            }
+            KeysAction::Revoke { id } => {
+                let row = store.revoke_key(&id).await?;
+                store
+                    .audit(NewAudit {
+                        key_id: None,
+                        lab: row.lab.clone(),
+                        action: "key.revoked",
+                        target: row.id.clone(),
+                    })
+                    .await?;
+                println!("key {} of lab {:?} revoked", row.id, row.lab);
+            }
+        }
+        Ok(())
+    }
+    .await;
+    store.close().await;
+    result
+}
+
+/// `hedpf audit`: the newest `limit` lines of the audit log, of one lab or of all.
+pub async fn audit(config: &Config, lab: Option<&str>, limit: u32) -> anyhow::Result<()> {
+    let store = open_store(config, Role::Worker).await?;
+    let lines = store.audit_log(lab, limit).await;
+    store.close().await;
+    for a in lines? {
+        println!(
+            "{}\t{}\t{}\t{}\t{}",
+            a.at,
+            a.lab,
+            a.key_id.as_deref().unwrap_or("-"),
+            a.action,
+            a.target
+        );
+    }
     Ok(())
 }
 

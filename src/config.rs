@@ -27,6 +27,7 @@ pub struct Config {
     pub api_keys: Vec<String>,
     pub limits: Limits,
     pub jobs: JobsConfig,
+    pub quotas: QuotasConfig,
     pub http: HttpConfig,
     pub edges: EdgesConfig,
     pub tools: ToolsConfig,
@@ -87,6 +88,30 @@ impl EdgesConfig {
             self.model_dir.clone(),
             self.session_threads(),
         )
+    }
+}
+
+/// What each lab may hold at once; 0 is no limit.
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct QuotasConfig {
+    /// Frame bytes a lab's recordings may hold (`HEDPF_QUOTA_BYTES_PER_LAB`); an upload
+    /// that would pass it is 413 `storage_quota_exceeded`, before its body is read.
+    pub max_bytes_per_lab: u64,
+    /// Jobs of a lab queued or running at once (`HEDPF_QUOTA_ACTIVE_JOBS_PER_LAB`); one
+    /// more is 429 `job_quota_exceeded` with `Retry-After`.
+    pub max_active_jobs_per_lab: u64,
+    /// The `Retry-After` of a 429, seconds.
+    pub retry_after_secs: u64,
+}
+
+impl Default for QuotasConfig {
+    fn default() -> Self {
+        Self {
+            max_bytes_per_lab: 0,
+            max_active_jobs_per_lab: 0,
+            retry_after_secs: 30,
+        }
     }
 }
 
@@ -192,6 +217,7 @@ impl Default for Config {
             api_keys: Vec::new(),
             limits: Limits::default(),
             jobs: JobsConfig::default(),
+            quotas: QuotasConfig::default(),
             http: HttpConfig::default(),
             edges: EdgesConfig::default(),
             tools: ToolsConfig::default(),
@@ -361,14 +387,27 @@ impl Config {
         if let Some(v) = env("HEDPF_MAX_ATTEMPTS") {
             jobs.max_attempts = parse_env("HEDPF_MAX_ATTEMPTS", v)?;
         }
+        for (name, slot) in [
+            (
+                "HEDPF_QUOTA_BYTES_PER_LAB",
+                &mut self.quotas.max_bytes_per_lab,
+            ),
+            (
+                "HEDPF_QUOTA_ACTIVE_JOBS_PER_LAB",
+                &mut self.quotas.max_active_jobs_per_lab,
+            ),
+        ] {
+            if let Some(v) = env(name) {
+                *slot = parse_env(name, v)?;
+            }
+        }
         Ok(())
     }
 
     /// Checks that hold across fields; called once before the service starts.
+    /// The listener's rule, last: with no keys in the configuration, only a loopback
+    /// address (the service lifts it where the store holds keys of `hedpf keys`).
     pub fn validate(&self) -> Result<(), ConfigError> {
-        if self.api_keys.is_empty() && !self.bind.ip().is_loopback() {
-            return Err(ConfigError::OpenWithoutKeys(self.bind));
-        }
         let j = &self.jobs;
         let positive = |x: f64| x.is_finite() && x > 0.0;
         let problem = if self
@@ -414,6 +453,9 @@ impl Config {
         };
         if let Some(p) = problem {
             return Err(ConfigError::Invalid(p));
+        }
+        if self.api_keys.is_empty() && !self.bind.ip().is_loopback() {
+            return Err(ConfigError::OpenWithoutKeys(self.bind));
         }
         Ok(())
     }

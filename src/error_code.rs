@@ -47,6 +47,8 @@ error_codes! {
     UnreadableBody = "unreadable_body",
     UnsupportedMediaType = "unsupported_media_type",
     PayloadTooLarge = "payload_too_large",
+    StorageQuotaExceeded = "storage_quota_exceeded",
+    JobQuotaExceeded = "job_quota_exceeded",
     RequestTimeout = "request_timeout",
     Unauthorized = "unauthorized",
     NotFound = "not_found",

@@ -147,6 +147,33 @@ enum Command {
         #[arg(long, default_value_t = 0)]
         seed: u64,
     },
+    /// API keys of labs, kept hashed in the service's database: `create --lab NAME`
+    /// (prints the key, once), `list`, `revoke ID`.
+    Keys {
+        /// Folder of the database, when it is SQLite [default ./hedpf-data; env HEDPF_DATA_DIR].
+        #[arg(long)]
+        data_dir: Option<PathBuf>,
+        /// TOML config file, read before the HEDPF_* environment [env HEDPF_CONFIG].
+        #[arg(long, env = "HEDPF_CONFIG")]
+        config: Option<PathBuf>,
+        #[command(subcommand)]
+        command: KeysCommand,
+    },
+    /// The audit log: who created, sealed, deleted and cancelled what, and when.
+    Audit {
+        /// Folder of the database, when it is SQLite [default ./hedpf-data; env HEDPF_DATA_DIR].
+        #[arg(long)]
+        data_dir: Option<PathBuf>,
+        /// TOML config file, read before the HEDPF_* environment [env HEDPF_CONFIG].
+        #[arg(long, env = "HEDPF_CONFIG")]
+        config: Option<PathBuf>,
+        /// Only this lab's lines.
+        #[arg(long)]
+        lab: Option<String>,
+        /// The newest this many lines.
+        #[arg(long, default_value_t = 50)]
+        limit: u32,
+    },
     /// Edge models.
     EdgeModel {
         #[command(subcommand)]
@@ -172,6 +199,23 @@ fn parse_size(text: &str) -> Result<(u32, u32), String> {
 enum SynthKind {
     Square,
     Cantilever,
+}
+
+#[derive(Subcommand)]
+enum KeysCommand {
+    /// A new key of a lab; the key is printed once and kept only as its sha256.
+    Create {
+        /// The lab the key's recordings and jobs belong to.
+        #[arg(long)]
+        lab: String,
+        /// An admin key: sees (and acts on) every lab's recordings and jobs.
+        #[arg(long)]
+        admin: bool,
+    },
+    /// Every key: id, lab, kind, when made, whether revoked.
+    List,
+    /// Revokes a key: it is refused from the next request on.
+    Revoke { id: String },
 }
 
 #[derive(Subcommand)]
@@ -336,6 +380,34 @@ async fn main() -> anyhow::Result<()> {
                 "wrote {} frames of {}×{} at {} fps",
                 truth.frame_count, truth.width, truth.height, truth.fps
             );
+        }
+        Command::Keys {
+            data_dir,
+            config,
+            command,
+        } => {
+            let mut config = Config::load(config.as_deref())?;
+            if let Some(dir) = data_dir {
+                config.data_dir = dir;
+            }
+            let action = match command {
+                KeysCommand::Create { lab, admin } => hedpf::app::KeysAction::Create { lab, admin },
+                KeysCommand::List => hedpf::app::KeysAction::List,
+                KeysCommand::Revoke { id } => hedpf::app::KeysAction::Revoke { id },
+            };
+            hedpf::app::keys(&config, action).await?;
+        }
+        Command::Audit {
+            data_dir,
+            config,
+            lab,
+            limit,
+        } => {
+            let mut config = Config::load(config.as_deref())?;
+            if let Some(dir) = data_dir {
+                config.data_dir = dir;
+            }
+            hedpf::app::audit(&config, lab.as_deref(), limit).await?;
         }
         Command::EdgeModel {
             command: EdgeModelCommand::WriteBuiltin { out },

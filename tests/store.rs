@@ -16,8 +16,8 @@ use hedpf::ingest::{FrameFiles, NewFrame};
 use hedpf::objects::{ObjectError, ObjectFrames};
 use hedpf::report::{Documents, ModalDocuments, Preview};
 use hedpf::store::{
-    JobRow, JobState, Lease, NewJob, NewRecording, PgStore, Progress, PutOutcome, SourceWarning,
-    SqliteStore, Store, StoreError, Swept, now_ms,
+    JobRow, JobState, Lease, NewAudit, NewJob, NewRecording, PgStore, Progress, PutOutcome,
+    SourceWarning, SqliteStore, Store, StoreError, Swept, now_ms,
 };
 
 /// A fresh, empty store of each backend, with what keeps it alive: SQLite, PostgreSQL on
@@ -76,6 +76,7 @@ fn new_recording(name: &str) -> NewRecording {
         pixel_size_mm: Some(0.1),
         notes: None,
         idempotency_key: None,
+        lab: hedpf::store::DEFAULT_LAB.into(),
     }
 }
 
@@ -103,6 +104,7 @@ fn new_job(recording: &str, spec: &str, key: Option<&str>, max_attempts: u32) ->
         idempotency_key: key.map(String::from),
         max_attempts,
         frames: 3,
+        lab: hedpf::store::DEFAULT_LAB.into(),
     }
 }
 
@@ -128,6 +130,7 @@ async fn a_recording_is_made_once_per_idempotency_key() {
     for (backend, store, _dir) in backends().await {
         let keyed = |name: &str| NewRecording {
             idempotency_key: Some("upload-1".into()),
+            lab: hedpf::store::DEFAULT_LAB.into(),
             ..new_recording(name)
         };
         let (first, created) = store.create_recording(keyed("beam")).await.unwrap();
@@ -151,7 +154,7 @@ async fn a_recording_is_made_once_per_idempotency_key() {
         let a = store.create_recording(new_recording("beam")).await.unwrap();
         let b = store.create_recording(new_recording("beam")).await.unwrap();
         assert!(a.1 && b.1 && a.0.id != b.0.id, "{backend}");
-        let (_, total) = store.list_recordings(10, 0).await.unwrap();
+        let (_, total) = store.list_recordings(None, 10, 0).await.unwrap();
         assert_eq!(total, 3, "{backend}");
     }
 }
@@ -270,7 +273,7 @@ async fn a_recording_fills_seals_and_is_deleted_with_its_files() {
 
         // Deleting takes the row and the files; nothing else is touched.
         let kept = sealed(&store, 2).await;
-        let (page, total) = store.list_recordings(1, 0).await.unwrap();
+        let (page, total) = store.list_recordings(None, 1, 0).await.unwrap();
         assert_eq!((page.len(), total), (1, 2));
         assert_eq!(page[0].id, kept, "newest first");
         store.delete_recording(&id).await.unwrap();
@@ -370,14 +373,14 @@ async fn a_job_is_made_once_per_idempotency_key_and_holds_its_recording() {
 
         // Listed newest first, by state and recording, with totals.
         let (page, total) = store
-            .list_jobs(Some(JobState::Queued), Some(&recording), 1, 0)
+            .list_jobs(None, Some(JobState::Queued), Some(&recording), 1, 0)
             .await
             .unwrap();
         assert_eq!((page[0].id.as_str(), total), (second.id.as_str(), 2));
-        let (page, total) = store.list_jobs(None, None, 10, 1).await.unwrap();
+        let (page, total) = store.list_jobs(None, None, None, 10, 1).await.unwrap();
         assert_eq!((page.len(), total), (1, 2));
         let (_, total) = store
-            .list_jobs(Some(JobState::Running), None, 10, 0)
+            .list_jobs(None, Some(JobState::Running), None, 10, 0)
             .await
             .unwrap();
         assert_eq!(total, 0);
@@ -758,7 +761,7 @@ async fn a_delete_and_a_new_job_on_one_recording_never_both_succeed() {
                 }
                 (Err(StoreError::RecordingNotFound(_)), Ok(())) => {
                     let (_, total) = store
-                        .list_jobs(None, Some(&recording), 10, 0)
+                        .list_jobs(None, None, Some(&recording), 10, 0)
                         .await
                         .unwrap();
                     assert_eq!(total, 0, "{backend}");
@@ -939,5 +942,132 @@ async fn a_seal_over_gaps_names_the_first_missing_frame() {
             "open",
             "{backend}"
         );
+    }
+}
+
+#[tokio::test]
+async fn keys_audit_and_usage_are_kept_per_lab() {
+    for (backend, store, _dir) in backends().await {
+        assert!(!store.has_keys().await.unwrap(), "{backend}");
+        let a = store
+            .create_key("lab-a", false, &"a".repeat(64))
+            .await
+            .unwrap();
+        let admin = store
+            .create_key("ops", true, &"b".repeat(64))
+            .await
+            .unwrap();
+        assert!(store.has_keys().await.unwrap());
+        // Found by hash, with its lab and kind; one hash is one key.
+        let found = store.active_key(&"a".repeat(64)).await.unwrap().unwrap();
+        assert_eq!(
+            (found.id.as_str(), found.lab.as_str(), found.admin),
+            (a.id.as_str(), "lab-a", false)
+        );
+        assert!(store.active_key(&"c".repeat(64)).await.unwrap().is_none());
+        assert!(
+            store
+                .create_key("lab-x", false, &"a".repeat(64))
+                .await
+                .is_err(),
+            "{backend}: a hash twice"
+        );
+        let listed: Vec<_> = store
+            .keys()
+            .await
+            .unwrap()
+            .into_iter()
+            .map(|k| k.id)
+            .collect();
+        assert_eq!(listed, vec![a.id.clone(), admin.id.clone()], "{backend}");
+        // Revoked: no longer found, listed with when; revoking again changes nothing.
+        let revoked = store.revoke_key(&a.id).await.unwrap();
+        assert!(revoked.revoked_at.is_some());
+        assert_eq!(store.revoke_key(&a.id).await.unwrap(), revoked);
+        assert!(store.active_key(&"a".repeat(64)).await.unwrap().is_none());
+        assert!(matches!(
+            store.revoke_key("no-such-key").await,
+            Err(StoreError::KeyNotFound(_))
+        ));
+        store.revoke_key(&admin.id).await.unwrap();
+        assert!(
+            store.has_keys().await.unwrap(),
+            "{backend}: revoked keys still count"
+        );
+
+        // Recordings and jobs belong to their lab: listed per lab, counted in its usage.
+        let in_lab = |name: &str, lab: &str| NewRecording {
+            lab: lab.into(),
+            ..new_recording(name)
+        };
+        let (ra, _) = store.create_recording(in_lab("a", "lab-a")).await.unwrap();
+        let (rb, _) = store.create_recording(in_lab("b", "lab-b")).await.unwrap();
+        let batch = vec![frame(&store, b"twelve bytes", 4, 3)];
+        store.append_frames(&ra.id, batch, 100, &[]).await.unwrap();
+        store.seal(&ra.id).await.unwrap();
+        let (job, _) = store
+            .create_job(NewJob {
+                lab: "lab-a".into(),
+                ..new_job(&ra.id, "{}", None, 3)
+            })
+            .await
+            .unwrap();
+        assert_eq!(job.lab, "lab-a");
+        assert_eq!(store.recording(&rb.id).await.unwrap().lab, "lab-b");
+        let (page, total) = store.list_recordings(Some("lab-a"), 10, 0).await.unwrap();
+        assert_eq!(
+            (page.len(), total, page[0].id.as_str()),
+            (1, 1, ra.id.as_str())
+        );
+        assert_eq!(store.list_recordings(None, 10, 0).await.unwrap().1, 2);
+        assert_eq!(
+            store
+                .list_jobs(Some("lab-b"), None, None, 10, 0)
+                .await
+                .unwrap()
+                .1,
+            0
+        );
+        assert_eq!(
+            store
+                .list_jobs(Some("lab-a"), None, None, 10, 0)
+                .await
+                .unwrap()
+                .1,
+            1
+        );
+        let usage = store.lab_usage("lab-a").await.unwrap();
+        assert_eq!((usage.bytes, usage.active_jobs), (12, 1), "{backend}");
+        let none = store.lab_usage("lab-c").await.unwrap();
+        assert_eq!((none.bytes, none.active_jobs), (0, 0));
+
+        // The audit log: newest first, per lab or all.
+        for (action, lab, target) in [
+            ("recording.created", "lab-a", ra.id.as_str()),
+            ("recording.created", "lab-b", rb.id.as_str()),
+            ("job.created", "lab-a", job.id.as_str()),
+        ] {
+            store
+                .audit(NewAudit {
+                    key_id: Some("k1".into()),
+                    lab: lab.into(),
+                    action,
+                    target: target.into(),
+                })
+                .await
+                .unwrap();
+        }
+        let all = store.audit_log(None, 10).await.unwrap();
+        assert_eq!(all.len(), 3);
+        assert_eq!(all[0].action, "job.created", "{backend}: newest first");
+        let of_a: Vec<_> = store
+            .audit_log(Some("lab-a"), 10)
+            .await
+            .unwrap()
+            .into_iter()
+            .map(|l| l.target)
+            .collect();
+        assert_eq!(of_a, vec![job.id.clone(), ra.id.clone()], "{backend}");
+        assert_eq!(store.audit_log(None, 1).await.unwrap().len(), 1);
     }
 }

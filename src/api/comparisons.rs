@@ -9,6 +9,7 @@ use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
 use super::AppState;
+use super::auth::Caller;
 use super::error::{ApiError, ApiResult, Problem};
 use super::extract::ApiJson;
 use crate::error_code::ErrorCode;
@@ -48,11 +49,20 @@ pub struct Comparison {
 )]
 pub async fn create(
     State(state): State<AppState>,
+    caller: Caller,
     ApiJson(body): ApiJson<ComparisonRequest>,
 ) -> ApiResult<Json<Comparison>> {
+    // Another lab's job reads as none.
+    let visible = |job: crate::store::JobRow| {
+        if caller.sees(&job.lab) {
+            Ok(job)
+        } else {
+            Err(crate::store::StoreError::JobNotFound(job.id))
+        }
+    };
     let (a, b) = (
-        state.store.job(&body.job_a).await?,
-        state.store.job(&body.job_b).await?,
+        visible(state.store.job(&body.job_a).await?)?,
+        visible(state.store.job(&body.job_b).await?)?,
     );
     let (da, db) = (
         state.store.displacements(&a.id).await?,

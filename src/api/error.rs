@@ -33,6 +33,8 @@ pub struct ApiError {
     pub code: ErrorCode,
     pub detail: String,
     pub field: Option<String>,
+    /// Seconds for a `Retry-After` header.
+    pub retry_after: Option<u64>,
 }
 
 impl ApiError {
@@ -42,6 +44,7 @@ impl ApiError {
             code,
             detail: detail.into(),
             field: None,
+            retry_after: None,
         }
     }
 
@@ -68,6 +71,12 @@ impl ApiError {
         )
     }
 
+    /// With a `Retry-After` of `secs` seconds.
+    pub fn retry_after(mut self, secs: u64) -> Self {
+        self.retry_after = Some(secs);
+        self
+    }
+
     pub fn payload_too_large(limit: u64) -> Self {
         Self::new(
             StatusCode::PAYLOAD_TOO_LARGE,
@@ -92,6 +101,11 @@ impl IntoResponse for ApiError {
             header::CONTENT_TYPE,
             HeaderValue::from_static("application/problem+json"),
         );
+        if let Some(secs) = self.retry_after {
+            response
+                .headers_mut()
+                .insert(header::RETRY_AFTER, HeaderValue::from(secs));
+        }
         response
     }
 }
@@ -127,6 +141,7 @@ impl From<StoreError> for ApiError {
                 Self::new(S::CONFLICT, ErrorCode::RecordingInUse, detail)
             }
             StoreError::JobNotFound(_) => Self::new(S::NOT_FOUND, ErrorCode::JobNotFound, detail),
+            StoreError::KeyNotFound(_) => Self::new(S::NOT_FOUND, ErrorCode::NotFound, detail),
             StoreError::JobNotFinished { .. } => {
                 Self::new(S::CONFLICT, ErrorCode::JobNotFinished, detail)
             }

@@ -15,6 +15,7 @@ use serde::{Deserialize, Serialize};
 use utoipa::{IntoParams, ToSchema};
 
 use super::AppState;
+use super::auth::Caller;
 use super::error::{ApiError, ApiResult, Problem};
 use super::extract::{ApiPath, ApiQuery};
 use crate::error_code::ErrorCode;
@@ -201,12 +202,14 @@ fn parse_spec(body: &[u8]) -> Result<JobSpec, ApiError> {
         (status = 202, description = "Queued (or, for a repeated Idempotency-Key, the first job)", body = JobResource),
         (status = 413, description = "`payload_too_large`: the spec is over `limits.max_job_spec_bytes`", body = Problem, content_type = "application/problem+json"),
         (status = 422, description = "`invalid_job_spec` naming the field, or `idempotency_key_reused`", body = Problem, content_type = "application/problem+json"),
+        (status = 429, description = "`job_quota_exceeded`: the lab has `quotas.max_active_jobs_per_lab` jobs queued or running; `Retry-After` says when to try again", body = Problem, content_type = "application/problem+json"),
         (status = 503, description = "`edge_model_unavailable`: the spec names a model hedpf provisions itself (`hed-bsds`) and it could not be fetched or converted here; `detail` says why and how to fix it (`hedpf setup --edge-model NAME`)", body = Problem, content_type = "application/problem+json"),
     ),
     security(("api_key" = []))
 )]
 pub async fn create(
     State(state): State<AppState>,
+    caller: Caller,
     headers: HeaderMap,
     body: Result<Bytes, axum::extract::rejection::BytesRejection>,
 ) -> ApiResult<Response> {
@@ -221,8 +224,33 @@ pub async fn create(
             )
         }
     })?;
-    let key = super::idempotency_key(&headers)?;
+    let key = caller.scoped_key(super::idempotency_key(&headers)?);
     let spec = parse_spec(&body)?;
+    // Another lab's recording reads as none; the job is the recording's lab's.
+    let lab = match spec.recording_id.as_deref() {
+        Some(id) => match state.store.recording(id).await {
+            Ok(rec) if caller.sees(&rec.lab) => rec.lab,
+            Ok(_) | Err(crate::store::StoreError::RecordingNotFound(_)) => {
+                return Err(refusal(crate::queue::no_recording(id).into()));
+            }
+            Err(e) => return Err(e.into()),
+        },
+        None => caller.lab.clone(),
+    };
+    let quota = state.config.quotas.max_active_jobs_per_lab;
+    if quota > 0 {
+        let active = state.store.lab_usage(&lab).await?.active_jobs;
+        if active >= quota {
+            return Err(ApiError::new(
+                StatusCode::TOO_MANY_REQUESTS,
+                ErrorCode::JobQuotaExceeded,
+                format!(
+                    "lab {lab:?} has {active} jobs queued or running, its quota; submit again once one has finished"
+                ),
+            )
+            .retry_after(state.config.quotas.retry_after_secs));
+        }
+    }
     let prepared = state.queue.prepare(&spec, true).await.map_err(refusal)?;
     // Stored with its defaults filled in: the spec a worker runs is the one shown.
     let text = serde_json::to_string(&spec).map_err(ApiError::internal)?;
@@ -235,6 +263,7 @@ pub async fn create(
             idempotency_key: key,
             max_attempts: state.config.jobs.max_attempts,
             frames: prepared.job.frame_count as u64,
+            lab,
         })
         .await
         .map_err(|e| match e {
@@ -247,6 +276,7 @@ pub async fn create(
     if created {
         tracing::info!(job = %row.id, "job queued");
         state.queue.queued(&row.id);
+        super::audit(&state, caller.did("job.created", &row.lab, &row.id)).await;
     }
     let location = format!("/v1/jobs/{}", row.id);
     let job = JobResource::try_from(row)?;
@@ -292,6 +322,7 @@ pub async fn get(
 )]
 pub async fn list(
     State(state): State<AppState>,
+    caller: Caller,
     ApiQuery(q): ApiQuery<JobQuery>,
 ) -> ApiResult<Json<JobPage>> {
     let (limit, offset) = super::page_bounds(q.limit, q.offset)?;
@@ -308,7 +339,7 @@ pub async fn list(
     let recording = q.recording_id.as_deref().filter(|r| !r.is_empty());
     let (rows, total) = state
         .store
-        .list_jobs(filter, recording, limit, offset)
+        .list_jobs(caller.lab_filter(), filter, recording, limit, offset)
         .await?;
     Ok(Json(JobPage {
         items: rows
@@ -333,9 +364,14 @@ pub async fn list(
 )]
 pub async fn cancel(
     State(state): State<AppState>,
+    caller: Caller,
     ApiPath(id): ApiPath<String>,
 ) -> ApiResult<(StatusCode, Json<JobResource>)> {
+    let before = state.store.job(&id).await?;
     let row = state.queue.cancel(&id).await?;
+    if !before.cancel_requested && before.state() != JobState::Cancelled {
+        super::audit(&state, caller.did("job.cancelled", &row.lab, &id)).await;
+    }
     Ok((StatusCode::ACCEPTED, Json(row.try_into()?)))
 }
 

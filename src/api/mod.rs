@@ -203,7 +203,6 @@ pub fn router(state: AppState) -> Router {
     let body_limit = usize::try_from(state.config.limits.max_body_bytes).unwrap_or(usize::MAX);
     let job_spec_limit =
         usize::try_from(state.config.limits.max_job_spec_bytes).unwrap_or(usize::MAX);
-    let keys = Arc::new(state.config.api_keys.clone());
     let v1 = Router::new()
         .route(
             "/recordings",
@@ -245,7 +244,7 @@ pub fn router(state: AppState) -> Router {
         .route("/comparisons", post(comparisons::create))
         .route("/edge-models", get(edge_models::list))
         .layer(axum::middleware::from_fn_with_state(
-            keys,
+            state.clone(),
             auth::require_key,
         ));
     Router::new()
@@ -265,6 +264,13 @@ pub fn router(state: AppState) -> Router {
         ))
         .layer(tower_http::trace::TraceLayer::new_for_http())
         .with_state(state)
+}
+
+/// Appends `entry` to the audit log; a failure is logged (what it records is done).
+async fn audit(state: &AppState, entry: crate::store::NewAudit) {
+    if let Err(e) = state.store.audit(entry.clone()).await {
+        tracing::error!(?entry, "writing the audit log: {e}");
+    }
 }
 
 /// The `Idempotency-Key` header, if sent: 1 to 255 visible ASCII characters, trimmed.

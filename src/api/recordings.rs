@@ -11,6 +11,7 @@ use serde::{Deserialize, Serialize};
 use utoipa::{IntoParams, ToSchema};
 
 use super::AppState;
+use super::auth::Caller;
 use super::error::{ApiError, ApiResult, Problem};
 use super::extract::{ApiJson, ApiPath, ApiQuery};
 use crate::error_code::ErrorCode;
@@ -245,6 +246,7 @@ fn validate_new(body: CreateRecording) -> ApiResult<NewRecording> {
         pixel_size_mm: body.pixel_size_mm,
         notes: body.notes,
         idempotency_key: None,
+        lab: crate::store::DEFAULT_LAB.into(),
     })
 }
 
@@ -262,14 +264,19 @@ fn validate_new(body: CreateRecording) -> ApiResult<NewRecording> {
 )]
 pub async fn create(
     State(state): State<AppState>,
+    caller: Caller,
     headers: HeaderMap,
     ApiJson(body): ApiJson<CreateRecording>,
 ) -> ApiResult<Response> {
     let new = NewRecording {
-        idempotency_key: super::idempotency_key(&headers)?,
+        idempotency_key: caller.scoped_key(super::idempotency_key(&headers)?),
+        lab: caller.lab.clone(),
         ..validate_new(body)?
     };
     let (row, created) = state.store.create_recording(new).await?;
+    if created {
+        super::audit(&state, caller.did("recording.created", &row.lab, &row.id)).await;
+    }
     let location = format!("/v1/recordings/{}", row.id);
     let mut response = (
         if created {
@@ -314,10 +321,14 @@ pub async fn get(
 )]
 pub async fn list(
     State(state): State<AppState>,
+    caller: Caller,
     ApiQuery(q): ApiQuery<PageQuery>,
 ) -> ApiResult<Json<RecordingPage>> {
     let (limit, offset) = super::page_bounds(q.limit, q.offset)?;
-    let (rows, total) = state.store.list_recordings(limit, offset).await?;
+    let (rows, total) = state
+        .store
+        .list_recordings(caller.lab_filter(), limit, offset)
+        .await?;
     Ok(Json(RecordingPage {
         items: rows.into_iter().map(Into::into).collect(),
         total,
@@ -338,9 +349,12 @@ pub async fn list(
 )]
 pub async fn delete(
     State(state): State<AppState>,
+    caller: Caller,
     ApiPath(id): ApiPath<String>,
 ) -> ApiResult<StatusCode> {
+    let lab = state.store.recording(&id).await?.lab;
     state.store.delete_recording(&id).await?;
+    super::audit(&state, caller.did("recording.deleted", &lab, &id)).await;
     Ok(StatusCode::NO_CONTENT)
 }
 
@@ -356,9 +370,15 @@ pub async fn delete(
 )]
 pub async fn seal(
     State(state): State<AppState>,
+    caller: Caller,
     ApiPath(id): ApiPath<String>,
 ) -> ApiResult<Json<Recording>> {
-    Ok(Json(state.store.seal(&id).await?.into()))
+    let before = state.store.recording(&id).await?;
+    let row = state.store.seal(&id).await?;
+    if before.sealed_at.is_none() {
+        super::audit(&state, caller.did("recording.sealed", &row.lab, &id)).await;
+    }
+    Ok(Json(row.into()))
 }
 
 /// Rejects a declared body over the limit before a byte of it is read.
@@ -373,10 +393,35 @@ fn check_declared_length(headers: &HeaderMap, limit: u64) -> ApiResult<()> {
     }
 }
 
-async fn open_recording(state: &AppState, id: &str) -> ApiResult<RecordingRow> {
+/// Recording `id`, open for frames, and room for `headers`' declared body in its lab's
+/// storage quota (checked before a byte of the body is read).
+async fn open_recording(
+    state: &AppState,
+    id: &str,
+    headers: &HeaderMap,
+) -> ApiResult<RecordingRow> {
     let rec = state.store.recording(id).await?;
     if rec.state() == crate::store::RecordingState::Sealed {
         return Err(crate::store::StoreError::Sealed(id.to_owned()).into());
+    }
+    let quota = state.config.quotas.max_bytes_per_lab;
+    if quota > 0 {
+        let used = state.store.lab_usage(&rec.lab).await?.bytes;
+        let declared = headers
+            .get(header::CONTENT_LENGTH)
+            .and_then(|v| v.to_str().ok())
+            .and_then(|v| v.parse::<u64>().ok())
+            .unwrap_or(0);
+        if used.saturating_add(declared) > quota || used >= quota {
+            return Err(ApiError::new(
+                StatusCode::PAYLOAD_TOO_LARGE,
+                ErrorCode::StorageQuotaExceeded,
+                format!(
+                    "lab {:?} stores {used} bytes of its quota of {quota}; this upload ({declared} bytes) does not fit (delete recordings to make room)",
+                    rec.lab
+                ),
+            ));
+        }
     }
     Ok(rec)
 }
@@ -416,7 +461,7 @@ pub async fn put_frame(
 ) -> ApiResult<Response> {
     let limits = state.config.limits;
     check_declared_length(&headers, limits.max_body_bytes)?;
-    open_recording(&state, &id).await?;
+    open_recording(&state, &id, &headers).await?;
     let body = body
         .into_data_stream()
         .map(|chunk| chunk.map_err(broken_body));
@@ -471,7 +516,7 @@ pub async fn post_frames(
 ) -> ApiResult<(StatusCode, Json<FramesAdded>)> {
     let limits = state.config.limits;
     check_declared_length(request.headers(), limits.max_body_bytes)?;
-    let rec = open_recording(&state, &id).await?;
+    let rec = open_recording(&state, &id, request.headers()).await?;
     let content_type = content_type(request.headers());
     let files = state.store.files().clone();
     let Ingested {

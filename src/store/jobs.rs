@@ -71,6 +71,8 @@ pub struct JobRow {
     pub finished_at: Option<String>,
     /// The spec's method (`hed-pf`, `pme`, `threshold`, `template`).
     pub method: String,
+    /// The lab it belongs to (its creating key's).
+    pub lab: String,
 }
 
 impl JobRow {
@@ -89,6 +91,8 @@ pub struct NewJob {
     pub max_attempts: u32,
     /// Frames the job will walk (the progress total before it starts).
     pub frames: u64,
+    /// The lab it will belong to.
+    pub lab: String,
 }
 
 #[derive(Debug, Clone, PartialEq, Eq, Default)]
@@ -129,8 +133,8 @@ impl JobStore for SqliteStore {
         // concurrent delete of the recording either sees this job (and refuses) or came
         // first (and this insert does nothing).
         let inserted = sqlx::query(
-            "INSERT INTO jobs (id, recording_id, spec, idempotency_key, max_attempts, progress_total, created_at, method) \
-             SELECT ?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8 WHERE EXISTS (SELECT 1 FROM recordings WHERE id = ?2) \
+            "INSERT INTO jobs (id, recording_id, spec, idempotency_key, max_attempts, progress_total, created_at, method, lab) \
+             SELECT ?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9 WHERE EXISTS (SELECT 1 FROM recordings WHERE id = ?2) \
              ON CONFLICT (idempotency_key) DO NOTHING",
         )
         .bind(&id)
@@ -141,6 +145,7 @@ impl JobStore for SqliteStore {
         .bind(new.frames as i64)
         .bind(crate::time_now())
         .bind(&new.method)
+        .bind(&new.lab)
         .execute(&self.pool)
         .await?;
         if inserted.rows_affected() == 1 {
@@ -168,6 +173,7 @@ impl JobStore for SqliteStore {
 
     async fn list_jobs(
         &self,
+        lab: Option<&str>,
         state: Option<JobState>,
         recording: Option<&str>,
         limit: u32,
@@ -176,20 +182,22 @@ impl JobStore for SqliteStore {
         let state = state.map(JobState::as_str);
         let rows = sqlx::query_as(select_jobs!(
             "WHERE (?1 IS NULL OR state = ?1) AND (?2 IS NULL OR recording_id = ?2) \
-             ORDER BY created_at DESC, id DESC LIMIT ?3 OFFSET ?4"
+             AND (?5 IS NULL OR lab = ?5) ORDER BY created_at DESC, id DESC LIMIT ?3 OFFSET ?4"
         ))
         .bind(state)
         .bind(recording)
         .bind(limit as i64)
         .bind(offset as i64)
+        .bind(lab)
         .fetch_all(&self.pool)
         .await?;
         let (total,): (i64,) = sqlx::query_as(
             "SELECT COUNT(*) FROM jobs WHERE (?1 IS NULL OR state = ?1) \
-             AND (?2 IS NULL OR recording_id = ?2)",
+             AND (?2 IS NULL OR recording_id = ?2) AND (?3 IS NULL OR lab = ?3)",
         )
         .bind(state)
         .bind(recording)
+        .bind(lab)
         .fetch_one(&self.pool)
         .await?;
         Ok((rows, total as u64))

@@ -14,7 +14,7 @@
 macro_rules! recording_columns {
     () => {
         "id, name, fps, pixel_size_mm, notes, state, width, height, channels, frame_count, \
-         bytes, created_at, sealed_at, warnings"
+         bytes, created_at, sealed_at, warnings, lab"
     };
 }
 
@@ -31,7 +31,7 @@ macro_rules! job_columns {
         "id, recording_id, spec, idempotency_key, state, attempts, max_attempts, \
          not_before_ms, worker_id, lease_until_ms, heartbeat_ms, cancel_requested, \
          progress_stage, progress_done, progress_total, error_code, error_detail, \
-         created_at, started_at, finished_at, method"
+         created_at, started_at, finished_at, method, lab"
     };
 }
 
@@ -62,6 +62,7 @@ mod postgres;
 mod recordings;
 mod results;
 mod shared;
+mod tenants;
 
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
@@ -83,6 +84,7 @@ pub use recordings::{
     FrameRow, NewRecording, PutOutcome, RecordingRow, RecordingState, SourceWarning, StoreError,
 };
 pub use results::{ModalPart, StoredResults};
+pub use tenants::{ApiKeyRow, AuditRow, DEFAULT_LAB, LabUsage, NewAudit, TenantStore};
 
 /// Recordings: created open, filled with frames, sealed, deleted.
 #[async_trait]
@@ -95,9 +97,10 @@ pub trait RecordingStore: Send + Sync {
     /// Recording `id`, or [`StoreError::RecordingNotFound`].
     async fn recording(&self, id: &str) -> Result<RecordingRow, StoreError>;
 
-    /// Newest first. Returns the page and the total count.
+    /// Newest first, of one lab or (`None`) of all. Returns the page and the total count.
     async fn list_recordings(
         &self,
+        lab: Option<&str>,
         limit: u32,
         offset: u64,
     ) -> Result<(Vec<RecordingRow>, u64), StoreError>;
@@ -166,10 +169,11 @@ pub trait JobStore: Send + Sync {
     /// Job `id`, or [`StoreError::JobNotFound`].
     async fn job(&self, id: &str) -> Result<JobRow, StoreError>;
 
-    /// Newest first, optionally in one state and of one recording. Returns the page and
-    /// the total count.
+    /// Newest first, optionally of one lab, in one state and of one recording. Returns
+    /// the page and the total count.
     async fn list_jobs(
         &self,
+        lab: Option<&str>,
         state: Option<JobState>,
         recording: Option<&str>,
         limit: u32,
@@ -268,7 +272,9 @@ pub trait ResultStore: Send + Sync {
 }
 /// Everything the service keeps, in one backend.
 #[async_trait]
-pub trait Backend: RecordingStore + FrameStore + JobStore + JobQueue + ResultStore {
+pub trait Backend:
+    RecordingStore + FrameStore + JobStore + JobQueue + ResultStore + TenantStore
+{
     /// The backend's own consistency check (`ok` when sound), for tests and the
     /// readiness probe.
     async fn integrity_check(&self) -> Result<String, StoreError>;
@@ -358,6 +364,8 @@ impl SqliteStore {
         shared::remove_orphans(&self.files, referenced).await
     }
 }
+
+tenants::tenant_store!(SqliteStore);
 
 #[async_trait]
 impl Backend for SqliteStore {

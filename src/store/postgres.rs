@@ -185,8 +185,8 @@ impl RecordingStore for PgStore {
     ) -> Result<(RecordingRow, bool), StoreError> {
         let id = uuid::Uuid::now_v7().to_string();
         let inserted = sqlx::query(
-            "INSERT INTO recordings (id, name, fps, pixel_size_mm, notes, created_at, idempotency_key) \
-             VALUES ($1, $2, $3, $4, $5, $6, $7) ON CONFLICT (idempotency_key) DO NOTHING",
+            "INSERT INTO recordings (id, name, fps, pixel_size_mm, notes, created_at, idempotency_key, lab) \
+             VALUES ($1, $2, $3, $4, $5, $6, $7, $8) ON CONFLICT (idempotency_key) DO NOTHING",
         )
         .bind(&id)
         .bind(&new.name)
@@ -195,6 +195,7 @@ impl RecordingStore for PgStore {
         .bind(&new.notes)
         .bind(crate::time_now())
         .bind(&new.idempotency_key)
+        .bind(&new.lab)
         .execute(&self.pool)
         .await?;
         if inserted.rows_affected() == 1 {
@@ -221,20 +222,24 @@ impl RecordingStore for PgStore {
 
     async fn list_recordings(
         &self,
+        lab: Option<&str>,
         limit: u32,
         offset: u64,
     ) -> Result<(Vec<RecordingRow>, u64), StoreError> {
         let rows = sqlx::query_as(select_recordings!(
-            "\
-             ORDER BY created_at DESC, id DESC LIMIT $1 OFFSET $2"
+            "WHERE ($1::TEXT IS NULL OR lab = $1) \
+             ORDER BY created_at DESC, id DESC LIMIT $2 OFFSET $3"
         ))
+        .bind(lab)
         .bind(limit as i64)
         .bind(offset as i64)
         .fetch_all(&self.pool)
         .await?;
-        let (total,): (i64,) = sqlx::query_as("SELECT COUNT(*) FROM recordings")
-            .fetch_one(&self.pool)
-            .await?;
+        let (total,): (i64,) =
+            sqlx::query_as("SELECT COUNT(*) FROM recordings WHERE ($1::TEXT IS NULL OR lab = $1)")
+                .bind(lab)
+                .fetch_one(&self.pool)
+                .await?;
         Ok((rows, total as u64))
     }
 
@@ -445,7 +450,7 @@ impl JobStore for PgStore {
         let inserted = if exists.is_some() {
             sqlx::query(
                 "INSERT INTO jobs (id, recording_id, spec, idempotency_key, max_attempts, \
-                 progress_total, created_at, method) VALUES ($1, $2, $3, $4, $5, $6, $7, $8) \
+                 progress_total, created_at, method, lab) VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9) \
                  ON CONFLICT (idempotency_key) DO NOTHING",
             )
             .bind(&id)
@@ -456,6 +461,7 @@ impl JobStore for PgStore {
             .bind(new.frames as i64)
             .bind(crate::time_now())
             .bind(&new.method)
+            .bind(&new.lab)
             .execute(&mut *tx)
             .await?
             .rows_affected()
@@ -488,6 +494,7 @@ impl JobStore for PgStore {
 
     async fn list_jobs(
         &self,
+        lab: Option<&str>,
         state: Option<JobState>,
         recording: Option<&str>,
         limit: u32,
@@ -497,20 +504,23 @@ impl JobStore for PgStore {
         let rows = sqlx::query_as(select_jobs!(
             "\
              WHERE ($1::TEXT IS NULL OR state = $1) AND ($2::TEXT IS NULL OR recording_id = $2) \
+             AND ($5::TEXT IS NULL OR lab = $5) \
              ORDER BY created_at DESC, id DESC LIMIT $3 OFFSET $4"
         ))
         .bind(state)
         .bind(recording)
         .bind(limit as i64)
         .bind(offset as i64)
+        .bind(lab)
         .fetch_all(&self.pool)
         .await?;
         let (total,): (i64,) = sqlx::query_as(
             "SELECT COUNT(*) FROM jobs WHERE ($1::TEXT IS NULL OR state = $1) \
-             AND ($2::TEXT IS NULL OR recording_id = $2)",
+             AND ($2::TEXT IS NULL OR recording_id = $2) AND ($3::TEXT IS NULL OR lab = $3)",
         )
         .bind(state)
         .bind(recording)
+        .bind(lab)
         .fetch_one(&self.pool)
         .await?;
         Ok((rows, total as u64))
@@ -824,6 +834,8 @@ impl ResultStore for PgStore {
         Ok(())
     }
 }
+
+super::tenants::tenant_store!(PgStore);
 
 #[async_trait]
 impl Backend for PgStore {

@@ -38,6 +38,8 @@ pub enum StoreError {
         "recording {id} has {jobs} queued or running job(s); cancel them or wait before deleting it"
     )]
     RecordingInUse { id: String, jobs: u64 },
+    #[error("API key {0} not found")]
+    KeyNotFound(String),
     #[error("job {0} not found")]
     JobNotFound(String),
     #[error("job {id} is {state}; its results exist once it has succeeded")]
@@ -97,6 +99,8 @@ pub struct RecordingRow {
     pub sealed_at: Option<String>,
     /// JSON array of [`SourceWarning`].
     pub warnings: String,
+    /// The lab it belongs to (its creating key's).
+    pub lab: String,
 }
 
 /// Something the ingest noticed about a recording's source (a lossy codec, for one).
@@ -143,6 +147,8 @@ pub struct NewRecording {
     /// A retried create with the same key returns the first recording (if the rest is
     /// equal) instead of making a second.
     pub idempotency_key: Option<String>,
+    /// The lab it will belong to.
+    pub lab: String,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -161,8 +167,8 @@ impl RecordingStore for SqliteStore {
         let id = uuid::Uuid::now_v7().to_string();
         let now = crate::time_now();
         let inserted = sqlx::query(
-            "INSERT INTO recordings (id, name, fps, pixel_size_mm, notes, created_at, idempotency_key) \
-             VALUES (?, ?, ?, ?, ?, ?, ?) ON CONFLICT (idempotency_key) DO NOTHING",
+            "INSERT INTO recordings (id, name, fps, pixel_size_mm, notes, created_at, idempotency_key, lab) \
+             VALUES (?, ?, ?, ?, ?, ?, ?, ?) ON CONFLICT (idempotency_key) DO NOTHING",
         )
         .bind(&id)
         .bind(&new.name)
@@ -171,6 +177,7 @@ impl RecordingStore for SqliteStore {
         .bind(&new.notes)
         .bind(&now)
         .bind(&new.idempotency_key)
+        .bind(&new.lab)
         .execute(&self.pool)
         .await?;
         if inserted.rows_affected() == 1 {
@@ -198,19 +205,23 @@ impl RecordingStore for SqliteStore {
 
     async fn list_recordings(
         &self,
+        lab: Option<&str>,
         limit: u32,
         offset: u64,
     ) -> Result<(Vec<RecordingRow>, u64), StoreError> {
         let rows = sqlx::query_as(select_recordings!(
-            "ORDER BY created_at DESC, id DESC LIMIT ? OFFSET ?"
+            "WHERE (?1 IS NULL OR lab = ?1) ORDER BY created_at DESC, id DESC LIMIT ?2 OFFSET ?3"
         ))
+        .bind(lab)
         .bind(limit as i64)
         .bind(offset as i64)
         .fetch_all(&self.pool)
         .await?;
-        let (total,): (i64,) = sqlx::query_as("SELECT COUNT(*) FROM recordings")
-            .fetch_one(&self.pool)
-            .await?;
+        let (total,): (i64,) =
+            sqlx::query_as("SELECT COUNT(*) FROM recordings WHERE (?1 IS NULL OR lab = ?1)")
+                .bind(lab)
+                .fetch_one(&self.pool)
+                .await?;
         Ok((rows, total as u64))
     }
 

@@ -13,6 +13,7 @@ mod cine;
 mod edge_models;
 mod frames;
 mod jobs;
+mod labs;
 mod limits;
 mod object_store;
 mod openapi;
