@@ -46,8 +46,12 @@ pub enum StoreError {
     JobNotFinished { id: String, state: &'static str },
     #[error("job {id} has already {state}")]
     JobFinished { id: String, state: &'static str },
-    /// `first` names what the key made first: `job <id>` or `recording <id>`.
-    #[error("Idempotency-Key {key:?} was used for {first} with a different request")]
+    /// `first` names what the key made first: `job <id>` or `recording <id>`. A key
+    /// scoped to a lab (`<lab>\u{1f}<key>`) is shown as the client sent it.
+    #[error(
+        "Idempotency-Key {:?} was used for {first} with a different request",
+        .key.rsplit('\u{1f}').next().unwrap_or_default()
+    )]
     IdempotencyKeyReused { key: String, first: String },
     #[error(transparent)]
     Db(#[from] sqlx::Error),

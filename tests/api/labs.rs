@@ -210,6 +210,26 @@ async fn labs_keep_apart(url: Option<String>) {
         made.push(response.json::<Value>().await.unwrap()["id"].clone());
     }
     assert_ne!(made[0], made[1]);
+    let reused = app
+        .client
+        .post(app.url("/v1/recordings"))
+        .bearer_auth(&b)
+        .header("idempotency-key", "take-1")
+        .json(&json!({ "name": "another", "fps": 100.0 }))
+        .send()
+        .await
+        .unwrap();
+    let problem = assert_problem(
+        reused,
+        StatusCode::UNPROCESSABLE_ENTITY,
+        "idempotency_key_reused",
+    )
+    .await;
+    let detail = problem["detail"].as_str().unwrap();
+    assert!(
+        detail.contains("\"take-1\"") && !detail.contains("lab-b"),
+        "{detail}"
+    );
 
     // The audit log: who did what to what, in order.
     let log = store.audit_log(Some("lab-a"), 100).await.unwrap();
