@@ -227,6 +227,32 @@ enum EdgeModelCommand {
     },
 }
 
+/// The configuration (file, then environment), with the flags every service command
+/// shares applied over it.
+fn load_config(
+    file: Option<PathBuf>,
+    data_dir: Option<PathBuf>,
+    workers: Option<usize>,
+) -> anyhow::Result<Config> {
+    let mut config = Config::load(file.as_deref())?;
+    if let Some(dir) = data_dir {
+        config.data_dir = dir;
+    }
+    if let Some(n) = workers {
+        config.jobs.workers = n;
+    }
+    Ok(config)
+}
+
+/// Installs the tools the config names (before anything looks for them) and loads ONNX
+/// Runtime, for the commands that run jobs.
+async fn prepare_tools(config: &Config) -> anyhow::Result<()> {
+    config.tools.clone().install();
+    let runtime = load_runtime().await?;
+    tracing::info!("ONNX Runtime loaded from {}", runtime.path.display());
+    Ok(())
+}
+
 #[tokio::main]
 async fn main() -> anyhow::Result<()> {
     tracing_subscriber::fmt()
@@ -243,20 +269,11 @@ async fn main() -> anyhow::Result<()> {
             config,
             workers,
         } => {
-            let mut config = Config::load(config.as_deref())?;
+            let mut config = load_config(config, data_dir, workers)?;
             if let Some(bind) = bind {
                 config.bind = bind;
             }
-            if let Some(dir) = data_dir {
-                config.data_dir = dir;
-            }
-            if let Some(n) = workers {
-                config.jobs.workers = n;
-            }
-            // The tools the config names, before anything looks for them.
-            config.tools.clone().install();
-            let runtime = load_runtime().await?;
-            tracing::info!("ONNX Runtime loaded from {}", runtime.path.display());
+            prepare_tools(&config).await?;
             let app = Application::build(config).await?;
             tracing::info!("hedpf listening on http://{}", app.local_addr());
             app.run_until_stopped(shutdown_signal()).await?;
@@ -266,16 +283,8 @@ async fn main() -> anyhow::Result<()> {
             config,
             workers,
         } => {
-            let mut config = Config::load(config.as_deref())?;
-            if let Some(dir) = data_dir {
-                config.data_dir = dir;
-            }
-            if let Some(n) = workers {
-                config.jobs.workers = n;
-            }
-            config.tools.clone().install();
-            let runtime = load_runtime().await?;
-            tracing::info!("ONNX Runtime loaded from {}", runtime.path.display());
+            let config = load_config(config, data_dir, workers)?;
+            prepare_tools(&config).await?;
             hedpf::app::run_worker(config, shutdown_signal()).await?;
         }
         Command::Submit(options) => {
@@ -386,10 +395,7 @@ async fn main() -> anyhow::Result<()> {
             config,
             command,
         } => {
-            let mut config = Config::load(config.as_deref())?;
-            if let Some(dir) = data_dir {
-                config.data_dir = dir;
-            }
+            let config = load_config(config, data_dir, None)?;
             let action = match command {
                 KeysCommand::Create { lab, admin } => hedpf::app::KeysAction::Create { lab, admin },
                 KeysCommand::List => hedpf::app::KeysAction::List,
@@ -403,10 +409,7 @@ async fn main() -> anyhow::Result<()> {
             lab,
             limit,
         } => {
-            let mut config = Config::load(config.as_deref())?;
-            if let Some(dir) = data_dir {
-                config.data_dir = dir;
-            }
+            let config = load_config(config, data_dir, None)?;
             hedpf::app::audit(&config, lab.as_deref(), limit).await?;
         }
         Command::EdgeModel {

@@ -295,7 +295,7 @@ impl ObjectFrames {
     /// Every key under the prefix last written more than `age` ago.
     pub async fn keys_older_than(&self, age: Duration) -> Result<Vec<String>, ObjectError> {
         let prefix = Key::from(self.prefix.as_str());
-        let cutoff = chrono_now() - age.as_secs() as i64;
+        let cutoff = time::OffsetDateTime::now_utc().unix_timestamp() - age.as_secs() as i64;
         Ok(self
             .store
             .list(Some(&prefix))
@@ -305,11 +305,6 @@ impl ObjectFrames {
             .try_collect()
             .await?)
     }
-}
-
-/// Seconds since the epoch, now.
-fn chrono_now() -> i64 {
-    time::OffsetDateTime::now_utc().unix_timestamp()
 }
 
 /// `bytes` are `size` long and hash to `sha256`.

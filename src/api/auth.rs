@@ -112,12 +112,14 @@ pub async fn require_key(
 
 async fn caller(state: &AppState, presented: Option<&str>) -> Result<Caller, Response> {
     let keys = &state.config.api_keys;
-    let stored = state
-        .store
-        .has_keys()
-        .await
-        .map_err(|e| ApiError::from(e).into_response())?;
-    if keys.is_empty() && !stored {
+    // Without keys in the configuration, the store says whether authentication is on.
+    if keys.is_empty()
+        && !state
+            .store
+            .has_keys()
+            .await
+            .map_err(|e| ApiError::from(e).into_response())?
+    {
         return Ok(Caller::anonymous());
     }
     let Some(key) = presented else {

@@ -282,17 +282,20 @@ impl FrameFiles {
                     if !cached {
                         objects.download(&key, size, &sha, &path).await?;
                     }
-                    Ok::<_, ObjectError>(())
+                    Ok::<_, ObjectError>(!cached)
                 }
             });
-        futures_util::stream::iter(fetches)
+        let fetched = futures_util::stream::iter(fetches)
             .buffer_unordered(crate::objects::CONCURRENCY)
-            .try_collect::<Vec<()>>()
+            .try_collect::<Vec<bool>>()
             .await?;
-        let files = self.clone();
-        tokio::task::spawn_blocking(move || files.evict())
-            .await
-            .map_err(std::io::Error::other)??;
+        // Only a fetch makes the cache grow.
+        if fetched.contains(&true) {
+            let files = self.clone();
+            tokio::task::spawn_blocking(move || files.evict())
+                .await
+                .map_err(std::io::Error::other)??;
+        }
         Ok((paths, pin))
     }
 

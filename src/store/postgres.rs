@@ -300,7 +300,7 @@ impl RecordingStore for PgStore {
             .execute(&mut *tx)
             .await?;
         tx.commit().await?;
-        shared::remove_recording_files(&self.files, id).await
+        Ok(self.files.remove_recording_files(id).await?)
     }
 }
 

@@ -303,7 +303,7 @@ impl RecordingStore for SqliteStore {
             }
             // Its last active job ended between the two statements: try again.
         }
-        shared::remove_recording_files(&self.files, id).await
+        Ok(self.files.remove_recording_files(id).await?)
     }
 }
 

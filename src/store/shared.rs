@@ -91,14 +91,6 @@ pub(super) async fn remove_orphans(
     Ok(removed)
 }
 
-/// Removes every frame file of `recording`.
-pub(super) async fn remove_recording_files(
-    files: &FrameFiles,
-    recording: &str,
-) -> Result<(), StoreError> {
-    Ok(files.remove_recording_files(recording).await?)
-}
-
 /// Job `id` of `jobs`, if it has succeeded (its results exist only then).
 pub(super) async fn succeeded_job(
     jobs: &(impl JobStore + ?Sized),

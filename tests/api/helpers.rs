@@ -332,6 +332,17 @@ impl TestApp {
         .await
     }
 
+    /// The four documents of a finished job, exactly as served.
+    pub async fn documents(&self, job: &str) -> Vec<(String, Vec<u8>)> {
+        let mut out = Vec::new();
+        for part in ["displacements", "spectra", "frequencies", "report"] {
+            let response = self.get(&format!("/v1/jobs/{job}/{part}")).await;
+            assert_eq!(response.status(), StatusCode::OK, "{part}");
+            out.push((part.to_owned(), response.bytes().await.unwrap().to_vec()));
+        }
+        out
+    }
+
     pub async fn displacements(&self, id: &str) -> hedpf::track::Displacements {
         let response = self.get(&format!("/v1/jobs/{id}/displacements")).await;
         assert_eq!(response.status(), StatusCode::OK);

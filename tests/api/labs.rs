@@ -137,15 +137,9 @@ async fn labs_keep_apart(url: Option<String>) {
     // The admin key and the configuration's key see every lab.
     assert_eq!(total(&app, &admin, "/v1/recordings").await, 2);
     assert_eq!(total(&app, "operator", "/v1/recordings").await, 2);
-    let r0_row: Value = get(&app, &a, &format!("/v1/recordings/{r0}"))
-        .await
-        .json()
-        .await
-        .unwrap();
-    assert_eq!(
-        r0_row["code"], "recording_not_found",
-        "the default lab's, hidden from lab A"
-    );
+    // The default lab's recording is hidden from lab A as well.
+    let r0_as_a = get(&app, &a, &format!("/v1/recordings/{r0}")).await;
+    assert_problem(r0_as_a, StatusCode::NOT_FOUND, "recording_not_found").await;
 
     // A job on another lab's recording reads as a job on none.
     let spec = job_spec(&ra, &scene.truth(), &[0, 1], 200);

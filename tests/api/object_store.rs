@@ -16,17 +16,6 @@ use serde_json::Value;
 use crate::helpers::{TestApp, assert_problem, job_spec, spawn_app, spawn_app_with};
 use crate::s3;
 
-/// The documents of one finished job, as served.
-async fn documents(app: &TestApp, job: &str) -> Vec<(String, Vec<u8>)> {
-    let mut out = Vec::new();
-    for part in ["displacements", "spectra", "frequencies", "report"] {
-        let response = app.get(&format!("/v1/jobs/{job}/{part}")).await;
-        assert_eq!(response.status(), StatusCode::OK, "{part}");
-        out.push((part.to_owned(), response.bytes().await.unwrap().to_vec()));
-    }
-    out
-}
-
 /// A client of the bucket of our own, to change an object behind the service's back.
 fn bucket_client(config: &hedpf::config::ObjectStoreConfig) -> object_store::aws::AmazonS3 {
     object_store::aws::AmazonS3Builder::new()
@@ -119,10 +108,11 @@ async fn frames_live_in_the_bucket_and_jobs_read_them_back_verified() {
         .unwrap()
         .to_owned();
     assert_eq!(local.wait_finished(&local_job).await["state"], "succeeded");
-    for ((part, a), (_, b)) in documents(&app, &job)
+    for ((part, a), (_, b)) in app
+        .documents(&job)
         .await
         .iter()
-        .zip(&documents(&local, &local_job).await)
+        .zip(&local.documents(&local_job).await)
     {
         assert!(
             a == b,

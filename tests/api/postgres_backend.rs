@@ -9,17 +9,6 @@ use serde_json::Value;
 use crate::helpers::{TestApp, assert_problem, job_spec, spawn_app, spawn_app_with};
 use crate::postgres;
 
-/// The documents of one finished job, as served.
-async fn documents(app: &TestApp, job: &str) -> Vec<(String, Vec<u8>)> {
-    let mut out = Vec::new();
-    for part in ["displacements", "spectra", "frequencies", "report"] {
-        let response = app.get(&format!("/v1/jobs/{job}/{part}")).await;
-        assert_eq!(response.status(), StatusCode::OK, "{part}");
-        out.push((part.to_owned(), response.bytes().await.unwrap().to_vec()));
-    }
-    out
-}
-
 /// Uploads `scene`, runs the job and returns the finished job with its documents.
 async fn run_job(app: &TestApp, scene: &Square) -> (Value, Vec<(String, Vec<u8>)>) {
     let recording = app.upload_scene(scene).await;
@@ -29,7 +18,7 @@ async fn run_job(app: &TestApp, scene: &Square) -> (Value, Vec<(String, Vec<u8>)
     let id = job["id"].as_str().unwrap().to_owned();
     let done = app.wait_finished(&id).await;
     assert_eq!(done["state"], "succeeded", "{done}");
-    (done, documents(app, &id).await)
+    (done, app.documents(&id).await)
 }
 
 #[tokio::test]
