@@ -41,6 +41,7 @@ impl Application {
                 config.tools
             );
         }
+        crate::onnxruntime::choose_provider(config.edges.provider);
         let store = open_store(&config, Role::Api).await?;
         if let Some(addr) = open
             && !store.has_keys().await?
@@ -144,8 +145,18 @@ pub async fn open_store(config: &Config, role: Role) -> anyhow::Result<Store> {
 async fn load_models(config: &Config) -> anyhow::Result<crate::models::Registry> {
     let edges = config.edges.clone();
     tokio::task::spawn_blocking(move || {
-        crate::onnxruntime::init().map_err(anyhow::Error::msg)?;
-        edges.registry().map_err(anyhow::Error::from)
+        let runtime = crate::onnxruntime::init().map_err(anyhow::Error::msg)?;
+        let registry = edges.registry()?;
+        // The built-in model's session now, so that a provider that refuses it (CUDA
+        // asked for, no device) stops the start rather than the first job.
+        registry.get("builtin")?;
+        tracing::info!(
+            "edge models run on the {} (edges.provider {}: {})",
+            runtime.device(),
+            runtime.requested.as_str(),
+            runtime.detail
+        );
+        Ok(registry)
     })
     .await?
 }
@@ -167,6 +178,7 @@ pub async fn run_worker(
     }
     crate::ingest::decode::budget::set_capacity(config.limits.max_decode_bytes);
     config.tools.clone().install();
+    crate::onnxruntime::choose_provider(config.edges.provider);
     let store = open_store(&config, Role::Worker).await?;
     let queue = Arc::new(Queue::new(
         store.clone(),

@@ -59,6 +59,10 @@ pub struct EdgesConfig {
     pub model_dir: PathBuf,
     /// Threads of each ONNX Runtime session (`HEDPF_THREADS`); 0 = the machine's cores.
     pub threads: usize,
+    /// Where the models run (`HEDPF_EDGES_PROVIDER`): "auto" (CUDA where
+    /// `hedpf setup --provider cuda` provisioned it and an NVIDIA driver loads, else the
+    /// CPU), "cpu", or "cuda" (or the process stops at start, saying why).
+    pub provider: crate::onnxruntime::Provider,
 }
 
 impl Default for EdgesConfig {
@@ -67,6 +71,7 @@ impl Default for EdgesConfig {
             manifests: Vec::new(),
             model_dir: crate::models::default_cache_dir(),
             threads: 0,
+            provider: crate::onnxruntime::Provider::Auto,
         }
     }
 }
@@ -322,6 +327,9 @@ impl Config {
         if let Some(v) = env("HEDPF_THREADS") {
             self.edges.threads = parse_env("HEDPF_THREADS", v)?;
         }
+        if let Some(v) = env("HEDPF_EDGES_PROVIDER").filter(|v| !v.is_empty()) {
+            self.edges.provider = parse_env("HEDPF_EDGES_PROVIDER", v)?;
+        }
         self.tools.apply_env(&env);
         if let Some(v) = env("HEDPF_API_KEYS") {
             self.api_keys = v
@@ -563,6 +571,25 @@ mod tests {
         .unwrap();
         assert_eq!(config.tools.onnxruntime, None, "an empty variable is unset");
         assert_eq!(config.tools.python, "/usr/bin/python3.11");
+    }
+
+    #[test]
+    fn the_edge_provider_comes_from_the_file_then_its_variable() {
+        use crate::onnxruntime::Provider;
+        assert_eq!(Config::default().edges.provider, Provider::Auto);
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("hedpf.toml");
+        std::fs::write(&file, "[edges]\nprovider = \"cpu\"\n").unwrap();
+        let config = Config::load_with(Some(&file), env_of(&[])).unwrap();
+        assert_eq!(config.edges.provider, Provider::Cpu);
+        let config =
+            Config::load_with(Some(&file), env_of(&[("HEDPF_EDGES_PROVIDER", "cuda")])).unwrap();
+        assert_eq!(config.edges.provider, Provider::Cuda);
+        std::fs::write(&file, "[edges]\nprovider = \"gpu\"\n").unwrap();
+        let err = Config::load_with(Some(&file), env_of(&[]))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("provider") || err.contains("gpu"), "{err}");
     }
 
     #[test]

@@ -68,6 +68,11 @@ enum Command {
         /// May be given more than once.
         #[arg(long = "edge-model")]
         edge_models: Vec<String>,
+        /// `cuda`: also fetch the CUDA build of ONNX Runtime and the CUDA 13 and cuDNN 9
+        /// libraries it needs (about 1.8 GB, each wheel's sha256 checked) into
+        /// `.ort/cuda/`, for `edges.provider` "auto" or "cuda".
+        #[arg(long)]
+        provider: Option<hedpf::onnxruntime::Provider>,
     },
     /// Run one job spec on a folder of frames, a Phantom `.cine` or a video file, without
     /// a server: the displacements document on stdout, progress on stderr.
@@ -248,8 +253,14 @@ fn load_config(
 /// Runtime, for the commands that run jobs.
 async fn prepare_tools(config: &Config) -> anyhow::Result<()> {
     config.tools.clone().install();
+    hedpf::onnxruntime::choose_provider(config.edges.provider);
     let runtime = load_runtime().await?;
-    tracing::info!("ONNX Runtime loaded from {}", runtime.path.display());
+    tracing::info!(
+        "ONNX Runtime loaded from {}; edge models run on the {} ({})",
+        runtime.path.display(),
+        runtime.device(),
+        runtime.detail
+    );
     Ok(())
 }
 
@@ -418,12 +429,33 @@ async fn main() -> anyhow::Result<()> {
             std::fs::write(&out, hedpf::edges::builtin::onnx_bytes())?;
             eprintln!("wrote {}", out.display());
         }
-        Command::Setup { edge_models } => {
+        Command::Setup {
+            edge_models,
+            provider,
+        } => {
+            if provider == Some(hedpf::onnxruntime::Provider::Cuda) {
+                let dir = hedpf::onnxruntime::cuda::project_dir();
+                let python = hedpf::tools::ToolsConfig::current().python.clone();
+                let at = dir.clone();
+                tokio::task::spawn_blocking(move || hedpf::onnxruntime::cuda::fetch(&at, &python))
+                    .await?
+                    .map_err(|e| anyhow::anyhow!("the CUDA runtime could not be fetched: {e}"))?;
+                println!(
+                    "ONNX Runtime {} for CUDA ready at {}",
+                    hedpf::onnxruntime::VERSION,
+                    dir.display()
+                );
+                if let Err(why) = hedpf::onnxruntime::cuda::driver() {
+                    println!("but {why}; with edges.provider \"auto\" models run on the CPU here");
+                }
+            }
             let runtime = load_runtime().await?;
             println!(
-                "ONNX Runtime {} ready at {}",
+                "ONNX Runtime {} ready at {}; edge models run on the {} ({})",
                 hedpf::onnxruntime::VERSION,
-                runtime.path.display()
+                runtime.path.display(),
+                runtime.device(),
+                runtime.detail
             );
             let ffmpeg = tokio::task::spawn_blocking(hedpf::ffmpeg::ensure)
                 .await?

@@ -258,3 +258,51 @@ fn serve_looks_for_onnx_runtime_where_its_config_file_says() {
         "the error names the configured library: {stderr}"
     );
 }
+
+/// Whether this machine's NVIDIA driver loads (the CUDA tests' premise is a machine
+/// without one, as CI's; on a GPU machine `cuda` starts, which the note's device run
+/// checks instead).
+fn has_nvidia_driver() -> bool {
+    hedpf::onnxruntime::cuda::driver().is_ok()
+}
+
+#[test]
+fn serve_with_cuda_asked_for_and_no_gpu_stops_and_says_how_to_go_on() {
+    if has_nvidia_driver() {
+        eprintln!("skipped: this machine has an NVIDIA driver");
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("hedpf.toml");
+    std::fs::write(&config, "[edges]\nprovider = \"cuda\"\n").unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_hedpf"))
+        .args(["serve", "--bind", "127.0.0.1:0", "--data-dir"])
+        .arg(dir.path().join("data"))
+        .arg("--config")
+        .arg(&config)
+        .env_remove("HEDPF_EDGES_PROVIDER")
+        .env("RUST_BACKTRACE", "0")
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "serve started on CUDA: {stderr}");
+    assert!(
+        stderr.contains("edges.provider is \"cuda\"")
+            && stderr.contains("libcuda.so.1")
+            && stderr.contains("\"auto\" or \"cpu\""),
+        "the error names the cause and the way on: {stderr}"
+    );
+    // A provider that is none of the three is named as the variable's fault.
+    let bad = Command::new(env!("CARGO_BIN_EXE_hedpf"))
+        .args(["serve", "--bind", "127.0.0.1:0", "--data-dir"])
+        .arg(dir.path().join("data"))
+        .env("HEDPF_EDGES_PROVIDER", "gpu")
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&bad.stderr);
+    assert!(!bad.status.success());
+    assert!(
+        stderr.contains("HEDPF_EDGES_PROVIDER") && stderr.contains("auto, cpu or cuda"),
+        "{stderr}"
+    );
+}

@@ -62,6 +62,25 @@ fn an_roi_beside_a_moving_distractor_follows_the_edge_it_was_drawn_on() {
     assert_modes("distractor, 600 frames", &s, 5e-4, 0.98);
 }
 
+#[test]
+fn an_roi_whose_axis_its_own_map_leaves_open_takes_the_axis_of_the_others() {
+    // The student's map of the bar ROI (`top_04`: the bar hides all but three columns
+    // of the beam's edge) holds the bar's vertical edge (range 0.75, 5 px off-centre)
+    // beside its end's horizontal one (0.32, 3.5 px): the first frame leaves the axis
+    // open, and the fifteen other ROIs, which measure y, settle it. Read across x it
+    // followed the bar's edge where the beam's moves past it, and mode 3's shape read
+    // 0.81; read across y it is left out, as with the built-in model.
+    let student = hedpf::models::load(&hedpf::models::student_manifest_path(), 2).unwrap();
+    let beam = with_hazards(scenes::user_beam(600), &[Hazard::Occluders], 31.0);
+    let s = scenes::score(&beam, "hed-pf", 5000, &student);
+    assert!(
+        s.left_out.iter().any(|l| l.starts_with("top_04")),
+        "{:?}",
+        s.left_out
+    );
+    assert_modes("occluders, hed-student, 600 frames", &s, 5e-4, 0.98);
+}
+
 /// The figures, on 1200 frames: the clean beam (#15 part 2) and each hard scene
 /// (part 4).
 #[test]

@@ -13,6 +13,22 @@ use crate::models::ModelInfo;
 pub struct EdgeModelList {
     /// By name.
     pub items: Vec<ModelInfo>,
+    /// Where the models run.
+    pub execution: Execution,
+}
+
+/// Where this process runs edge models (`edges.provider`).
+#[derive(Debug, Serialize, ToSchema)]
+pub struct Execution {
+    /// What the configuration asks for.
+    #[schema(value_type = String, example = "auto")]
+    pub provider: &'static str,
+    /// What the sessions run on: `cpu` or `cuda`; null where ONNX Runtime did not load.
+    #[schema(value_type = Option<String>, example = "cpu")]
+    pub device: Option<&'static str>,
+    /// Why: CUDA's provider registered, or why the CPU runs them, or why ONNX Runtime
+    /// did not load.
+    pub detail: String,
 }
 
 /// Lists the edge models: `builtin`, those registered by manifest, and those hedpf
@@ -26,8 +42,22 @@ pub struct EdgeModelList {
 )]
 pub async fn list(State(state): State<AppState>) -> ApiResult<Json<EdgeModelList>> {
     let queue = state.queue.clone();
-    let items = tokio::task::spawn_blocking(move || queue.models().list())
-        .await
-        .map_err(ApiError::internal)?;
-    Ok(Json(EdgeModelList { items }))
+    let (items, execution) = tokio::task::spawn_blocking(move || {
+        let execution = match crate::onnxruntime::init() {
+            Ok(runtime) => Execution {
+                provider: runtime.requested.as_str(),
+                device: Some(runtime.device()),
+                detail: runtime.detail.clone(),
+            },
+            Err(reason) => Execution {
+                provider: crate::onnxruntime::provider().as_str(),
+                device: None,
+                detail: reason,
+            },
+        };
+        (queue.models().list(), execution)
+    })
+    .await
+    .map_err(ApiError::internal)?;
+    Ok(Json(EdgeModelList { items, execution }))
 }

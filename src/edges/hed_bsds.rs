@@ -372,7 +372,7 @@ mod tests {
             let model = OnnxEdgeModel::new(
                 manifest(NAME),
                 &onnx_bytes(&weights, "seeded test weights"),
-                &runtime.environment,
+                runtime,
                 1,
             )
             .unwrap();

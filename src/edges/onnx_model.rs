@@ -9,6 +9,7 @@ use ort::session::builder::GraphOptimizationLevel;
 use ort::value::TensorRef;
 
 use super::{ChannelOrder, CropBatch, EdgeBatch, EdgeError, EdgeModel, Manifest};
+use crate::onnxruntime::{Provider, Runtime};
 
 pub struct OnnxEdgeModel {
     manifest: Manifest,
@@ -17,32 +18,62 @@ pub struct OnnxEdgeModel {
 
 impl OnnxEdgeModel {
     /// The model `manifest` describes, from its ONNX file's `bytes`, with a session of
-    /// `threads` threads in `environment`.
+    /// `threads` threads on `runtime`: on CUDA where the runtime runs it (on the CPU,
+    /// with a warning, where CUDA refuses this session and `edges.provider` is auto).
     pub fn new(
         manifest: Manifest,
         bytes: &[u8],
-        environment: &Environment,
+        runtime: &Runtime,
         threads: usize,
     ) -> Result<Self, EdgeError> {
-        let session = Session::builder(environment)
-            .map_err(|e| EdgeError::Runtime(e.to_string()))?
-            .with_optimization_level(GraphOptimizationLevel::Level3)
-            .map_err(|e| EdgeError::Runtime(e.to_string()))?
-            .with_intra_threads(threads.max(1))
-            .map_err(|e| EdgeError::Runtime(e.to_string()))?
-            // Its threads sleep between runs instead of spinning: the trackers' threads
-            // need the cores in between.
-            .with_intra_op_spinning(false)
-            .map_err(|e| EdgeError::Runtime(e.to_string()))?
-            .commit_from_memory(bytes)
-            .map_err(|e| EdgeError::Model {
-                model: manifest.name.clone(),
-                reason: e.to_string(),
-            })?;
+        let model_error = |e: ort::Error| EdgeError::Model {
+            model: manifest.name.clone(),
+            reason: e.to_string(),
+        };
+        let session = if runtime.cuda {
+            match Self::session(&runtime.environment, bytes, threads, true) {
+                Ok(session) => Ok(session),
+                Err(e) if runtime.requested == Provider::Cuda => {
+                    return Err(EdgeError::Runtime(format!(
+                        "edges.provider is \"cuda\", but CUDA's execution provider refused the model {:?}: {e}",
+                        manifest.name
+                    )));
+                }
+                Err(e) => {
+                    tracing::warn!(
+                        "edge model {:?} runs on the CPU: CUDA's execution provider refused it: {e}",
+                        manifest.name
+                    );
+                    Self::session(&runtime.environment, bytes, threads, false)
+                }
+            }
+        } else {
+            Self::session(&runtime.environment, bytes, threads, false)
+        }
+        .map_err(model_error)?;
         Ok(Self {
             manifest,
             session: Mutex::new(session),
         })
+    }
+
+    fn session(
+        environment: &Environment,
+        bytes: &[u8],
+        threads: usize,
+        cuda: bool,
+    ) -> Result<Session, ort::Error> {
+        let mut builder = Session::builder(environment)?
+            .with_optimization_level(GraphOptimizationLevel::Level3)?
+            .with_intra_threads(threads.max(1))?
+            // Its threads sleep between runs instead of spinning: the trackers' threads
+            // need the cores in between.
+            .with_intra_op_spinning(false)?;
+        if cuda {
+            builder = builder
+                .with_execution_providers([ort::ep::CUDA::default().build().error_on_failure()])?;
+        }
+        builder.commit_from_memory(bytes)
     }
 
     /// The model's input tensor for a batch: scaled, mean-subtracted, channels replicated.

@@ -34,7 +34,7 @@ pub fn load(manifest_path: &Path, threads: usize) -> Result<OnnxEdgeModel, EdgeE
         reason: format!("{}: {e}", model_path.display()),
     })?;
     let runtime = crate::onnxruntime::init().map_err(EdgeError::Runtime)?;
-    OnnxEdgeModel::new(manifest, &bytes, &runtime.environment, threads).map_err(|e| match e {
+    OnnxEdgeModel::new(manifest, &bytes, runtime, threads).map_err(|e| match e {
         EdgeError::Model { model, reason } => EdgeError::Model {
             model,
             reason: format!("{}: {reason}", model_path.display()),

@@ -6,9 +6,10 @@ use crate::edges::{CropBatch, EdgeError, EdgeModel};
 use crate::ingest::GrayImage;
 use crate::job::{Job, Method, Roi};
 use crate::magnify::pyramid::fast_size;
-use crate::track::Direction;
 use crate::track::particle_filter::{EdgeView, Reading};
-use crate::track::subpixel::{Across, across_of, choose_edge, mean_profiles, strong_peaks};
+use crate::track::subpixel::{
+    Across, across_of, axis_choice, choose_edge, mean_profiles, strong_peaks,
+};
 
 /// Where one ROI's crop lies in the frame and in the shared batch canvas.
 pub(super) struct Window {
@@ -45,14 +46,11 @@ pub(super) fn check_single_edge(
     roi: &Roi,
     view: &EdgeView<'_>,
     follows_one: bool,
-    given: Option<Direction>,
+    given: Option<Across>,
 ) -> Result<(), PipelineError> {
     let (rows, cols) = mean_profiles(view, roi.width as usize, roi.height as usize);
     if follows_one {
-        let (profile, across) = match given
-            .map(Across::from)
-            .unwrap_or_else(|| across_of(&rows, &cols))
-        {
+        let (profile, across) = match given.unwrap_or_else(|| across_of(&rows, &cols)) {
             Across::Y => (&rows, "rows"),
             Across::X => (&cols, "columns"),
         };
@@ -160,14 +158,65 @@ impl Layout {
         (h, w, (h - self.canvas_h) / 2, (w - self.canvas_w) / 2)
     }
 
-    /// Rejects ROIs whose first edge map cannot be tracked (see [`check_single_edge`]).
-    pub(super) fn check_first(&self, job: &Job, edges: &CropBatch) -> Result<(), PipelineError> {
+    /// Rejects ROIs whose first edge map cannot be tracked (see [`check_single_edge`]),
+    /// and returns the axis each ROI's edge is to be read across: the job's direction,
+    /// or, for an ROI whose first map leaves it open ([`axis_choice`]), the axis most of
+    /// the job's settled ROIs measure (an occluder's edge across a beam's ROI as strong as
+    /// what shows of the beam); `None` lets the tracker choose as it reads.
+    pub(super) fn check_first(
+        &self,
+        job: &Job,
+        edges: &CropBatch,
+    ) -> Result<Vec<Option<Across>>, PipelineError> {
         if (edges.width, edges.height) != (self.map_w, self.map_h) {
             return Err(PipelineError::Edges(EdgeError::Runtime(format!(
                 "the edge model answered {}×{} maps for {}×{} crops; expected {}×{}",
                 edges.width, edges.height, self.canvas_w, self.canvas_h, self.map_w, self.map_h
             ))));
         }
+        let view = |r: usize| EdgeView {
+            data: edges.crop(r),
+            width: self.map_w,
+            height: self.map_h,
+            roi_x: self.offset,
+            roi_y: self.offset,
+        };
+        let choices: Vec<Option<(Across, bool)>> = job
+            .rois
+            .iter()
+            .enumerate()
+            .map(|(r, roi)| {
+                job.modal.directions[r].is_none().then(|| {
+                    let (rows, cols) =
+                        mean_profiles(&view(r), roi.width as usize, roi.height as usize);
+                    axis_choice(&rows, &cols)
+                })
+            })
+            .collect();
+        let settled = |a: Across| {
+            choices
+                .iter()
+                .flatten()
+                .filter(|&&(b, settled)| settled && b == a)
+                .count()
+        };
+        let (ys, xs) = (settled(Across::Y), settled(Across::X));
+        let most = match ys.cmp(&xs) {
+            std::cmp::Ordering::Greater => Some(Across::Y),
+            std::cmp::Ordering::Less => Some(Across::X),
+            std::cmp::Ordering::Equal => None,
+        };
+        let axes: Vec<Option<Across>> = job
+            .modal
+            .directions
+            .iter()
+            .zip(&choices)
+            .map(|(given, choice)| match (given, choice) {
+                (Some(d), _) => Some(Across::from(*d)),
+                (None, Some((_, false))) => most,
+                _ => None,
+            })
+            .collect();
         // HED-PF reading the image at sub-pixel level follows one edge; magnified crops
         // are read on the map or by its ridge, looked for pixels about where the fits
         // expect it, where a second ridge could take over.
@@ -175,16 +224,8 @@ impl Layout {
             && job.filter.reading == Reading::Subpixel
             && job.bands.is_empty();
         for (r, roi) in job.rois.iter().enumerate() {
-            let given = job.modal.directions[r];
-            let view = EdgeView {
-                data: edges.crop(r),
-                width: self.map_w,
-                height: self.map_h,
-                roi_x: self.offset,
-                roi_y: self.offset,
-            };
-            check_single_edge(r, roi, &view, follows_one, given)?;
+            check_single_edge(r, roi, &view(r), follows_one, axes[r])?;
         }
-        Ok(())
+        Ok(axes)
     }
 }

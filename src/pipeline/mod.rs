@@ -99,7 +99,7 @@ pub fn preflight(
         return Ok(());
     }
     let edges = model.edges(&layout.crops(std::slice::from_ref(&first), &[]))?;
-    layout.check_first(job, &edges)
+    layout.check_first(job, &edges).map(drop)
 }
 
 /// A job run to its end: the track stage's displacements and the modal stage's results,
@@ -256,7 +256,12 @@ pub fn run_timed(
         let edges = if uses_edges {
             let edges = model.edges(&batch)?;
             if start == 0 {
-                layout.check_first(job, &edges)?;
+                let axes = layout.check_first(job, &edges)?;
+                for (t, tracker) in trackers.iter_mut().enumerate() {
+                    if let (Tracker::HedPf(f), Some(a)) = (tracker, axes[t % rois]) {
+                        f.read_across(a);
+                    }
+                }
             }
             Some(edges)
         } else {

@@ -148,7 +148,7 @@ pub fn suggest_on_map(
             };
             if overlaps
                 || strong_peaks(across, 0.2).len() != 1
-                || check_single_edge(0, &roi, &view, false, Some(direction)).is_err()
+                || check_single_edge(0, &roi, &view, false, Some(direction.into())).is_err()
             {
                 passed_over += 1;
                 continue;

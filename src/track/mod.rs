@@ -122,6 +122,14 @@ impl HedPf {
         }
     }
 
+    /// Reads the edge across `across` (set before the first frame: the job's direction,
+    /// or the one the job's other ROIs settle on where this one's first map leaves it
+    /// open).
+    pub fn read_across(&mut self, across: Across) {
+        debug_assert!(!self.stepped, "the axis is set before the first frame");
+        self.given = Some(across);
+    }
+
     /// What the sub-pixel reading found on the first frame, once it has been seen.
     pub fn setup(&self) -> Option<&Setup> {
         match &self.reading {

@@ -1058,13 +1058,23 @@ fn position(
 /// [`TIE_PX`]: a user centres an ROI on the edge to measure, and an occluder or a corner
 /// crossing it is off-centre (a bar over most of a beam's ROI has the stronger profile).
 pub fn across_of(rows: &[f32], cols: &[f32]) -> Across {
+    axis_choice(rows, cols).0
+}
+
+/// [`across_of`]'s axis, and whether the first frame settles it: one profile varies
+/// four times as much as the other, or the other's edge is nearer the centre by
+/// [`TIE_PX`]. Where both hold strong edges about as near the centre (an occluder's edge
+/// across a beam's, as strong as what is left of the beam's) the larger range decides
+/// only for want of anything better, and the job's other ROIs are a better guide (see
+/// `pipeline::layout`).
+pub fn axis_choice(rows: &[f32], cols: &[f32]) -> (Across, bool) {
     let range = |p: &[f32]| {
         p.iter().copied().fold(f32::MIN, f32::max) - p.iter().copied().fold(f32::MAX, f32::min)
     };
     let (r, c) = (range(rows), range(cols));
     let by_range = if r >= c { Across::Y } else { Across::X };
     if r.min(c) < 0.25 * r.max(c) {
-        return by_range;
+        return (by_range, true);
     }
     let off_centre = |p: &[f32]| {
         let centre = (p.len() as f64 - 1.0) / 2.0;
@@ -1074,13 +1084,10 @@ pub fn across_of(rows: &[f32], cols: &[f32]) -> Across {
     };
     match (off_centre(rows), off_centre(cols)) {
         (Some(y), Some(x)) if (y - x).abs() >= TIE_PX => {
-            if y < x {
-                Across::Y
-            } else {
-                Across::X
-            }
+            (if y < x { Across::Y } else { Across::X }, true)
         }
-        _ => by_range,
+        (Some(_), Some(_)) => (by_range, false),
+        _ => (by_range, true),
     }
 }
 
@@ -1360,6 +1367,36 @@ fn robust_fit(points: &[(f64, f64, f64)], prior: f64) -> (Fit, Vec<f64>) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A mean profile of `n` pixels with ridges of `height` at `at`.
+    fn profile(n: usize, ridges: &[(usize, f32)]) -> Vec<f32> {
+        let mut p = vec![0.05f32; n];
+        for &(at, height) in ridges {
+            for (i, v) in p.iter_mut().enumerate() {
+                let d = i as f32 - at as f32;
+                *v += height * (-d * d / 2.0).exp();
+            }
+        }
+        p
+    }
+
+    #[test]
+    fn the_axis_is_settled_by_range_or_the_centre_and_left_open_between_two_as_central_edges() {
+        // One strong profile: settled by range.
+        let rows = profile(16, &[(8, 0.9)]);
+        let flat = profile(15, &[]);
+        assert_eq!(axis_choice(&rows, &flat), (Across::Y, true));
+        // Both strong, the column edge off-centre: the centred row edge is followed.
+        let cols = profile(15, &[(2, 0.9)]);
+        assert_eq!(axis_choice(&rows, &cols), (Across::Y, true));
+        // A bar's edge across the columns stronger than what shows of the beam's, both
+        // about as far from the centre (3.5 and 5 px): the range picks X, but only for want
+        // of better, and the job's other ROIs decide.
+        let rows = profile(16, &[(11, 0.3)]);
+        let cols = profile(15, &[(2, 0.75)]);
+        assert_eq!(axis_choice(&rows, &cols), (Across::X, false));
+        assert_eq!(across_of(&rows, &cols), Across::X);
+    }
 
     /// A crop with a horizontal edge at `edge` (crop pixels, from level 40 above to 200
     /// below), seen through a lens of σ `psf`; 40 × 40 with the ROI at (10, 10), 20 × 20.

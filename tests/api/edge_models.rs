@@ -43,6 +43,18 @@ async fn a_learned_model_that_cannot_be_had_refuses_the_job_with_the_fix_and_sto
     assert_eq!(hed["ready"], false, "{hed}");
     assert_eq!(hed["provisioned"], true);
     assert_eq!(hed["manifest"]["channels"], "bgr");
+    // Where the models run: on a machine without an NVIDIA driver (CI's), auto is the
+    // CPU, with the reason.
+    let execution = &list["execution"];
+    assert_eq!(execution["provider"], "auto", "{execution}");
+    if hedpf::onnxruntime::cuda::driver().is_err() {
+        assert_eq!(execution["device"], "cpu", "{execution}");
+        let detail = execution["detail"].as_str().unwrap();
+        assert!(
+            detail.contains("hedpf setup --provider cuda") || detail.contains("libcuda.so.1"),
+            "{detail}"
+        );
+    }
 
     let scene = small_square();
     let recording = app.upload_scene(&scene).await;
