@@ -338,8 +338,17 @@ impl EdgeReading {
                 _ => (half, LEVEL_PX),
             }
         };
-        let before = first.choice.others.iter().filter(|&&o| o < ridge).max();
-        let after = first.choice.others.iter().filter(|&&o| o > ridge).min();
+        // The map's other edges and the image's other steps: the windows and levels
+        // stay clear of both (see [`image_steps`]).
+        let mut others = first.choice.others.clone();
+        for o in image_steps(gray, across, roi_w, roi_h, ridge) {
+            if others.iter().all(|&p| p.abs_diff(o) >= MIN_SEPARATION_PX) {
+                others.push(o);
+            }
+        }
+        others.sort_unstable();
+        let before = others.iter().filter(|&&o| o < ridge).max();
+        let after = others.iter().filter(|&&o| o > ridge).min();
         let (lo, level_lo) = side(before.map(|&o| (ridge - o).saturating_sub(2)));
         let (hi, level_hi) = side(after.map(|&o| (o - ridge).saturating_sub(2)));
         let at = |a: usize, c: usize| map_at(map, across, a, c);
@@ -376,6 +385,16 @@ impl EdgeReading {
             })
             .collect();
         let peaks: Vec<f32> = (0..n_along).map(|a| at(a, ridges[a])).collect();
+        // Each line's centre on the image's own step where the map's ridge has slid off
+        // it (see [`steepest_step`]). A learned model's map can stay high over several
+        // pixels beside an edge (between a beam and a bright bar 5 px above it, across a
+        // wire), and a window centred on the map's ridge there reached the bar; the area
+        // read is the image's, so its step is what the window must hold.
+        let ridges: Vec<usize> = ridges
+            .iter()
+            .enumerate()
+            .map(|(a, &r)| steepest_step(gray, across, a, n_across, r, ridge))
+            .collect();
         let mut sorted = peaks.clone();
         sorted.sort_by(f32::total_cmp);
         let median = sorted[sorted.len() / 2];
@@ -644,7 +663,7 @@ impl EdgeReading {
             ridge,
             crossed,
             crossing: strong_peaks(other_axis, 0.2),
-            others: first.choice.others,
+            others,
             contrast: median_contrast(&lines),
             lines: lines.len(),
             along: n_along,
@@ -1050,6 +1069,96 @@ fn position(
         })
         .sum();
     end as f64 - s
+}
+
+/// Line `a`'s centre across (ROI pixels): its map ridge `r`, unless the image there is
+/// less than half as steep (central difference) as at the steepest pixel within 2 px of
+/// both `r` and the profile's `ridge`, which is then taken (nearest `ridge` among equals).
+/// A map ridge on the edge's step keeps it: behind a lens a clutter blob's steeper pixels
+/// beside the edge drew windows off it when the steepest pixel always won (one ROI's TRAC
+/// 0.99 to 0.96 at scene seed 1).
+fn steepest_step(
+    gray: &GrayView<'_>,
+    across: Across,
+    a: usize,
+    n_across: usize,
+    r: usize,
+    ridge: usize,
+) -> usize {
+    let px = |c: usize| match across {
+        Across::Y => gray.data[(gray.roi_y + c) * gray.width + gray.roi_x + a],
+        Across::X => gray.data[(gray.roi_y + a) * gray.width + gray.roi_x + c],
+    };
+    let steep = |c: usize| {
+        if c == 0 || c + 1 >= n_across {
+            return 0.0;
+        }
+        (px(c + 1) - px(c - 1)).abs()
+    };
+    let lo = r.saturating_sub(2).max(ridge.saturating_sub(2));
+    let hi = (r + 2).min(ridge + 2).min(n_across - 1);
+    let Some(best) = (lo..=hi).max_by(|&i, &j| {
+        steep(i)
+            .total_cmp(&steep(j))
+            .then(j.abs_diff(ridge).cmp(&i.abs_diff(ridge)))
+    }) else {
+        return r;
+    };
+    if steep(r) >= 0.5 * steep(best) {
+        r
+    } else {
+        best
+    }
+}
+
+/// Other steps of the first frame's image across the ROI than the followed edge's at
+/// `ridge` (ROI pixels across): the local maxima of the lines' mean absolute difference
+/// between neighbouring pixels that are at least a quarter of the followed edge's (a bar
+/// over half of the ROI's lines shows at half its contrast; clutter and noise stay far
+/// below) and
+/// [`MIN_SEPARATION_PX`] from it. The map chooses the edge; what the reading's windows and
+/// levels must stay clear of are the image's other steps, which a map may blur into one
+/// ridge with the edge (a learned model's map between a beam and a bright bar 5 px above
+/// it stays high all the way).
+fn image_steps(
+    gray: &GrayView<'_>,
+    across: Across,
+    roi_w: usize,
+    roi_h: usize,
+    ridge: usize,
+) -> Vec<usize> {
+    let (n_across, n_along) = across.extents(roi_w, roi_h);
+    if n_across < 3 {
+        return Vec::new();
+    }
+    let px = |a: usize, c: usize| -> f32 {
+        match across {
+            Across::Y => gray.data[(gray.roi_y + c) * gray.width + gray.roi_x + a],
+            Across::X => gray.data[(gray.roi_y + a) * gray.width + gray.roi_x + c],
+        }
+    };
+    // Step k lies between pixels k and k + 1 across.
+    let steps: Vec<f32> = (0..n_across - 1)
+        .map(|k| {
+            (0..n_along)
+                .map(|a| (px(a, k + 1) - px(a, k)).abs())
+                .sum::<f32>()
+                / n_along as f32
+        })
+        .collect();
+    let own = (ridge.saturating_sub(2)..=(ridge + 1).min(n_across - 2))
+        .map(|k| steps[k])
+        .fold(0.0f32, f32::max);
+    (1..steps.len().saturating_sub(1))
+        .filter(|&k| {
+            steps[k] >= 0.25 * own
+                && steps[k] >= steps[k - 1]
+                && steps[k] > steps[k + 1]
+                && (k.abs_diff(ridge) >= MIN_SEPARATION_PX
+                    && (k + 1).abs_diff(ridge) >= MIN_SEPARATION_PX)
+        })
+        .map(|k| if k < ridge { k } else { k + 1 })
+        .collect()
 }
 
 /// The axis across an ROI's edge when the job does not say: the one whose mean profile
