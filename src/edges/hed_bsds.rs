@@ -372,8 +372,9 @@ mod tests {
             let model = OnnxEdgeModel::new(
                 manifest(NAME),
                 &onnx_bytes(&weights, "seeded test weights"),
-                runtime,
+                &runtime.environment,
                 1,
+                crate::edges::Cuda::No,
             )
             .unwrap();
             let stream = crate::rng::Stream::new(seed, 7);

@@ -18,7 +18,7 @@ use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 
-pub use onnx_model::OnnxEdgeModel;
+pub use onnx_model::{Cuda, OnnxEdgeModel};
 
 #[derive(Debug, thiserror::Error)]
 pub enum EdgeError {

@@ -9,7 +9,15 @@ use ort::session::builder::GraphOptimizationLevel;
 use ort::value::TensorRef;
 
 use super::{ChannelOrder, CropBatch, EdgeBatch, EdgeError, EdgeModel, Manifest};
-use crate::onnxruntime::{Provider, Runtime};
+
+/// Whether a session registers CUDA's execution provider: not at all, where it can (on the
+/// CPU, with a warning, where CUDA refuses the model), or as a condition.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Cuda {
+    No,
+    Preferred,
+    Required,
+}
 
 pub struct OnnxEdgeModel {
     manifest: Manifest,
@@ -18,22 +26,22 @@ pub struct OnnxEdgeModel {
 
 impl OnnxEdgeModel {
     /// The model `manifest` describes, from its ONNX file's `bytes`, with a session of
-    /// `threads` threads on `runtime`: on CUDA where the runtime runs it (on the CPU,
-    /// with a warning, where CUDA refuses this session and `edges.provider` is auto).
+    /// `threads` threads in `environment`, on CUDA as `cuda` says.
     pub fn new(
         manifest: Manifest,
         bytes: &[u8],
-        runtime: &Runtime,
+        environment: &Environment,
         threads: usize,
+        cuda: Cuda,
     ) -> Result<Self, EdgeError> {
         let model_error = |e: ort::Error| EdgeError::Model {
             model: manifest.name.clone(),
             reason: e.to_string(),
         };
-        let session = if runtime.cuda {
-            match Self::session(&runtime.environment, bytes, threads, true) {
+        let session = if cuda != Cuda::No {
+            match Self::session(environment, bytes, threads, true) {
                 Ok(session) => Ok(session),
-                Err(e) if runtime.requested == Provider::Cuda => {
+                Err(e) if cuda == Cuda::Required => {
                     return Err(EdgeError::Runtime(format!(
                         "edges.provider is \"cuda\", but CUDA's execution provider refused the model {:?}: {e}",
                         manifest.name
@@ -44,11 +52,11 @@ impl OnnxEdgeModel {
                         "edge model {:?} runs on the CPU: CUDA's execution provider refused it: {e}",
                         manifest.name
                     );
-                    Self::session(&runtime.environment, bytes, threads, false)
+                    Self::session(environment, bytes, threads, false)
                 }
             }
         } else {
-            Self::session(&runtime.environment, bytes, threads, false)
+            Self::session(environment, bytes, threads, false)
         }
         .map_err(model_error)?;
         Ok(Self {

@@ -34,13 +34,32 @@ pub fn load(manifest_path: &Path, threads: usize) -> Result<OnnxEdgeModel, EdgeE
         reason: format!("{}: {e}", model_path.display()),
     })?;
     let runtime = crate::onnxruntime::init().map_err(EdgeError::Runtime)?;
-    OnnxEdgeModel::new(manifest, &bytes, runtime, threads).map_err(|e| match e {
+    OnnxEdgeModel::new(
+        manifest,
+        &bytes,
+        &runtime.environment,
+        threads,
+        cuda_use(runtime),
+    )
+    .map_err(|e| match e {
         EdgeError::Model { model, reason } => EdgeError::Model {
             model,
             reason: format!("{}: {reason}", model_path.display()),
         },
         e => e,
     })
+}
+
+/// How sessions on `runtime` use CUDA: not where it runs on the CPU, as a condition where
+/// `edges.provider` is "cuda", else where CUDA takes the model.
+fn cuda_use(runtime: &crate::onnxruntime::Runtime) -> crate::edges::Cuda {
+    use crate::edges::Cuda;
+    use crate::onnxruntime::Provider;
+    match (runtime.cuda, runtime.requested) {
+        (false, _) => Cuda::No,
+        (true, Provider::Cuda) => Cuda::Required,
+        (true, _) => Cuda::Preferred,
+    }
 }
 
 /// The built-in model's manifest and file, shipped in `models/`.
