@@ -589,7 +589,7 @@ mod tests {
         let err = Config::load_with(Some(&file), env_of(&[]))
             .unwrap_err()
             .to_string();
-        assert!(err.contains("provider") || err.contains("gpu"), "{err}");
+        assert!(err.contains("gpu") && err.contains("cuda"), "{err}");
     }
 
     #[test]

@@ -1035,6 +1035,15 @@ pub(super) fn map_at(map: &EdgeView<'_>, across: Across, a: usize, c: usize) -> 
     map.data[(map.roi_y + y) * map.width + map.roi_x + x]
 }
 
+/// The image at (along `a`, across `c`), ROI pixels: [`map_at`]'s twin for the gray crop.
+fn gray_at(gray: &GrayView<'_>, across: Across, a: usize, c: usize) -> f32 {
+    let (x, y) = match across {
+        Across::Y => (a, c),
+        Across::X => (c, a),
+    };
+    gray.data[(gray.roi_y + y) * gray.width + gray.roi_x + x]
+}
+
 /// The fewest lines an ROI of `n_along` lines must see its edge on: [`MIN_LINES`], and a
 /// quarter of them (see [`Unreadable::Hidden`]).
 pub(super) fn fewest_lines(n_along: usize) -> usize {
@@ -1085,10 +1094,7 @@ fn steepest_step(
     r: usize,
     ridge: usize,
 ) -> usize {
-    let px = |c: usize| match across {
-        Across::Y => gray.data[(gray.roi_y + c) * gray.width + gray.roi_x + a],
-        Across::X => gray.data[(gray.roi_y + a) * gray.width + gray.roi_x + c],
-    };
+    let px = |c: usize| gray_at(gray, across, a, c);
     let steep = |c: usize| {
         if c == 0 || c + 1 >= n_across {
             return 0.0;
@@ -1131,12 +1137,7 @@ fn image_steps(
     if n_across < 3 {
         return Vec::new();
     }
-    let px = |a: usize, c: usize| -> f32 {
-        match across {
-            Across::Y => gray.data[(gray.roi_y + c) * gray.width + gray.roi_x + a],
-            Across::X => gray.data[(gray.roi_y + a) * gray.width + gray.roi_x + c],
-        }
-    };
+    let px = |a: usize, c: usize| gray_at(gray, across, a, c);
     // Step k lies between pixels k and k + 1 across.
     let steps: Vec<f32> = (0..n_across - 1)
         .map(|k| {
