@@ -315,10 +315,12 @@ async fn jobs_are_listed_newest_first_filtered_by_state_and_paged() {
 #[tokio::test]
 async fn the_event_stream_carries_progress_and_ends_with_the_final_state() {
     let app = spawn_app().await;
-    let scene = square(96);
+    // Progress is stored every 250 ms, so the job must outlast a few of those intervals
+    // on a fast machine too: 96 frames at 5000 particles ran in a quarter of a second.
+    let scene = square(600);
     let recording = app.upload_scene(&scene).await;
     let job = app
-        .submit(&job_spec(&recording, &scene.truth(), &[0, 1], 5000))
+        .submit(&job_spec(&recording, &scene.truth(), &[0, 1], 20_000))
         .await;
     let id = job["id"].as_str().unwrap();
     let response = app.get(&format!("/v1/jobs/{id}/events")).await;
