@@ -1214,8 +1214,10 @@ pub fn mean_profiles(map: &EdgeView<'_>, roi_w: usize, roi_h: usize) -> (Vec<f32
 }
 
 /// A mean profile's interior local maxima at least half as strong as the strongest, when
-/// the strongest stands at least `min_range` above the floor; peaks closer than 4 px are
-/// one edge.
+/// the strongest stands at least `min_range` above the floor, in order across; of peaks
+/// closer than 4 px, which are one edge, the strongest stands for it (the first across
+/// did: a learned map's shoulder 2 px before its ridge stood for the edge, and took the
+/// ridge's place with a second shoulder 2 px beyond it as two edges 4 px apart).
 pub fn strong_peaks(profile: &[f32], min_range: f32) -> Vec<usize> {
     let floor = profile.iter().copied().fold(f32::MAX, f32::min);
     let top = profile.iter().copied().fold(f32::MIN, f32::max);
@@ -1223,14 +1225,20 @@ pub fn strong_peaks(profile: &[f32], min_range: f32) -> Vec<usize> {
         return Vec::new();
     }
     let level = floor + 0.5 * (top - floor);
+    let mut maxima: Vec<usize> = (1..profile.len().saturating_sub(1))
+        .filter(|&i| {
+            profile[i] >= level && profile[i] >= profile[i - 1] && profile[i] > profile[i + 1]
+        })
+        .collect();
+    // Strongest first; among equals the first across.
+    maxima.sort_by(|&i, &j| profile[j].total_cmp(&profile[i]).then(i.cmp(&j)));
     let mut peaks: Vec<usize> = Vec::new();
-    for i in 1..profile.len().saturating_sub(1) {
-        let peak =
-            profile[i] >= level && profile[i] >= profile[i - 1] && profile[i] > profile[i + 1];
-        if peak && peaks.last().is_none_or(|&p| i - p >= 4) {
+    for i in maxima {
+        if peaks.iter().all(|&p| p.abs_diff(i) >= 4) {
             peaks.push(i);
         }
     }
+    peaks.sort_unstable();
     peaks
 }
 
@@ -1728,6 +1736,27 @@ mod tests {
         let fit = robust_line(&points, 0.0);
         assert!((fit.offset - 0.1).abs() < 1e-9 && (fit.slope - 0.01).abs() < 1e-9);
         assert_eq!(fit.used, 18);
+    }
+
+    #[test]
+    fn of_maxima_within_4_px_the_strongest_stands_for_the_edge() {
+        // The student's map across a beam's top edge (between pixels 7 and 8) at a
+        // quarter of the light, scene seed 1: shoulders at 5 and 9 beside the ridge at 7.
+        let map = [
+            0.079, 0.085, 0.077, 0.172, 0.214, 0.507, 0.494, 0.840, 0.680, 0.683, 0.457, 0.245,
+            0.132, 0.075, 0.063, 0.060f32,
+        ];
+        assert_eq!(strong_peaks(&map, 0.05), vec![7]);
+        assert_eq!(
+            choose_edge(&map),
+            Some(Ok(EdgeChoice {
+                ridge: 7,
+                others: vec![]
+            }))
+        );
+        // Maxima 4 px apart are two edges, the weaker one too.
+        let two = profile(20, &[(6, 0.9), (10, 0.5)]);
+        assert_eq!(strong_peaks(&two, 0.05), vec![6, 10]);
     }
 
     #[test]
