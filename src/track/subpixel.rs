@@ -632,8 +632,17 @@ impl EdgeReading {
                 .get(deviations.len() / 2)
                 .map_or(0.0, |m| 1.4826 * m);
             let tolerance = (4.0 * sigma_n).max(MIN_CONTRAST);
+            // A second step stands 5σ above the noise of a difference, σ√2.
+            let step_floor = (5.0 * std::f64::consts::SQRT_2 * sigma_n) as f32;
             let before = lines.len();
             lines.retain(|l| plateau(l).iter().all(|&d| d <= tolerance));
+            // And a line whose final window or levels hold a second step (see
+            // [`two_steps`]): a static step where the window meets its levels is no
+            // plateau pixel off its level, but it is read as part of the edge's.
+            lines.retain(|l| {
+                let (from, to) = (l.start - level_lo, l.start + len + level_hi);
+                !two_steps(|c| px(l.along_px, c), from, to, step_floor)
+            });
             let crossed = before - lines.len();
             (lines, crossed, reach)
         };
@@ -1078,6 +1087,33 @@ fn position(
         })
         .sum();
     end as f64 - s
+}
+
+/// Whether a line's window, pixels `start..end` across, holds a second step beside the
+/// largest: a local maximum of the differences between neighbouring pixels at least a
+/// third of the largest, 2 px or more from it, with a difference between the two below
+/// half of it, and at least `floor` (gray levels: the noise's). A single step, sharp or
+/// blurred, has one run of large differences; the edge of static clutter inside the
+/// window makes a second one, and the line then reads a mix of the two (a clutter patch
+/// 3 px above a beam's edge, where a learned map's ridge had slid onto the patch's edge).
+/// Without the floor, the noise's differences (σ 3√2 at a quarter of the light) passed a
+/// third of a 38-level step often enough over a window and its levels to cost low-light
+/// scenes lines: worst MAC 0.9655 → 0.9518 at scene seed 2.
+fn two_steps(px: impl Fn(usize) -> f32, start: usize, end: usize, floor: f32) -> bool {
+    let d: Vec<f32> = (start..end.saturating_sub(1))
+        .map(|c| (px(c + 1) - px(c)).abs())
+        .collect();
+    let Some((own, &top)) = d.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)) else {
+        return false;
+    };
+    d.iter().enumerate().any(|(j, &v)| {
+        let (a, b) = (j.min(own), j.max(own));
+        v >= (top / 3.0).max(floor)
+            && b - a >= 2
+            && (j == 0 || d[j - 1] <= v)
+            && (j + 1 == d.len() || d[j + 1] <= v)
+            && d[a + 1..b].iter().copied().fold(f32::MAX, f32::min) < 0.5 * v
+    })
 }
 
 /// Line `a`'s centre across (ROI pixels): its map ridge `r`, unless the image there is
@@ -1736,6 +1772,27 @@ mod tests {
         let fit = robust_line(&points, 0.0);
         assert!((fit.offset - 0.1).abs() < 1e-9 && (fit.slope - 0.01).abs() < 1e-9);
         assert_eq!(fit.used, 18);
+    }
+
+    #[test]
+    fn a_window_holding_a_second_step_is_told_from_one_sharp_or_blurred_step() {
+        let at = |p: &[f32]| two_steps(|c| p[c], 0, p.len(), 5.0 * 2.5 * std::f32::consts::SQRT_2);
+        // A clutter patch's edge (79 → 135) 3 px before a beam's (133 → 205): line 4 of
+        // `top_06` at scene seed 1.
+        assert!(at(&[79.0, 135.0, 144.0, 133.0, 205.0]));
+        // One sharp step, split over two pixels by area coverage, and one blurred step.
+        assert!(!at(&[75.0, 75.0, 120.0, 205.0, 205.0]));
+        assert!(!at(&[75.0, 85.0, 120.0, 170.0, 200.0, 205.0]));
+        // Noise around a step of 38 levels (a quarter of the light): above a third of
+        // it, below the floor of noise σ 3.
+        let dim = [10.0, 23.0, 8.0, 11.0, 49.0, 47.0];
+        assert!(two_steps(|c| dim[c], 0, 6, 0.0));
+        assert!(!two_steps(
+            |c| dim[c],
+            0,
+            6,
+            5.0 * 3.0 * std::f32::consts::SQRT_2
+        ));
     }
 
     #[test]
