@@ -338,7 +338,7 @@ impl Meter {
                     Severity::Warning
                 },
                 format!(
-                    "{} of the {} lines across the edge are crossed by something static (a wire, an occluder's end) and are not read",
+                    "{} of the {} lines across the edge are crossed by something static (a wire, an occluder's end, clutter's edge beside the edge) and are not read",
                     r.crossed,
                     r.lines + r.crossed
                 ),

@@ -632,8 +632,6 @@ impl EdgeReading {
                 .get(deviations.len() / 2)
                 .map_or(0.0, |m| 1.4826 * m);
             let tolerance = (4.0 * sigma_n).max(MIN_CONTRAST);
-            // A second step stands 5σ above the noise of a difference, σ√2.
-            let step_floor = (5.0 * std::f64::consts::SQRT_2 * sigma_n) as f32;
             let before = lines.len();
             lines.retain(|l| plateau(l).iter().all(|&d| d <= tolerance));
             // And a line whose final window or levels hold a second step (see
@@ -641,7 +639,7 @@ impl EdgeReading {
             // plateau pixel off its level, but it is read as part of the edge's.
             lines.retain(|l| {
                 let (from, to) = (l.start - level_lo, l.start + len + level_hi);
-                !two_steps(|c| px(l.along_px, c), from, to, step_floor)
+                !two_steps(|c| px(l.along_px, c), from, to, step_floor(sigma_n))
             });
             let crossed = before - lines.len();
             (lines, crossed, reach)
@@ -1089,11 +1087,11 @@ fn position(
     end as f64 - s
 }
 
-/// Whether a line's window, pixels `start..end` across, holds a second step beside the
-/// largest: a local maximum of the differences between neighbouring pixels at least a
-/// third of the largest, 2 px or more from it, with a difference between the two below
-/// half of it, and at least `floor` (gray levels: the noise's). A single step, sharp or
-/// blurred, has one run of large differences; the edge of static clutter inside the
+/// Whether a line's pixels `start..end` across hold a second step beside the largest: a
+/// local maximum of the differences between neighbouring pixels that is at least a third
+/// of the largest and at least `floor` (gray levels, see [`step_floor`]), 2 px or more
+/// from the largest, with a difference between the two below half of it. A single step,
+/// sharp or blurred, has one run of large differences; the edge of static clutter inside the
 /// window makes a second one, and the line then reads a mix of the two (a clutter patch
 /// 3 px above a beam's edge, where a learned map's ridge had slid onto the patch's edge).
 /// Without the floor, the noise's differences (σ 3√2 at a quarter of the light) passed a
@@ -1114,6 +1112,12 @@ fn two_steps(px: impl Fn(usize) -> f32, start: usize, end: usize, floor: f32) ->
             && (j + 1 == d.len() || d[j + 1] <= v)
             && d[a + 1..b].iter().copied().fold(f32::MAX, f32::min) < 0.5 * v
     })
+}
+
+/// The least difference between neighbouring pixels that [`two_steps`] takes for a step
+/// where the pixels' noise is `sigma` gray levels: 5σ of a difference's noise, σ√2.
+fn step_floor(sigma: f64) -> f32 {
+    (5.0 * std::f64::consts::SQRT_2 * sigma) as f32
 }
 
 /// Line `a`'s centre across (ROI pixels): its map ridge `r`, unless the image there is
@@ -1292,7 +1296,8 @@ pub struct Setup {
     pub ridge: usize,
     pub others: Vec<usize>,
     /// Lines that see the edge but were left out for a pixel off both levels (a static
-    /// occluder crossing them).
+    /// occluder crossing them) or a second step in their window or levels (static
+    /// clutter's edge beside the edge, see [`two_steps`]).
     pub crossed: usize,
     /// Strong edges across the other axis (ROI pixels along the followed edge): an
     /// occluder's or a corner's, which hide or bend part of the followed edge.
@@ -1776,7 +1781,8 @@ mod tests {
 
     #[test]
     fn a_window_holding_a_second_step_is_told_from_one_sharp_or_blurred_step() {
-        let at = |p: &[f32]| two_steps(|c| p[c], 0, p.len(), 5.0 * 2.5 * std::f32::consts::SQRT_2);
+        // Noise σ 2.5, the cantilever's.
+        let at = |p: &[f32]| two_steps(|c| p[c], 0, p.len(), step_floor(2.5));
         // A clutter patch's edge (79 → 135) 3 px before a beam's (133 → 205): line 4 of
         // `top_06` at scene seed 1.
         assert!(at(&[79.0, 135.0, 144.0, 133.0, 205.0]));
@@ -1787,12 +1793,7 @@ mod tests {
         // it, below the floor of noise σ 3.
         let dim = [10.0, 23.0, 8.0, 11.0, 49.0, 47.0];
         assert!(two_steps(|c| dim[c], 0, 6, 0.0));
-        assert!(!two_steps(
-            |c| dim[c],
-            0,
-            6,
-            5.0 * 3.0 * std::f32::consts::SQRT_2
-        ));
+        assert!(!two_steps(|c| dim[c], 0, 6, step_floor(3.0)));
     }
 
     #[test]
