@@ -1297,7 +1297,7 @@ pub struct Setup {
     pub others: Vec<usize>,
     /// Lines that see the edge but were left out for a pixel off both levels (a static
     /// occluder crossing them) or a second step in their window or levels (static
-    /// clutter's edge beside the edge, see [`two_steps`]).
+    /// clutter's edge beside the edge, see `two_steps`).
     pub crossed: usize,
     /// Strong edges across the other axis (ROI pixels along the followed edge): an
     /// occluder's or a corner's, which hide or bend part of the followed edge.
