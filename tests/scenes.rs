@@ -81,6 +81,26 @@ fn an_roi_whose_axis_its_own_map_leaves_open_takes_the_axis_of_the_others() {
     assert_modes("occluders, hed-student, 600 frames", &s, 5e-4, 0.98);
 }
 
+#[test]
+fn beside_clutter_the_student_s_lines_follow_the_edge_the_roi_was_drawn_on() {
+    // Scene seed 1, `top_06`: a static clutter patch 3 px above the beam's edge and the
+    // distractor's bar above it. The student's map marks the patch's edge more than the
+    // beam's on six lines; followed there, those lines read the patch's static step and
+    // the ROI's TRAC fell to 0.954 (0.984 with the built-in model). Its neighbours read
+    // 0.98–0.99.
+    let student = hedpf::models::load(&hedpf::models::student_manifest_path(), 2).unwrap();
+    let mut beam = with_hazards(scenes::user_beam(600), &[Hazard::Distractor], 31.0);
+    beam.seed = 1;
+    let s = scenes::score(&beam, "hed-pf", 5000, &student);
+    assert!(s.tracs[6] > 0.975, "{:?}", s.tracs);
+    assert_modes(
+        "distractor, scene seed 1, hed-student, 600 frames",
+        &s,
+        5e-4,
+        0.98,
+    );
+}
+
 /// The figures, on 1200 frames: the clean beam (#15 part 2) and each hard scene
 /// (part 4).
 #[test]

@@ -368,7 +368,7 @@ impl EdgeReading {
         let low = profile.iter().copied().fold(f32::MAX, f32::min);
         let rough: Vec<(f64, f64, f64)> = (0..n_along)
             .map(|a| {
-                let r = search(a, ridge, 3);
+                let r = nearest_maximum(|c| at(a, c), n_across, ridge, 3, low);
                 // Weighed by the ridge's strength: a line behind an occluder has none.
                 let strength = (at(a, r) - low).max(0.0) as f64;
                 (a as f64 + 0.5 - mid, r as f64, strength * strength)
@@ -1087,6 +1087,38 @@ fn position(
     end as f64 - s
 }
 
+/// A line's rough ridge: of the map's maxima (`map` across, `n` pixels) within `reach` px
+/// of the profile's `ridge` that stand at least half as high above `low` as the strongest
+/// value there, the nearest the ridge (then the stronger). The strongest value alone led
+/// lines astray beside clutter, whose edge a learned map can mark more than the edge the
+/// profile chose: a clutter patch 3 px above a beam's edge drew six lines of `top_06`
+/// (scene seed 1, `hed-student`) onto the patch's edge, and its TRAC fell to 0.954.
+fn nearest_maximum(
+    map: impl Fn(usize) -> f32,
+    n: usize,
+    ridge: usize,
+    reach: usize,
+    low: f32,
+) -> usize {
+    let (lo, hi) = (ridge.saturating_sub(reach), (ridge + reach).min(n - 1));
+    let strongest = (lo..=hi)
+        .max_by(|&i, &j| map(i).total_cmp(&map(j)))
+        .expect("a non-empty range");
+    let half = low + 0.5 * (map(strongest) - low);
+    (lo..=hi)
+        .filter(|&c| {
+            map(c) >= half
+                && (c == 0 || map(c) >= map(c - 1))
+                && (c + 1 == n || map(c) >= map(c + 1))
+        })
+        .min_by(|&i, &j| {
+            i.abs_diff(ridge)
+                .cmp(&j.abs_diff(ridge))
+                .then(map(j).total_cmp(&map(i)))
+        })
+        .unwrap_or(strongest)
+}
+
 /// Whether a line's pixels `start..end` across hold a second step beside the largest: a
 /// local maximum of the differences between neighbouring pixels that is at least a third
 /// of the largest and at least `floor` (gray levels, see [`step_floor`]), 2 px or more
@@ -1794,6 +1826,25 @@ mod tests {
         let dim = [10.0, 23.0, 8.0, 11.0, 49.0, 47.0];
         assert!(two_steps(|c| dim[c], 0, 6, 0.0));
         assert!(!two_steps(|c| dim[c], 0, 6, step_floor(3.0)));
+    }
+
+    #[test]
+    fn a_line_s_rough_ridge_is_its_map_s_maximum_nearest_the_profile_s_ridge() {
+        // Column 0 of `top_06` (scene seed 1, distractor), the student's map: a clutter
+        // patch's edge at 4 marked more (0.71) than the beam's at 6–7 (0.60), the ridge 6.
+        let map = [
+            0.85, 0.76, 0.83, 0.43, 0.71, 0.43, 0.60, 0.44, 0.39, 0.45, 0.19, 0.01, 0.02, 0.0, 0.0,
+            0.0f32,
+        ];
+        assert_eq!(nearest_maximum(|c| map[c], 16, 6, 3, 0.0), 6);
+        // A maximum below half the strongest is no ridge; with no maximum in reach, the
+        // strongest value there.
+        let weak = [0.1, 0.9, 0.2, 0.3, 0.2, 0.1, 0.1f32];
+        assert_eq!(nearest_maximum(|c| weak[c], 7, 3, 3, 0.1), 1);
+        assert_eq!(nearest_maximum(|c| weak[c], 7, 5, 1, 0.1), 4);
+        // Equally near: the stronger.
+        let two = [0.1, 0.5, 0.1, 0.7, 0.1f32];
+        assert_eq!(nearest_maximum(|c| two[c], 5, 2, 3, 0.0), 3);
     }
 
     #[test]
