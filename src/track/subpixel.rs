@@ -352,11 +352,11 @@ impl EdgeReading {
         let (lo, level_lo) = side(before.map(|&o| (ridge - o).saturating_sub(2)));
         let (hi, level_hi) = side(after.map(|&o| (o - ridge).saturating_sub(2)));
         let at = |a: usize, c: usize| map_at(map, across, a, c);
-        // The ridge line by line: each line's strongest map value within 3 px of the
-        // profile's ridge, a robust straight line through those weighed by their strength
-        // (so a slanted edge is
-        // followed, and a line where an occluder's edge is stronger does not lead its
-        // neighbours astray), then each line's strongest value within a pixel of it.
+        // The ridge line by line: each line's map maximum within 3 px of the profile's
+        // ridge nearest it (see [`nearest_maximum`]), a robust straight line through those
+        // weighed by their strength (so a slanted edge is followed, and a line where an
+        // occluder's edge is stronger does not lead its neighbours astray), then each
+        // line's strongest value within a pixel of it.
         let search = |a: usize, near: usize, reach: usize| {
             let lo = near.saturating_sub(reach);
             let hi = (near + reach).min(n_across - 1);
