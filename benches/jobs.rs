@@ -4,7 +4,8 @@
 //! and `hedpf run` once more with the filter on the edge map (`"reading": "map"`), the
 //! tracker as it was before the sub-pixel reading, for its cost and accuracy beside it.
 //!
-//! `cargo bench --bench jobs` (`HEDPF_BENCH_CASES=square` or `=cantilever` for one;
+//! `cargo bench --bench jobs` (`HEDPF_BENCH_CASES=square`, `=cantilever` or
+//! `=cantilever-16x15` for one, by name;
 //! `HEDPF_BENCH_EDGE_MODELS=hed-student,hed-bsds` for the learned models run on the
 //! cantilever beside builtin, default `hed-student`).
 
@@ -212,7 +213,7 @@ fn main() -> anyhow::Result<()> {
     let mut by_model = Vec::new();
     for case in cases
         .iter()
-        .filter(|c| only.is_empty() || only.contains(c.name))
+        .filter(|c| only.is_empty() || only.split(',').any(|w| w.trim() == c.name))
     {
         let work = tempfile::tempdir()?;
         let video = work.path().join("video");

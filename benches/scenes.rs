@@ -3,15 +3,73 @@
 //! the weakest mode 0.015 px at the tip), then behind a lens, with occluders, a clipped
 //! hot spot, a distractor edge moving at 31 Hz, and at a quarter of the light. Prints the
 //! README's table: modes found within 0.05 %, spurious peaks, the worst ODS MAC, the
-//! median TRAC, ROIs left out.
+//! median TRAC, ROIs left out. Then #15's clean square (psf 0, noise σ 3, 0.7 px at 7 Hz):
+//! HED-PF's TRAC, RMSE and gain across its two edges, on the same edge model.
 //!
 //! `cargo bench --bench scenes` (`HEDPF_BENCH_SCENES=occluders,hot` for some scenes, by
 //! substring; `HEDPF_BENCH_METHODS=hed-pf` for some methods; `HEDPF_BENCH_EDGE_MODEL`
 //! for another edge model than `builtin`; `HEDPF_BENCH_SEED=N` for a scene the tests
-//! have not seen: other clutter, occluders, hot spot and noise).
+//! have not seen: other clutter, occluders, hot spot and noise; `HEDPF_BENCH_SCENES=square`
+//! for the square alone).
 
 #[path = "../tests/common/scenes.rs"]
 mod scenes;
+
+use hedpf::edges::EdgeModel;
+use hedpf::job::{Job, JobLimits, JobSpec};
+use hedpf::modal::fit::{amplitude_at, rmse};
+use hedpf::modal::trac::trac;
+use hedpf::synth::{Scene, SceneSource, Square};
+
+/// #15's clean square (psf 0, noise σ 3, 0.7 px at 7 Hz, 250 frames at 250 fps, M = 5000,
+/// the tests' scene seed 23 unless `seed`), tracked by HED-PF on `model`: TRAC, RMSE and
+/// gain at 7 Hz across the right and the bottom edge.
+fn square_row(model: &dyn EdgeModel, seed: Option<u64>) -> String {
+    let square = Square {
+        noise_sigma: 3.0,
+        amplitude_px: 0.7,
+        frequency_hz: 7.0,
+        psf_px: 0.0,
+        seed: seed.unwrap_or(23),
+        ..Square::default()
+    };
+    let truth = square.truth();
+    let spec: JobSpec = serde_json::from_value(serde_json::json!({
+        "rois": truth.rois[..2].iter().map(|r| serde_json::json!({
+            "name": r.name, "x": r.x, "y": r.y, "width": r.width, "height": r.height
+        })).collect::<Vec<_>>(),
+        "particles": 5000,
+        "seed": 4,
+    }))
+    .expect("a spec");
+    let job = Job::parse(
+        &spec,
+        truth.recording(),
+        |m| m == "builtin",
+        &JobLimits::default(),
+    )
+    .expect("a valid job");
+    let d = hedpf::pipeline::run(&job, &SceneSource(&square), model, &hedpf::pipeline::Quiet)
+        .expect("the job runs")
+        .displacements;
+    let edges = [
+        (&d.series[0].dx, &truth.rois[0].dx),
+        (&d.series[1].dy, &truth.rois[1].dy),
+    ];
+    let cell = |f: &dyn Fn(&[f64], &[f64]) -> f64, digits: usize| {
+        edges
+            .iter()
+            .map(|(got, want)| format!("{:.*}", digits, f(got, want)))
+            .collect::<Vec<_>>()
+            .join(" / ")
+    };
+    format!(
+        "| square, psf 0, noise σ 3, 0.7 px at 7 Hz | {} | {} px | {} |",
+        cell(&|g, w| trac(g, w), 5),
+        cell(&|g, w| rmse(g, w), 4),
+        cell(&|g, _| amplitude_at(g, 7.0, 250.0) / 0.7, 4),
+    )
+}
 
 fn main() {
     let name = std::env::var("HEDPF_BENCH_EDGE_MODEL").unwrap_or_else(|_| "builtin".into());
@@ -29,6 +87,7 @@ fn main() {
     let seed: Option<u64> = std::env::var("HEDPF_BENCH_SEED")
         .ok()
         .map(|v| v.parse().expect("HEDPF_BENCH_SEED is an integer"));
+    let square = wanted("HEDPF_BENCH_SCENES", "square") && wanted("HEDPF_BENCH_METHODS", "hed-pf");
     for (name, mut beam) in scenes::scenes(1200) {
         if !wanted("HEDPF_BENCH_SCENES", name) {
             continue;
@@ -56,5 +115,10 @@ fn main() {
                 eprintln!("  left out: {}", s.left_out.join("; "));
             }
         }
+    }
+    if square {
+        println!("\n| scene (HED-PF) | TRAC right / bottom | RMSE right / bottom | gain at 7 Hz |");
+        println!("|---|---:|---:|---:|");
+        println!("{}", square_row(model, seed));
     }
 }
