@@ -19,27 +19,20 @@ use hedpf::edges::EdgeModel;
 use hedpf::job::{Job, JobLimits, JobSpec};
 use hedpf::modal::fit::{amplitude_at, rmse};
 use hedpf::modal::trac::trac;
-use hedpf::synth::{Scene, SceneSource, Square};
+use hedpf::synth::{Scene, SceneSource};
 
-/// #15's clean square (psf 0, noise σ 3, 0.7 px at 7 Hz, 250 frames at 250 fps, M = 5000,
-/// the tests' scene seed 23 unless `seed`), tracked by HED-PF on `model`: TRAC, RMSE and
-/// gain at 7 Hz across the right and the bottom edge.
+/// #15's clean square ([`scenes::sharp_square`], the test's scene unless `seed`, M = 5000),
+/// tracked by HED-PF on `model`: TRAC, RMSE and gain at 7 Hz across the right and the
+/// bottom edge.
 fn square_row(model: &dyn EdgeModel, seed: Option<u64>) -> String {
-    let square = Square {
-        noise_sigma: 3.0,
-        amplitude_px: 0.7,
-        frequency_hz: 7.0,
-        psf_px: 0.0,
-        seed: seed.unwrap_or(23),
-        ..Square::default()
-    };
+    let square = scenes::sharp_square(seed.unwrap_or(scenes::SHARP_SQUARE_SEED));
     let truth = square.truth();
     let spec: JobSpec = serde_json::from_value(serde_json::json!({
         "rois": truth.rois[..2].iter().map(|r| serde_json::json!({
             "name": r.name, "x": r.x, "y": r.y, "width": r.width, "height": r.height
         })).collect::<Vec<_>>(),
         "particles": 5000,
-        "seed": 4,
+        "seed": scenes::SHARP_SQUARE_JOB_SEED,
     }))
     .expect("a spec");
     let job = Job::parse(

@@ -1,5 +1,8 @@
 //! Accuracy of the vision core against synthetic videos whose motion is known exactly.
 
+mod common;
+
+use common::scenes;
 use hedpf::edges::OnnxEdgeModel;
 use hedpf::job::{Job, JobLimits, JobSpec};
 use hedpf::modal::fit::{amplitude_at, rmse};
@@ -116,16 +119,12 @@ fn square_rmse(square: &Square, methods: &[serde_json::Value]) -> Vec<[f64; 2]> 
 /// at least as accurate on both edges.
 #[test]
 fn sharp_edges_are_tracked_without_peak_locking_at_least_as_well_as_template_matching() {
-    let square = Square {
-        noise_sigma: 3.0,
-        amplitude_px: 0.7,
-        frequency_hz: 7.0,
-        psf_px: 0.0,
-        seed: 23,
-        ..Square::default()
-    };
+    let square = scenes::sharp_square(scenes::SHARP_SQUARE_SEED);
     let truth = square.truth();
-    let out = run(&square, &job_for(&truth, &[0, 1], 5000, 4));
+    let out = run(
+        &square,
+        &job_for(&truth, &[0, 1], 5000, scenes::SHARP_SQUARE_JOB_SEED),
+    );
     let mut hed = [0.0; 2];
     for (k, (got, want)) in across_edges(&out, &truth).into_iter().enumerate() {
         let t = trac(got, want);

@@ -13,7 +13,25 @@ use hedpf::job::{Job, JobLimits, JobSpec};
 use hedpf::modal;
 use hedpf::pipeline;
 use hedpf::synth::SceneSource;
-use hedpf::synth::{Cantilever, Mode, Scene};
+use hedpf::synth::{Cantilever, Mode, Scene, Square};
+
+/// #15's clean square: perfectly sharp edges (psf 0), 0.7 px at 7 Hz, noise σ 3, 250
+/// frames at 250 fps; `tests/vision.rs` tracks it at scene seed 23 with job seed
+/// [`SHARP_SQUARE_JOB_SEED`], and `benches/scenes.rs` on each edge model.
+pub fn sharp_square(seed: u64) -> Square {
+    Square {
+        noise_sigma: 3.0,
+        amplitude_px: 0.7,
+        frequency_hz: 7.0,
+        psf_px: 0.0,
+        seed,
+        ..Square::default()
+    }
+}
+
+/// The scene seed and the job seed of the sharp square's test.
+pub const SHARP_SQUARE_SEED: u64 = 23;
+pub const SHARP_SQUARE_JOB_SEED: u64 = 4;
 
 /// The user's beam: other amplitudes and phases than the default scene's.
 pub fn user_beam(frames: usize) -> Cantilever {
