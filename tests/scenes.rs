@@ -86,13 +86,21 @@ fn beside_clutter_the_student_s_lines_follow_the_edge_the_roi_was_drawn_on() {
     // Scene seed 1, `top_06`: a static clutter patch 3 px above the beam's edge and the
     // distractor's bar above it. The student's map marks the patch's edge more than the
     // beam's on six lines; followed there, those lines read the patch's static step and
-    // the ROI's TRAC fell to 0.954 (0.984 with the built-in model). Its neighbours read
-    // 0.98–0.99.
+    // the ROI's TRAC was 0.949 on these 600 frames. Following the beam's edge it reads
+    // what the built-in model's map gives on the same frames (measured 0.982 and 0.984),
+    // and its neighbours 0.99.
     let student = hedpf::models::load(&hedpf::models::student_manifest_path(), 2).unwrap();
     let mut beam = with_hazards(scenes::user_beam(600), &[Hazard::Distractor], 31.0);
     beam.seed = 1;
     let s = scenes::score(&beam, "hed-pf", 5000, &student);
+    let b = scenes::score(&beam, "hed-pf", 5000, &builtin());
     assert!(s.tracs[6] > 0.975, "{:?}", s.tracs);
+    assert!(
+        s.tracs[6] >= b.tracs[6] - 0.01,
+        "student {:?}, builtin {:?}",
+        s.tracs,
+        b.tracs
+    );
     assert_modes(
         "distractor, scene seed 1, hed-student, 600 frames",
         &s,
