@@ -358,11 +358,7 @@ impl EdgeReading {
         // occluder's edge is stronger does not lead its neighbours astray), then each
         // line's strongest value within a pixel of it.
         let search = |a: usize, near: usize, reach: usize| {
-            let lo = near.saturating_sub(reach);
-            let hi = (near + reach).min(n_across - 1);
-            (lo..=hi)
-                .max_by(|&i, &j| at(a, i).total_cmp(&at(a, j)))
-                .expect("a non-empty range")
+            strongest_near(|c| at(a, c), n_across, near, reach)
         };
         let mid = n_along as f64 / 2.0;
         let low = profile.iter().copied().fold(f32::MAX, f32::min);
@@ -1087,6 +1083,14 @@ fn position(
     end as f64 - s
 }
 
+/// The pixel of the strongest map value (`map` across, `n` pixels) within `reach` px of
+/// `near`.
+fn strongest_near(map: impl Fn(usize) -> f32, n: usize, near: usize, reach: usize) -> usize {
+    (near.saturating_sub(reach)..=(near + reach).min(n - 1))
+        .max_by(|&i, &j| map(i).total_cmp(&map(j)))
+        .expect("a non-empty range")
+}
+
 /// A line's rough ridge: of the map's maxima (`map` across, `n` pixels) within `reach` px
 /// of the profile's `ridge` that stand at least half as high above `low` as the strongest
 /// value there, the nearest the ridge (then the stronger). The strongest value alone led
@@ -1101,9 +1105,7 @@ fn nearest_maximum(
     low: f32,
 ) -> usize {
     let (lo, hi) = (ridge.saturating_sub(reach), (ridge + reach).min(n - 1));
-    let strongest = (lo..=hi)
-        .max_by(|&i, &j| map(i).total_cmp(&map(j)))
-        .expect("a non-empty range");
+    let strongest = strongest_near(&map, n, ridge, reach);
     let half = low + 0.5 * (map(strongest) - low);
     (lo..=hi)
         .filter(|&c| {
