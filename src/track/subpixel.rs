@@ -358,7 +358,7 @@ impl EdgeReading {
         // occluder's edge is stronger does not lead its neighbours astray), then each
         // line's strongest value within a pixel of it.
         let search = |a: usize, near: usize, reach: usize| {
-            strongest_near(|c| at(a, c), n_across, near, reach)
+            strongest_in(|c| at(a, c), around(near, reach, n_across))
         };
         let mid = n_along as f64 / 2.0;
         let low = profile.iter().copied().fold(f32::MAX, f32::min);
@@ -1083,10 +1083,14 @@ fn position(
     end as f64 - s
 }
 
-/// The pixel of the strongest map value (`map` across, `n` pixels) within `reach` px of
-/// `near`.
-fn strongest_near(map: impl Fn(usize) -> f32, n: usize, near: usize, reach: usize) -> usize {
-    (near.saturating_sub(reach)..=(near + reach).min(n - 1))
+/// The pixels of a line `n` pixels long within `reach` px of `near`.
+fn around(near: usize, reach: usize, n: usize) -> std::ops::RangeInclusive<usize> {
+    near.saturating_sub(reach)..=(near + reach).min(n - 1)
+}
+
+/// The pixel of the strongest map value (`map` across) among `pixels`.
+fn strongest_in(map: impl Fn(usize) -> f32, pixels: std::ops::RangeInclusive<usize>) -> usize {
+    pixels
         .max_by(|&i, &j| map(i).total_cmp(&map(j)))
         .expect("a non-empty range")
 }
@@ -1104,10 +1108,10 @@ fn nearest_maximum(
     reach: usize,
     low: f32,
 ) -> usize {
-    let (lo, hi) = (ridge.saturating_sub(reach), (ridge + reach).min(n - 1));
-    let strongest = strongest_near(&map, n, ridge, reach);
+    let pixels = around(ridge, reach, n);
+    let strongest = strongest_in(&map, pixels.clone());
     let half = low + 0.5 * (map(strongest) - low);
-    (lo..=hi)
+    pixels
         .filter(|&c| {
             map(c) >= half
                 && (c == 0 || map(c) >= map(c - 1))

@@ -16,7 +16,7 @@ use hedpf::synth::SceneSource;
 use hedpf::synth::{Cantilever, Mode, Scene, Square};
 
 /// #15's clean square: perfectly sharp edges (psf 0), 0.7 px at 7 Hz, noise σ 3, 250
-/// frames at 250 fps; `tests/vision.rs` tracks it at scene seed 23 with job seed
+/// frames at 250 fps; `tests/vision.rs` tracks it at [`SHARP_SQUARE_SEED`] with
 /// [`SHARP_SQUARE_JOB_SEED`], and `benches/scenes.rs` on each edge model.
 pub fn sharp_square(seed: u64) -> Square {
     Square {
@@ -29,8 +29,9 @@ pub fn sharp_square(seed: u64) -> Square {
     }
 }
 
-/// The scene seed and the job seed of the sharp square's test.
+/// The scene seed of the sharp square's test.
 pub const SHARP_SQUARE_SEED: u64 = 23;
+/// The job seed (the particle filter's draws) of the sharp square's test.
 pub const SHARP_SQUARE_JOB_SEED: u64 = 4;
 
 /// The user's beam: other amplitudes and phases than the default scene's.
