@@ -122,31 +122,26 @@ fn every_scene_finds_the_four_modes() {
                 assert_modes(name, &s, 2e-4, 0.995);
                 assert!(s.median_trac >= 0.995, "{}", s.median_trac);
             }
-            // A quarter of the light: the edge's step is 20–37 gray levels against noise
-            // σ 3, each ROI reads 0.03–0.06 px rms of error, and the weakest mode's
-            // amplitudes over the 16 ROIs have Σa² = 8.9e-4 px². White noise of that rms
-            // leaves its fitted shape 1 − MAC ≈ 16·2σ²/(N·Σa²) ≈ 0.04 from the truth
-            // (σ 0.038 px, N 1200): the bound. Measured 0.976–0.985 (the error is not
-            // white: less of it lies at 500 Hz); the issue asks 0.98, see the README.
-            "low light, noise σ 3" => assert_modes(name, &s, 5e-4, 0.96),
+            // A quarter of the light: the edge's step is 20–43 gray levels against noise
+            // σ 3, each ROI reads 0.02–0.06 px rms of error (the Cramér–Rao bound for its
+            // pixels is 0.018–0.033), and the weakest mode's amplitudes over the 16 ROIs
+            // have Σa² = 8.9e-4 px². White noise of that rms leaves its fitted shape
+            // 1 − MAC ≈ 16·2σ²/(N·Σa²) ≈ 0.03 from the truth (σ 0.033 px, N 1200): the
+            // bound. Measured 0.978–0.990 over four seeds (the error is not white: less
+            // of it lies at 500 Hz); the issue asks 0.98, see the README.
+            "low light, noise σ 3" => assert_modes(name, &s, 5e-4, 0.97),
             _ => assert_modes(name, &s, 5e-4, 0.98),
         }
         // On the hard scenes HED-PF also beats both baselines on the same frames: a
         // worse shape or median TRAC than either's is a regression (part 4).
         if !name.starts_with("clean") {
-            // In low light the weakest mode's shape is noise-limited for every method
-            // (above): its 1 − MAC of 0.02–0.04 moves by ±0.01 from seed to seed (HED-PF
-            // 0.9655–0.9805 over four seeds, PME 0.926–0.976), so there it must be PME's
-            // within that scatter; its median TRAC, which averages 16 ROIs, must beat it.
-            let margin = if name.starts_with("low light") {
-                0.01
-            } else {
-                0.0
-            };
+            // In low light too, where the weakest mode's shape is noise-limited for
+            // every method (above): HED-PF read 0.978–0.990 over four seeds, PME
+            // 0.926–0.976, at least 0.014 less on each.
             for method in ["pme", "template"] {
                 let b = scenes::score(&beam, method, 5000, &model);
                 assert!(
-                    s.min_mac() >= b.min_mac() - margin && s.median_trac >= b.median_trac,
+                    s.min_mac() >= b.min_mac() && s.median_trac >= b.median_trac,
                     "{name}: hed-pf MAC {:.4} TRAC {:.4}, {method} {:.4} {:.4}",
                     s.min_mac(),
                     s.median_trac,

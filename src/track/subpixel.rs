@@ -113,6 +113,9 @@ struct Line {
     first_about: f64,
     /// Weight in the fit: contrast².
     weight: f64,
+    /// The sum of the line's residuals about the frames' fits, and how many: see
+    /// [`Line::offset_from_first`].
+    residuals: (f64, u32),
 }
 
 /// What the reading found in one frame.
@@ -180,8 +183,8 @@ pub struct EdgeReading {
     first_margin: f64,
     /// The lines' profiles over the frames read so far (to [`BLUR_FRAMES`]): by each
     /// pixel's distance from the edge, in bins of [`BLUR_BIN_PX`] (the middle bin's
-    /// lower end at 0), the sums of weight, weight·f and weight·f².
-    blur_bins: Vec<[f64; 3]>,
+    /// lower end at 0), the sums of weight, weight·f and weight·f², and the pixels.
+    blur_bins: Vec<[f64; 4]>,
     blur_frames: u32,
 }
 
@@ -190,14 +193,47 @@ pub struct EdgeReading {
 /// they move from the line's to its own smoothly, without a step in the reading.
 const PRIOR_FRAMES: f64 = 16.0;
 
+/// Frames of no residual a line's [`Line::offset_from_first`] is weighed against.
+const RESIDUAL_PRIOR_FRAMES: f64 = 4.0;
+/// A line's residual about a frame's fit counts toward its offset from its first reading
+/// only within this, px: beyond it the line read something else that frame (an occluder's
+/// edge, a clipped highlight).
+const RESIDUAL_LIMIT_PX: f64 = 1.0;
+
 impl Line {
-    /// The levels pixel `c` (crop index) is read between.
+    /// The levels pixel `c` (crop index) is read between: its own plateau means, weighed
+    /// against those of its neighbour on each side (before it for the level before the
+    /// edge, after it for the level after), which are weighed against the line's. The
+    /// pixel that holds a slowly moving edge is never wholly on either side, and its two
+    /// parts show its neighbours' levels more nearly than the line's, 4–7 px away: on
+    /// the line's, with the second pass's window narrowed to the transition, low light's
+    /// `top_01` at seed 1 read 0.50 of its motion (TRAC 0.12; 0.27 on the neighbours').
     fn levels_at(&self, c: usize) -> (f64, f64) {
-        let own = |(sum, n): (f64, u32), line: f64| {
-            (sum + PRIOR_FRAMES * line) / (f64::from(n) + PRIOR_FRAMES)
+        let own = |(sum, n): (f64, u32), prior: f64| {
+            (sum + PRIOR_FRAMES * prior) / (f64::from(n) + PRIOR_FRAMES)
         };
         let [low, high] = self.plateau[c];
-        (own(low, self.low), own(high, self.high))
+        let before = c
+            .checked_sub(1)
+            .map_or(self.low, |b| own(self.plateau[b][0], self.low));
+        let after = self
+            .plateau
+            .get(c + 1)
+            .map_or(self.high, |a| own(a[1], self.high));
+        (own(low, before), own(high, after))
+    }
+
+    /// How far the line's edge lies from its first reading, beyond the fit's
+    /// displacement: the mean of its residuals about the fits so far, shrunk toward 0 as
+    /// if [`RESIDUAL_PRIOR_FRAMES`] frames had read none. The first reading has one
+    /// frame's noise (0.13 px a line in low light), the same in every frame; subtracted,
+    /// the lines the fit weighs are each other's straight line but for this frame's
+    /// noise, so a line the robust weights turn down or up for a frame no longer moves
+    /// the fit by its first reading's error, and the second pass's window centres on
+    /// where the line's edge is, not on where its first frame put it.
+    fn offset_from_first(&self) -> f64 {
+        let (sum, n) = self.residuals;
+        sum / (f64::from(n) + RESIDUAL_PRIOR_FRAMES)
     }
 
     /// Adds this frame's pixels that lie wholly before or after the edge at `at` (crop
@@ -291,9 +327,13 @@ const STATIC_STEP_NOISES: f64 = 10.0;
 const STATIC_STEP_MISFIT: f64 = 0.004;
 /// Floor of the robust scale of the lines' residuals, px.
 const SCALE_FLOOR: f64 = 0.005;
-/// How far beyond its reach and its fit's error an edge may be from the frame's first fit
-/// in the second pass, px.
-const REREAD_SLACK_PX: f64 = 0.1;
+/// How far beyond its reach and three times its fit's error an edge may be from the
+/// frame's first fit in the second pass: half the lens blur σ (so that a pixel taken for
+/// plateau holds at most Φ(−3.5) of a blurred step), nothing for a sharp edge, whose
+/// transition ends half a pixel from it. Each 0.1 px of slack widens a line's read pixels
+/// by 0.2 px: with 0.1 px for every edge, low light's ROIs over four seeds read 7 % more
+/// noise variance.
+const REREAD_SLACK_SIGMAS: f64 = 0.5;
 /// The lens blurs tried, σ = 0.05·i px for i in 0..31 (to 1.5 px), and the frames whose
 /// lines refine the first frame's fit of it. One frame's mean profile over 15 lines in
 /// low light (σ 3 on a step of 16) fitted σ up to 0.4 px to perfectly sharp edges, and
@@ -304,6 +344,11 @@ const BLUR_FRAMES: u32 = 32;
 /// The bins of a pixel's distance from the edge that the blur is fitted on, px (a bin's
 /// spread is that of a blur of 0.006 px).
 const BLUR_BIN_PX: f64 = 0.02;
+/// The sharpest blur whose profile misfits the lines' by at most this many of noise's
+/// standard deviations more than the best blur's sets the reach. The best alone read
+/// σ 0.05–0.2 px on half of low light's perfectly sharp edges, by misfits within noise of
+/// the sharp step's, and each 0.1 px of it widens a line's read pixels by 0.6 px.
+const BLUR_NOISES: f64 = 2.0;
 
 fn blur_of(i: usize) -> f64 {
     0.05 * i as f64
@@ -476,6 +521,7 @@ impl EdgeReading {
                         .collect(),
                     first_about: 0.0,
                     weight: (high - low) * (high - low),
+                    residuals: (0.0, 0),
                 };
                 line.first = position(&line, line.start, len, 0.0, f64::INFINITY, |c| {
                     px(along_px, c)
@@ -691,7 +737,7 @@ impl EdgeReading {
             setup,
             reach,
             first_margin: reach + SLACK_PX,
-            blur_bins: vec![[0.0; 3]; 2 * ((len + 1) as f64 / BLUR_BIN_PX) as usize],
+            blur_bins: vec![[0.0; 4]; 2 * ((len + 1) as f64 / BLUR_BIN_PX) as usize],
             blur_frames: 0,
         })
     }
@@ -733,7 +779,8 @@ impl EdgeReading {
                 |c| first_pixels[c - first_start],
             ) - across_off as f64;
             let u = line.along - self.follow.centre;
-            let predicted = line.first + across_off as f64 + offset_p + slope_p * u;
+            let predicted =
+                line.first + line.offset_from_first() + across_off as f64 + offset_p + slope_p * u;
             let c = position(line, line.start, len, predicted, margin, px) - across_off as f64;
             read.push((i, u, c));
         }
@@ -743,23 +790,29 @@ impl EdgeReading {
         // upper modes, 3 frames a period, are 3 times their amplitude), so only the
         // pixels of the transition and its fit's error are read, not a margin of plateau:
         // each plateau pixel read adds its noise. (In low light pass 1's margin reaches
-        // 1.3 px, 2–3 pixels a line; pass 2's 0.7 px.)
+        // 1.3 px, 2–3 pixels a line; pass 2's 0.6 px.) Each line's displacement is from
+        // its first reading and its offset from it.
         let pass = |read: &[(usize, f64, f64)]| -> Vec<(f64, f64, f64)> {
             read.iter()
-                .map(|&(i, u, c)| (u, c - self.lines[i].first, self.lines[i].weight))
+                .map(|&(i, u, c)| {
+                    let line = &self.lines[i];
+                    (u, c - line.first - line.offset_from_first(), line.weight)
+                })
                 .collect()
         };
         if read.len() > MIN_LINES {
             let first_pass = pass(&read);
             let (f1, robust) = robust_fit(&first_pass, SLOPE_PRIOR_PX2);
-            let margin = self.reach + REREAD_SLACK_PX + 3.0 * f1.std_err;
+            let blur = (self.reach - 0.5) / 3.0;
+            let margin = self.reach + REREAD_SLACK_SIGMAS * blur + 3.0 * f1.std_err;
             // Each line about the fit of the others: a fit that held this line's own
             // noise would choose its pixels by that noise, and read it again.
             let others = leave_one_out(&first_pass, &robust, &f1, SLOPE_PRIOR_PX2);
             for ((i, u, c), (offset, slope)) in read.iter_mut().zip(others) {
                 let line = &self.lines[*i];
                 let px = line_pixels(gray, across, line.along_px);
-                let predicted = line.first + across_off as f64 + offset + slope * *u;
+                let predicted =
+                    line.first + line.offset_from_first() + across_off as f64 + offset + slope * *u;
                 *c = position(line, line.start, len, predicted, margin, px) - across_off as f64;
             }
         }
@@ -773,8 +826,13 @@ impl EdgeReading {
             // Pixels clear of the edge where the fit puts it, by the transition's reach
             // and three times the fit's error, add to their own plateau means.
             let clear = self.reach + 3.0 * fit.std_err + 0.05;
-            for &(i, u, _) in &read {
+            for &(i, u, c) in &read {
                 let line = &mut self.lines[i];
+                let residual = c - line.first - fit.offset - fit.slope * u;
+                if residual.abs() < RESIDUAL_LIMIT_PX {
+                    line.residuals.0 += residual;
+                    line.residuals.1 += 1;
+                }
                 let at = line.first + across_off as f64 + fit.offset + fit.slope * u;
                 let px = line_pixels(gray, across, line.along_px);
                 let from = line.start.saturating_sub(self.level_lo);
@@ -834,17 +892,21 @@ impl EdgeReading {
                 bin[0] += line.weight;
                 bin[1] += line.weight * f;
                 bin[2] += line.weight * f * f;
+                bin[3] += 1.0;
             }
         }
         self.blur_frames += 1;
         if self.blur_frames == BLUR_FRAMES {
+            let model = |b: usize, sigma: f64| {
+                let x = (b as f64 - half as f64 + 0.5) * BLUR_BIN_PX;
+                blurred_overlap(x - 0.5, x + 0.5, 0.0, f64::MAX, sigma)
+            };
             let misfit = |sigma: f64| -> f64 {
                 self.blur_bins
                     .iter()
                     .enumerate()
-                    .map(|(b, [w, wf, wff])| {
-                        let x = (b as f64 - half as f64 + 0.5) * BLUR_BIN_PX;
-                        let m = blurred_overlap(x - 0.5, x + 0.5, 0.0, f64::MAX, sigma);
+                    .map(|(b, [w, wf, wff, _])| {
+                        let m = model(b, sigma);
                         wff - 2.0 * m * wf + m * m * w
                     })
                     .sum()
@@ -853,7 +915,30 @@ impl EdgeReading {
                 .map(blur_of)
                 .min_by(|&a, &b| misfit(a).total_cmp(&misfit(b)))
                 .expect("a non-empty grid");
-            self.reach = 0.5 + 3.0 * best;
+            // The pixels' noise, weight·(f − bin mean)² a pixel (gray levels²), and the
+            // standard deviation noise gives a blur's misfit less the best one's:
+            // 2·√(noise·Σ weight·(its model − the best's)²) over the bins.
+            let (scatter, pixels) = self
+                .blur_bins
+                .iter()
+                .filter(|[w, ..]| *w > 0.0)
+                .fold((0.0, 0.0), |(s, n), [w, wf, wff, count]| {
+                    (s + wff - wf * wf / w, n + count)
+                });
+            let noise = (scatter / f64::max(pixels, 1.0)).max(0.0);
+            let spread = |sigma: f64| -> f64 {
+                let sum: f64 = (0..self.blur_bins.len())
+                    .map(|b| self.blur_bins[b][0] * (model(b, sigma) - model(b, best)).powi(2))
+                    .sum();
+                2.0 * (noise * sum).sqrt()
+            };
+            // The sharpest blur that fits as well as the best but for noise.
+            let least = misfit(best);
+            let sharpest = (0..BLUR_STEPS)
+                .map(blur_of)
+                .find(|&sigma| misfit(sigma) - least <= BLUR_NOISES * spread(sigma))
+                .unwrap_or(best);
+            self.reach = 0.5 + 3.0 * sharpest;
         }
     }
 }
@@ -1683,11 +1768,12 @@ mod tests {
             }
             // f32 pixels: 160 levels of contrast to 1e-7 relative, summed over 7 pixels
             // (2e-5 px at most); and a blurred edge's tails: the second pass takes for
-            // plateau the pixels beyond 3σ + REREAD_SLACK_PX of the reach, each side's
-            // holding at most σ·φ(z)/z² of the step, z = 3 + REREAD_SLACK_PX/σ (measured
-            // 7e-8 px at psf 0, 3.3e-5 at σ 0.3, 9.5e-5 at 0.5, 1.6e-4 at 0.8).
+            // plateau the pixels beyond 3σ + REREAD_SLACK_SIGMAS·σ of the reach, each side's
+            // holding at most σ·φ(z)/z² of the step, z = 3 + REREAD_SLACK_SIGMAS (with a
+            // slack of 0.1 px instead, measured 7e-8 px at psf 0, 3.3e-5 at σ 0.3, 9.5e-5
+            // at 0.5, 1.6e-4 at 0.8).
             let tail = if psf > 0.0 {
-                let z = 3.0 + REREAD_SLACK_PX / psf;
+                let z = 3.0 + REREAD_SLACK_SIGMAS;
                 let phi = (-0.5 * z * z).exp() / (2.0 * std::f64::consts::PI).sqrt();
                 2.0 * psf * phi / (z * z)
             } else {
