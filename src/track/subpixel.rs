@@ -173,10 +173,9 @@ pub struct EdgeReading {
     /// What the first frame showed: the chosen edge and any others, the lines' median
     /// contrast (gray levels) and how many lines see the edge.
     pub setup: Setup,
-    /// How far the edge's transition reaches from it, px: half a pixel (the pixel that
-    /// holds a sharp edge) and three times the lens blur, fitted on the first frame and
-    /// again after [`BLUR_FRAMES`].
-    reach: f64,
+    /// The lens blur σ, px, fitted on the first frame and again after [`BLUR_FRAMES`]:
+    /// it sets how far the edge's transition reaches (see [`reach_of`]).
+    blur: f64,
     /// How far from the first frame's position its plateaus begin: the setup's reach and
     /// [`SLACK_PX`], fixed, so that the reference stays the same reading as the reach is
     /// refined.
@@ -352,6 +351,12 @@ const BLUR_NOISES: f64 = 2.0;
 
 fn blur_of(i: usize) -> f64 {
     0.05 * i as f64
+}
+
+/// How far the transition of an edge behind a lens blur of σ `blur` reaches from it, px:
+/// half a pixel (the pixel that holds a sharp edge) and three times the blur.
+fn reach_of(blur: f64) -> f64 {
+    0.5 + 3.0 * blur
 }
 
 impl EdgeReading {
@@ -638,7 +643,7 @@ impl EdgeReading {
             // that much as it crosses the margin. Each σ more reads one more pixel's noise
             // per side: with 4σ the user-drawn lens cantilever's worst ODS MAC was 0.9923
             // and median TRAC 0.9907, with 3σ 0.9963 and 0.9914 (`cargo bench --bench scenes`).
-            let reach = 0.5 + 3.0 * sigma;
+            let reach = reach_of(sigma);
             // Each line's first position read again with its plateaus taken as such: the
             // reference every later frame is compared with, and predicted from.
             for l in &mut lines {
@@ -684,18 +689,18 @@ impl EdgeReading {
                 !two_steps(|c| px(l.along_px, c), from, to, step_floor(sigma_n))
             });
             let crossed = before - lines.len();
-            (lines, crossed, reach)
+            (lines, crossed)
         };
         // The narrowed windows, unless they leave too few lines: then the first ones.
         let narrowed = narrowed.and_then(|(shift, l2, h2, s2, _)| {
-            let (lines, crossed, reach) = finish(l2, h2, build(shift, l2, h2).0, s2);
-            (lines.len() >= fewest).then_some((l2, h2, lines, crossed, reach))
+            let (lines, crossed) = finish(l2, h2, build(shift, l2, h2).0, s2);
+            (lines.len() >= fewest).then_some((l2, h2, lines, crossed, s2))
         });
-        let (lo, hi, lines, crossed, reach) = match narrowed {
+        let (lo, hi, lines, crossed, blur) = match narrowed {
             Some(n) => n,
             None => {
-                let (lines, crossed, reach) = finish(lo, hi, lines, sigma);
-                (lo, hi, lines, crossed, reach)
+                let (lines, crossed) = finish(lo, hi, lines, sigma);
+                (lo, hi, lines, crossed, sigma)
             }
         };
         if lines.len() < fewest {
@@ -735,8 +740,8 @@ impl EdgeReading {
             level_hi,
             lines,
             setup,
-            reach,
-            first_margin: reach + SLACK_PX,
+            blur,
+            first_margin: reach_of(blur) + SLACK_PX,
             blur_bins: vec![[0.0; 4]; 2 * ((len + 1) as f64 / BLUR_BIN_PX) as usize],
             blur_frames: 0,
         })
@@ -759,7 +764,8 @@ impl EdgeReading {
         // This frame's fit predicted from the last two, and how far an edge may be from
         // it: its reach, SLACK_PX, and three times the fits' rms miss.
         let (offset_p, slope_p) = self.follow.predicted();
-        let margin = self.reach + SLACK_PX + 3.0 * self.follow.miss.sqrt();
+        let reach = reach_of(self.blur);
+        let margin = reach + SLACK_PX + 3.0 * self.follow.miss.sqrt();
         // Pass 1: each line read about the prediction, with room for its misses.
         let mut read = Vec::with_capacity(self.lines.len());
         for (i, line) in self.lines.iter_mut().enumerate() {
@@ -803,8 +809,7 @@ impl EdgeReading {
         if read.len() > MIN_LINES {
             let first_pass = pass(&read);
             let (f1, robust) = robust_fit(&first_pass, SLOPE_PRIOR_PX2);
-            let blur = (self.reach - 0.5) / 3.0;
-            let margin = self.reach + REREAD_SLACK_SIGMAS * blur + 3.0 * f1.std_err;
+            let margin = reach + REREAD_SLACK_SIGMAS * self.blur + 3.0 * f1.std_err;
             // Each line about the fit of the others: a fit that held this line's own
             // noise would choose its pixels by that noise, and read it again.
             let others = leave_one_out(&first_pass, &robust, &f1, SLOPE_PRIOR_PX2);
@@ -824,8 +829,9 @@ impl EdgeReading {
                 self.add_blur_evidence(gray, &read, fit, len, across_off);
             }
             // Pixels clear of the edge where the fit puts it, by the transition's reach
-            // and three times the fit's error, add to their own plateau means.
-            let clear = self.reach + 3.0 * fit.std_err + 0.05;
+            // (the blur refitted this frame, if it was) and three times the fit's error,
+            // add to their own plateau means.
+            let clear = reach_of(self.blur) + 3.0 * fit.std_err + 0.05;
             for &(i, u, c) in &read {
                 let line = &mut self.lines[i];
                 let residual = c - line.first - fit.offset - fit.slope * u;
@@ -862,8 +868,8 @@ impl EdgeReading {
     /// Adds one frame's lines to the evidence on the lens blur: each line's profile
     /// against where the fits put the edge (not where the line alone reads it: its noise,
     /// 0.13 px a line in low light, fits as blur), binned by each pixel's distance from
-    /// it. After [`BLUR_FRAMES`] frames the blur whose step fits the bins best sets the
-    /// reach.
+    /// it. After [`BLUR_FRAMES`] frames the blur is fitted to the bins (see
+    /// [`Self::fitted_blur`]).
     fn add_blur_evidence(
         &mut self,
         gray: &GrayView<'_>,
@@ -897,49 +903,54 @@ impl EdgeReading {
         }
         self.blur_frames += 1;
         if self.blur_frames == BLUR_FRAMES {
-            let model = |b: usize, sigma: f64| {
-                let x = (b as f64 - half as f64 + 0.5) * BLUR_BIN_PX;
-                blurred_overlap(x - 0.5, x + 0.5, 0.0, f64::MAX, sigma)
-            };
-            let misfit = |sigma: f64| -> f64 {
-                self.blur_bins
-                    .iter()
-                    .enumerate()
-                    .map(|(b, [w, wf, wff, _])| {
-                        let m = model(b, sigma);
-                        wff - 2.0 * m * wf + m * m * w
-                    })
-                    .sum()
-            };
-            let best = (0..BLUR_STEPS)
-                .map(blur_of)
-                .min_by(|&a, &b| misfit(a).total_cmp(&misfit(b)))
-                .expect("a non-empty grid");
-            // The pixels' noise, weight·(f − bin mean)² a pixel (gray levels²), and the
-            // standard deviation noise gives a blur's misfit less the best one's:
-            // 2·√(noise·Σ weight·(its model − the best's)²) over the bins.
-            let (scatter, pixels) = self
-                .blur_bins
-                .iter()
-                .filter(|[w, ..]| *w > 0.0)
-                .fold((0.0, 0.0), |(s, n), [w, wf, wff, count]| {
-                    (s + wff - wf * wf / w, n + count)
-                });
-            let noise = (scatter / f64::max(pixels, 1.0)).max(0.0);
-            let spread = |sigma: f64| -> f64 {
-                let sum: f64 = (0..self.blur_bins.len())
-                    .map(|b| self.blur_bins[b][0] * (model(b, sigma) - model(b, best)).powi(2))
-                    .sum();
-                2.0 * (noise * sum).sqrt()
-            };
-            // The sharpest blur that fits as well as the best but for noise.
-            let least = misfit(best);
-            let sharpest = (0..BLUR_STEPS)
-                .map(blur_of)
-                .find(|&sigma| misfit(sigma) - least <= BLUR_NOISES * spread(sigma))
-                .unwrap_or(best);
-            self.reach = 0.5 + 3.0 * sharpest;
+            self.blur = self.fitted_blur(BLUR_NOISES);
         }
+    }
+
+    /// The sharpest blur of the grid whose step misfits the binned profiles by at most
+    /// `noises` of noise's standard deviations more than the best blur's (0: the best).
+    fn fitted_blur(&self, noises: f64) -> f64 {
+        let half = self.blur_bins.len() / 2;
+        let model = |b: usize, sigma: f64| {
+            let x = (b as f64 - half as f64 + 0.5) * BLUR_BIN_PX;
+            blurred_overlap(x - 0.5, x + 0.5, 0.0, f64::MAX, sigma)
+        };
+        let misfit = |sigma: f64| -> f64 {
+            self.blur_bins
+                .iter()
+                .enumerate()
+                .map(|(b, [w, wf, wff, _])| {
+                    let m = model(b, sigma);
+                    wff - 2.0 * m * wf + m * m * w
+                })
+                .sum()
+        };
+        let misfits: Vec<f64> = (0..BLUR_STEPS).map(|i| misfit(blur_of(i))).collect();
+        let b = (0..BLUR_STEPS)
+            .min_by(|&i, &j| misfits[i].total_cmp(&misfits[j]))
+            .expect("a non-empty grid");
+        let (best, least) = (blur_of(b), misfits[b]);
+        // The pixels' noise, weight·(f − bin mean)² a pixel (gray levels²), and the
+        // standard deviation noise gives a blur's misfit less the best one's:
+        // 2·√(noise·Σ weight·(its model − the best's)²) over the bins.
+        let (scatter, pixels) = self
+            .blur_bins
+            .iter()
+            .filter(|[w, ..]| *w > 0.0)
+            .fold((0.0, 0.0), |(s, n), [w, wf, wff, count]| {
+                (s + wff - wf * wf / w, n + count)
+            });
+        let noise = (scatter / f64::max(pixels, 1.0)).max(0.0);
+        let spread = |sigma: f64| -> f64 {
+            let sum: f64 = (0..self.blur_bins.len())
+                .map(|b| self.blur_bins[b][0] * (model(b, sigma) - model(b, best)).powi(2))
+                .sum();
+            2.0 * (noise * sum).sqrt()
+        };
+        (0..BLUR_STEPS)
+            .find(|&i| misfits[i] - least <= noises * spread(blur_of(i)))
+            .map(blur_of)
+            .expect("the best blur fits as well as itself")
     }
 }
 
@@ -1740,6 +1751,50 @@ mod tests {
             ..FilterParams::default()
         };
         EdgeReading::new(&gray(g), &view, 20, 20, &params, None).expect("an edge")
+    }
+
+    #[test]
+    fn noise_does_not_widen_a_sharp_edge_s_reach_and_a_lens_blur_is_still_found() {
+        // Low light: a step of 36 gray levels under noise σ 3 (0.083 px a pixel), the edge
+        // moving ±0.3 px over the frames the blur is fitted on. On a sharp edge the
+        // binned profiles still fit a little blur best (the fits' own error smears them:
+        // σ 0.05–0.15 on each of these seeds); the rule must never read it wider than the
+        // best fit, and sharper in all. A lens σ 0.5 px must be found to a grid step.
+        for (psf, range) in [(0.0, 0.0..=1.5), (0.5, 0.45..=0.55)] {
+            let (mut chosen, mut best) = (0.0, 0.0);
+            for seed in 0..8 {
+                let noise = crate::rng::Stream::new(seed, 0x5e);
+                let frame = |k: u64| {
+                    let edge = 19.37 + 0.3 * (k as f64 * 0.4).sin();
+                    let n = noise.child(k);
+                    let (w, h) = (40usize, 40usize);
+                    (0..w * h)
+                        .map(|i| {
+                            let y = (i / w) as f64;
+                            let cover = blurred_overlap(y, y + 1.0, edge, 1e9, psf);
+                            (40.0 + 36.0 * cover + 3.0 * n.normal(i as u64)) as f32
+                        })
+                        .collect::<Vec<f32>>()
+                };
+                let mut r = read(&frame(0), &map(19.37), 4);
+                for k in 0..u64::from(BLUR_FRAMES) {
+                    let g = frame(k);
+                    r.read(&gray(&g));
+                }
+                assert!(
+                    range.contains(&r.blur),
+                    "psf {psf}, seed {seed}: blur {}",
+                    r.blur
+                );
+                assert_eq!(r.blur, r.fitted_blur(BLUR_NOISES));
+                let b = r.fitted_blur(0.0);
+                assert!(r.blur <= b, "psf {psf}, seed {seed}: {} > best {b}", r.blur);
+                (chosen, best) = (chosen + r.blur, best + b);
+            }
+            if psf == 0.0 {
+                assert!(chosen < best, "sharp: chosen {chosen}, best {best}");
+            }
+        }
     }
 
     #[test]
