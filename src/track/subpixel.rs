@@ -180,11 +180,31 @@ pub struct EdgeReading {
     /// [`SLACK_PX`], fixed, so that the reference stays the same reading as the reach is
     /// refined.
     first_margin: f64,
-    /// The lines' profiles over the frames read so far (to [`BLUR_FRAMES`]): by each
-    /// pixel's distance from the edge, in bins of [`BLUR_BIN_PX`] (the middle bin's
-    /// lower end at 0), the sums of weight, weight·f and weight·f², and the pixels.
+    /// The lines' profiles over the first [`BLUR_FRAMES`] frames: by each pixel's
+    /// distance from the edge, in bins of [`BLUR_BIN_PX`] (the middle bin's lower end at
+    /// 0), the sums of weight, weight·f and weight·f², and the pixels.
     blur_bins: Vec<[f64; 4]>,
+    /// Those frames' lines, kept until the blur is refitted on them.
+    blur_evidence: Vec<BlurEvidence>,
     blur_frames: u32,
+    /// The standard deviation of the error of the positions the bins are taken about,
+    /// px: the binned profile is a step blurred by it and by the lens.
+    smear: f64,
+}
+
+/// One line of one frame, kept for the blur's refit (see
+/// [`EdgeReading::add_blur_evidence`]).
+#[derive(Debug, Clone)]
+struct BlurEvidence {
+    /// The line's index, its reading (ROI pixels across) and the frame's fit at it
+    /// (displacement, px) with the fit's standard error.
+    line: usize,
+    read: f64,
+    fitted: f64,
+    fit_err: f64,
+    /// The window's first pixel (crop index) and its pixels as fractions of the step.
+    start: usize,
+    f: Vec<f64>,
 }
 
 /// Frames of a line's levels a pixel's own plateau mean is weighed against: its levels
@@ -743,7 +763,9 @@ impl EdgeReading {
             blur,
             first_margin: reach_of(blur) + SLACK_PX,
             blur_bins: vec![[0.0; 4]; 2 * ((len + 1) as f64 / BLUR_BIN_PX) as usize],
+            blur_evidence: Vec::new(),
             blur_frames: 0,
+            smear: 0.0,
         })
     }
 
@@ -830,7 +852,14 @@ impl EdgeReading {
             }
             // Pixels clear of the edge where the fit puts it, by the transition's reach
             // (the blur refitted this frame, if it was) and three times the fit's error,
-            // add to their own plateau means.
+            // add to their own plateau means. Where the fit puts it is the first frame's
+            // straight line moved by the fit, not the line's first reading moved by it:
+            // that reading is taken with the levels learned so far, so a pixel that holds
+            // the edge, once put on a plateau by a first reading a few tenths of a pixel
+            // off (one frame's noise in low light), moved that reading further, and the
+            // pixel stayed there (on a faint sharp step, lines whose first reading was
+            // 0.5 px off, and gains of 1.33).
+            let (c0, s0) = self.follow.base;
             let clear = reach_of(self.blur) + 3.0 * fit.std_err + 0.05;
             for &(i, u, c) in &read {
                 let line = &mut self.lines[i];
@@ -839,7 +868,7 @@ impl EdgeReading {
                     line.residuals.0 += residual;
                     line.residuals.1 += 1;
                 }
-                let at = line.first + across_off as f64 + fit.offset + fit.slope * u;
+                let at = c0 + s0 * u + across_off as f64 + fit.offset + fit.slope * u;
                 let px = line_pixels(gray, across, line.along_px);
                 let from = line.start.saturating_sub(self.level_lo);
                 let to = line.start + len + self.level_hi;
@@ -865,11 +894,14 @@ impl EdgeReading {
         self.follow.conclude(fit)
     }
 
-    /// Adds one frame's lines to the evidence on the lens blur: each line's profile
-    /// against where the fits put the edge (not where the line alone reads it: its noise,
-    /// 0.13 px a line in low light, fits as blur), binned by each pixel's distance from
-    /// it. After [`BLUR_FRAMES`] frames the blur is fitted to the bins (see
-    /// [`Self::fitted_blur`]).
+    /// Keeps one frame's lines as evidence on the lens blur: each line's pixels, its
+    /// reading and the frame's fit at it. After [`BLUR_FRAMES`] frames each pixel is
+    /// binned by its distance from where its line's edge was: the line's mean position
+    /// about the fits, moved by the frame's fit. Not where the line alone read it that
+    /// frame (its noise, 0.13 px a line in low light, fits as blur), nor the first frame's
+    /// straight line moved by the fit (its error is fixed, and the slope prior leaves it
+    /// in the fits: 0.1–0.2 px at an ROI's ends on a faint sharp step, which read σ 0.3).
+    /// The blur is then fitted to the bins (see [`Self::fitted_blur`]).
     fn add_blur_evidence(
         &mut self,
         gray: &GrayView<'_>,
@@ -878,15 +910,53 @@ impl EdgeReading {
         len: usize,
         across_off: usize,
     ) {
-        let half = self.blur_bins.len() / 2;
-        for &(i, u, _) in read {
+        for &(i, u, c) in read {
             let line = &self.lines[i];
             let px = line_pixels(gray, self.follow.across, line.along_px);
             let span = line.high - line.low;
-            let (c0, s0) = self.follow.base;
-            let at = c0 + s0 * u + fit.offset + fit.slope * u + across_off as f64;
-            for c in line.start..line.start + len {
-                let x = c as f64 + 0.5 - at;
+            self.blur_evidence.push(BlurEvidence {
+                line: i,
+                read: c,
+                fitted: fit.offset + fit.slope * u,
+                fit_err: fit.std_err,
+                start: line.start,
+                f: (line.start..line.start + len)
+                    .map(|c| (px(c) as f64 - line.low) / span)
+                    .collect(),
+            });
+        }
+        self.blur_frames += 1;
+        if self.blur_frames < BLUR_FRAMES {
+            return;
+        }
+        let evidence = std::mem::take(&mut self.blur_evidence);
+        // Per line: the sum and sum of squares of its readings less the fit, and how many.
+        let mut about = vec![(0.0, 0.0, 0u32); self.lines.len()];
+        let mut fit_var = 0.0;
+        for e in &evidence {
+            let r = e.read - e.fitted;
+            let a = &mut about[e.line];
+            *a = (a.0 + r, a.1 + r * r, a.2 + 1);
+            fit_var += e.fit_err * e.fit_err / evidence.len() as f64;
+        }
+        // The positions' error: the frame's fit's, and that of the line's mean position
+        // (its readings' scatter over their count), weighed as the bins weigh the lines.
+        let (mut line_var, mut weights) = (0.0, 0.0);
+        for (l, &(sum, sum2, n)) in self.lines.iter().zip(&about) {
+            if n > 1 {
+                let n = f64::from(n);
+                line_var += l.weight * (sum2 - sum * sum / n) / (n - 1.0) / n;
+                weights += l.weight;
+            }
+        }
+        self.smear = (fit_var + line_var / weights.max(f64::MIN_POSITIVE)).sqrt();
+        let half = self.blur_bins.len() / 2;
+        for e in evidence {
+            let (sum, _, n) = about[e.line];
+            let at = sum / f64::from(n) + e.fitted + across_off as f64;
+            let weight = self.lines[e.line].weight;
+            for (k, f) in e.f.into_iter().enumerate() {
+                let x = (e.start + k) as f64 + 0.5 - at;
                 let b = (x / BLUR_BIN_PX).floor() as isize + half as isize;
                 let Some(bin) = usize::try_from(b)
                     .ok()
@@ -894,26 +964,24 @@ impl EdgeReading {
                 else {
                     continue;
                 };
-                let f = (px(c) as f64 - line.low) / span;
-                bin[0] += line.weight;
-                bin[1] += line.weight * f;
-                bin[2] += line.weight * f * f;
+                bin[0] += weight;
+                bin[1] += weight * f;
+                bin[2] += weight * f * f;
                 bin[3] += 1.0;
             }
         }
-        self.blur_frames += 1;
-        if self.blur_frames == BLUR_FRAMES {
-            self.blur = self.fitted_blur(BLUR_NOISES);
-        }
+        self.blur = self.fitted_blur(BLUR_NOISES);
     }
 
     /// The sharpest blur of the grid whose step misfits the binned profiles by at most
     /// `noises` of noise's standard deviations more than the best blur's (0: the best).
+    /// A blur's step is compared with the bins as seen through the positions' error too
+    /// ([`Self::smear`]).
     fn fitted_blur(&self, noises: f64) -> f64 {
         let half = self.blur_bins.len() / 2;
         let model = |b: usize, sigma: f64| {
             let x = (b as f64 - half as f64 + 0.5) * BLUR_BIN_PX;
-            blurred_overlap(x - 0.5, x + 0.5, 0.0, f64::MAX, sigma)
+            blurred_overlap(x - 0.5, x + 0.5, 0.0, f64::MAX, sigma.hypot(self.smear))
         };
         let misfit = |sigma: f64| -> f64 {
             self.blur_bins
@@ -1751,6 +1819,63 @@ mod tests {
             ..FilterParams::default()
         };
         EdgeReading::new(&gray(g), &view, 20, 20, &params, None).expect("an edge")
+    }
+
+    #[test]
+    fn a_faint_sharp_step_is_read_sharp_and_near_its_bound() {
+        // Low light on a perfectly sharp edge with nothing beside it: a step of 24 gray
+        // levels under noise σ 3, 20 lines, the edge moving ±0.3 px slowly and ±0.05 px
+        // at a third of the frame rate, near a pixel's edge and inside a pixel. The bound
+        // is the edge pixel's own noise, σ²/(lines·C²); a neighbour read where the edge
+        // nears a pixel's boundary and the robust fit cost 20–60 % more (1.6× measured).
+        // The blur was fitted about the first frame's straight line, whose error the
+        // fits keep: at 19.37 it read σ 0.3, and the variance was 4.5× the bound.
+        for edge in [19.05, 19.37] {
+            let noise = crate::rng::Stream::new(3, 0x5e);
+            let truth =
+                |k: u64| edge + 0.3 * (k as f64 * 0.04).sin() + 0.05 * (k as f64 * 2.1).sin();
+            let frame = |k: u64| {
+                let n = noise.child(k);
+                (0..40 * 40)
+                    .map(|i| {
+                        let y = (i / 40) as f64;
+                        let cover = blurred_overlap(y, y + 1.0, truth(k), 1e9, 0.0);
+                        (40.0 + 24.0 * cover + 3.0 * n.normal(i as u64)) as f32
+                    })
+                    .collect::<Vec<f32>>()
+            };
+            let mut r = read(&frame(0), &map(edge), 4);
+            let errors: Vec<f64> = (0..1500u64)
+                .map(|k| r.read(&gray(&frame(k))).0.offset - (truth(k) - truth(0)))
+                .skip(100)
+                .collect();
+            let n = errors.len() as f64;
+            let mean = errors.iter().sum::<f64>() / n;
+            let var = errors.iter().map(|e| (e - mean).powi(2)).sum::<f64>() / n;
+            let bound = 9.0 / (20.0 * 24.0 * 24.0);
+            assert_eq!(r.blur, 0.0, "edge at {edge}: read as blurred");
+            // A pixel's own plateau means are its level's: the pixel the edge lies in is
+            // never taken for plateau. With plateaus taken about each line's first
+            // reading and the blur read as σ 0.3, it was on some lines, 6–9 levels off
+            // over 500–1000 frames.
+            for l in &r.lines {
+                for (c, sides) in l.plateau.iter().enumerate() {
+                    for (&(sum, n), level) in sides.iter().zip([40.0, 64.0]) {
+                        let off = (sum / f64::from(n.max(1)) - level).abs();
+                        assert!(
+                            n == 0 || off < 5.0 * 3.0 / f64::from(n).sqrt(),
+                            "edge at {edge}: line {} pixel {c}: {off:.2} off its level over {n} frames",
+                            l.along
+                        );
+                    }
+                }
+            }
+            assert!(
+                var < 2.0 * bound,
+                "edge at {edge}: variance {:.2}× the bound",
+                var / bound
+            );
+        }
     }
 
     #[test]
