@@ -859,7 +859,6 @@ impl EdgeReading {
             // off (one frame's noise in low light), moved that reading further, and the
             // pixel stayed there (on a faint sharp step, lines whose first reading was
             // 0.5 px off, and gains of 1.33).
-            let (c0, s0) = self.follow.base;
             let clear = reach_of(self.blur) + 3.0 * fit.std_err + 0.05;
             for &(i, u, c) in &read {
                 let line = &mut self.lines[i];
@@ -868,7 +867,7 @@ impl EdgeReading {
                     line.residuals.0 += residual;
                     line.residuals.1 += 1;
                 }
-                let at = c0 + s0 * u + across_off as f64 + fit.offset + fit.slope * u;
+                let at = self.follow.edge_at(fit.offset, fit.slope, u) + across_off as f64;
                 let px = line_pixels(gray, across, line.along_px);
                 let from = line.start.saturating_sub(self.level_lo);
                 let to = line.start + len + self.level_hi;
@@ -1081,6 +1080,13 @@ impl Follow {
         self.across.extents(self.roi_w, self.roi_h)
     }
 
+    /// Where the first frame's edge, moved by a fit's `offset` and `slope`, lies across
+    /// at `u` px along from the centre (ROI pixels).
+    pub(super) fn edge_at(&self, offset: f64, slope: f64, u: f64) -> f64 {
+        let (c0, s0) = self.base;
+        c0 + offset + (s0 + slope) * u
+    }
+
     /// This frame's fit (offset, slope) predicted from the last two, at constant
     /// velocity.
     pub(super) fn predicted(&self) -> (f64, f64) {
@@ -1123,7 +1129,6 @@ impl Follow {
             scale: fit.scale,
         };
         self.last = Some(located);
-        let (c0, s0) = self.base;
         let (w, h) = (self.roi_w + 2, self.roi_h + 2);
         for j in 0..h {
             for i in 0..w {
@@ -1134,7 +1139,7 @@ impl Follow {
                     Across::X => (y, x),
                 };
                 let u = along - self.centre;
-                let edge = c0 + fit.offset + (s0 + fit.slope) * u;
+                let edge = self.edge_at(fit.offset, fit.slope, u);
                 let d = (across - edge) as f32;
                 self.field[j * w + i] = (self.target + self.scale * d) / 255.0;
             }
@@ -1854,6 +1859,21 @@ mod tests {
             let var = errors.iter().map(|e| (e - mean).powi(2)).sum::<f64>() / n;
             let bound = 9.0 / (20.0 * 24.0 * 24.0);
             assert_eq!(r.blur, 0.0, "edge at {edge}: read as blurred");
+            // At 19.37 the edge never leaves pixel 19 (19.02–19.72), whose centre stays
+            // within 0.23 px of it: a line takes that pixel for plateau only where the
+            // fit misses by more than its 3 s.e. margin, at most 1 % of the frames (one
+            // frame of 1500 measured; 175–960 frames on 4 of 19 lines when plateaus were
+            // taken about each line's first reading).
+            if edge == 19.37 {
+                for l in &r.lines {
+                    let taken = l.plateau[19][0].1 + l.plateau[19][1].1;
+                    assert!(
+                        taken <= 15,
+                        "line {}: pixel 19 taken for plateau in {taken} frames",
+                        l.along
+                    );
+                }
+            }
             // A pixel's own plateau means are its level's: the pixel the edge lies in is
             // never taken for plateau. With plateaus taken about each line's first
             // reading and the blur read as σ 0.3, it was on some lines, 6–9 levels off
@@ -1870,8 +1890,9 @@ mod tests {
                     }
                 }
             }
+            // 1.57–1.64× measured; the estimate's own s.e. is 4 % (1400 frames).
             assert!(
-                var < 2.0 * bound,
+                var < 1.8 * bound,
                 "edge at {edge}: variance {:.2}× the bound",
                 var / bound
             );
