@@ -202,7 +202,7 @@ struct BlurEvidence {
     read: f64,
     fitted: f64,
     fit_err: f64,
-    /// The window's first pixel (crop index) and its pixels as fractions of the step.
+    /// The window's first pixel (crop index) and its pixels' values.
     start: usize,
     f: Vec<f64>,
 }
@@ -368,6 +368,19 @@ const BLUR_BIN_PX: f64 = 0.02;
 /// σ 0.05–0.2 px on half of low light's perfectly sharp edges, by misfits within noise of
 /// the sharp step's, and each 0.1 px of it widens a line's read pixels by 0.6 px.
 const BLUR_NOISES: f64 = 2.0;
+
+/// A line whose pixels within [`OUTLIER_NEAR_PX`] of the edge misfit the fitted blurred
+/// step, weighted, by more than this many times the lines' median is left out of the
+/// blur's fit, in up to [`OUTLIER_ROUNDS`] rounds (see [`EdgeReading::add_blur_evidence`]).
+/// On noise alone the lines' misfits lie within 0.5–1.4× their median; a static step a
+/// pixel from the edge read 4–13×.
+const OUTLIER_MISFITS: f64 = 3.0;
+/// Where a blur of up to σ 0.3 px differs from a sharp step, and static clutter beside the
+/// edge shows, px from it.
+const OUTLIER_NEAR_PX: f64 = 1.5;
+/// Rounds of leaving lines out: each refit's blur is sharper, and shows lines the wider
+/// one hid.
+const OUTLIER_ROUNDS: usize = 3;
 
 fn blur_of(i: usize) -> f64 {
     0.05 * i as f64
@@ -895,12 +908,16 @@ impl EdgeReading {
 
     /// Keeps one frame's lines as evidence on the lens blur: each line's pixels, its
     /// reading and the frame's fit at it. After [`BLUR_FRAMES`] frames each pixel is
-    /// binned by its distance from where its line's edge was: the line's mean position
-    /// about the fits, moved by the frame's fit. Not where the line alone read it that
-    /// frame (its noise, 0.13 px a line in low light, fits as blur), nor the first frame's
-    /// straight line moved by the fit (its error is fixed, and the slope prior leaves it
-    /// in the fits: 0.1–0.2 px at an ROI's ends on a faint sharp step, which read σ 0.3).
-    /// The blur is then fitted to the bins (see [`Self::fitted_blur`]).
+    /// binned by its distance from where its line's edge was: the lines' mean positions
+    /// about the fits, smoothed along the edge (see [`Self::smooth_positions`]), moved by
+    /// the frame's fit. Not where the line alone read it that frame (its noise, 0.13 px a
+    /// line in low light, fits as blur), nor the first frame's straight line moved by the
+    /// fit (its error is fixed, and the slope prior leaves it in the fits: 0.1–0.2 px at an
+    /// ROI's ends on a faint sharp step, which read σ 0.3), nor each line's own mean
+    /// (0.05–0.1 px off on some lines over 32 frames, more than their scatter says: a
+    /// sharp edge of 39 levels read σ 0.1–0.25). The blur is then fitted to the bins (see
+    /// [`Self::fitted_blur`]), and again without the lines that misfit it far more than
+    /// the others.
     fn add_blur_evidence(
         &mut self,
         gray: &GrayView<'_>,
@@ -912,7 +929,6 @@ impl EdgeReading {
         for &(i, u, c) in read {
             let line = &self.lines[i];
             let px = line_pixels(gray, self.follow.across, line.along_px);
-            let span = line.high - line.low;
             self.blur_evidence.push(BlurEvidence {
                 line: i,
                 read: c,
@@ -920,7 +936,7 @@ impl EdgeReading {
                 fit_err: fit.std_err,
                 start: line.start,
                 f: (line.start..line.start + len)
-                    .map(|c| (px(c) as f64 - line.low) / span)
+                    .map(|c| px(c) as f64)
                     .collect(),
             });
         }
@@ -939,37 +955,159 @@ impl EdgeReading {
             fit_var += e.fit_err * e.fit_err / evidence.len() as f64;
         }
         // The positions' error: the frame's fit's, and that of the line's mean position
-        // (its readings' scatter over their count), weighed as the bins weigh the lines.
-        let (mut line_var, mut weights) = (0.0, 0.0);
-        for (l, &(sum, sum2, n)) in self.lines.iter().zip(&about) {
-            if n > 1 {
-                let n = f64::from(n);
-                line_var += l.weight * (sum2 - sum * sum / n) / (n - 1.0) / n;
-                weights += l.weight;
+        // (its readings' scatter over their count), weighed as the bins weigh the lines;
+        // over the lines kept. (The smoothed positions' error is less than the mean's: the
+        // blur is seen through no less smear than the positions hold.)
+        let smear = |lines: &[Line], kept: &[bool]| {
+            let (mut line_var, mut weights) = (0.0, 0.0);
+            for ((l, &(sum, sum2, n)), _) in lines.iter().zip(&about).zip(kept).filter(|(_, k)| **k)
+            {
+                if n > 1 {
+                    let n = f64::from(n);
+                    line_var += l.weight * (sum2 - sum * sum / n) / (n - 1.0) / n;
+                    weights += l.weight;
+                }
             }
-        }
-        self.smear = (fit_var + line_var / weights.max(f64::MIN_POSITIVE)).sqrt();
-        let half = self.blur_bins.len() / 2;
-        for e in evidence {
-            let (sum, _, n) = about[e.line];
-            let at = sum / f64::from(n) + e.fitted + across_off as f64;
-            let weight = self.lines[e.line].weight;
-            for (k, f) in e.f.into_iter().enumerate() {
-                let x = (e.start + k) as f64 + 0.5 - at;
-                let b = (x / BLUR_BIN_PX).floor() as isize + half as isize;
-                let Some(bin) = usize::try_from(b)
-                    .ok()
-                    .and_then(|b| self.blur_bins.get_mut(b))
-                else {
-                    continue;
-                };
-                bin[0] += weight;
-                bin[1] += weight * f;
-                bin[2] += weight * f * f;
-                bin[3] += 1.0;
-            }
-        }
+            (fit_var + line_var / weights.max(f64::MIN_POSITIVE)).sqrt()
+        };
+        let mut kept = vec![true; self.lines.len()];
+        self.smear = smear(&self.lines, &kept);
+        // Each pixel: its line, its distance from where its line's edge was, and its value
+        // as a fraction of the step between the line's levels (means over these frames).
+        let pixels_about = |lines: &[Line], line_pos: &[f64]| -> Vec<(usize, f64, f64)> {
+            evidence
+                .iter()
+                .flat_map(|e| {
+                    let at = line_pos[e.line] + e.fitted + across_off as f64;
+                    let line = &lines[e.line];
+                    let (low, span) = (line.low, line.high - line.low);
+                    e.f.iter().enumerate().map(move |(k, &v)| {
+                        (e.line, (e.start + k) as f64 + 0.5 - at, (v - low) / span)
+                    })
+                })
+                .collect()
+        };
+        let mut pixels = pixels_about(&self.lines, &self.smooth_positions(&about, &kept));
+        self.bin_blur_evidence(&pixels, &kept);
         self.blur = self.fitted_blur(BLUR_NOISES);
+        // A line whose pixels miss the fitted step by far more than the others' do holds
+        // something static beside the edge (clutter's edge a pixel from it, which one
+        // frame cannot tell from blur): its weighted misfit a pixel is the noise's
+        // variance on every other line, whatever its contrast. Such lines are left out
+        // of the blur and it is fitted again: with them in, a sharp edge read σ 0.5, the
+        // reach took in the static pixel, which then never learned its own level.
+        for _ in 0..OUTLIER_ROUNDS {
+            let sigma = self.blur.hypot(self.smear);
+            let mut misfits = vec![(0.0, 0u32); self.lines.len()];
+            for &(i, x, f) in pixels
+                .iter()
+                .filter(|p| kept[p.0] && p.1.abs() < OUTLIER_NEAR_PX)
+            {
+                let m = blurred_overlap(x - 0.5, x + 0.5, 0.0, f64::MAX, sigma);
+                misfits[i].0 += self.lines[i].weight * (f - m).powi(2);
+                misfits[i].1 += 1;
+            }
+            let per_pixel: Vec<Option<f64>> = misfits
+                .iter()
+                .map(|&(sum, n)| (n > 0).then(|| sum / f64::from(n)))
+                .collect();
+            let mut sorted: Vec<f64> = per_pixel.iter().flatten().copied().collect();
+            sorted.sort_by(f64::total_cmp);
+            let Some(&median) = sorted.get(sorted.len() / 2) else {
+                break;
+            };
+            let outliers: Vec<usize> = (0..kept.len())
+                .filter(|&i| per_pixel[i].is_some_and(|m| m > OUTLIER_MISFITS * median))
+                .collect();
+            if outliers.is_empty() {
+                break;
+            }
+            for i in outliers {
+                kept[i] = false;
+            }
+            self.smear = smear(&self.lines, &kept);
+            pixels = pixels_about(&self.lines, &self.smooth_positions(&about, &kept));
+            self.bin_blur_evidence(&pixels, &kept);
+            self.blur = self.fitted_blur(BLUR_NOISES);
+        }
+    }
+
+    /// The mean positions `about` the fits of the lines `kept` (sums of readings less the
+    /// fit, of their squares, and counts), smoothed along the edge: a quadratic in the
+    /// position along weighted as the fit weighs the lines, fitted once and again without
+    /// the lines more than 3 robust deviations from it; the lines' own means where too few
+    /// lines are left for it.
+    fn smooth_positions(&self, about: &[(f64, f64, u32)], kept: &[bool]) -> Vec<f64> {
+        let pts: Vec<(f64, f64, f64)> = self
+            .lines
+            .iter()
+            .zip(about)
+            .enumerate()
+            .map(|(i, (l, &(sum, _, n)))| {
+                let n = f64::from(n);
+                let mean = if n > 0.0 { sum / n } else { f64::NAN };
+                (
+                    l.along - self.follow.centre,
+                    mean,
+                    if n > 0.0 && kept[i] { l.weight } else { 0.0 },
+                )
+            })
+            .collect();
+        let fit = |keep: &dyn Fn(usize) -> bool| -> Option<[f64; 3]> {
+            let mut m = [[0.0; 3]; 3];
+            let mut r = [0.0; 3];
+            let mut count = 0;
+            for (i, &(u, y, w)) in pts.iter().enumerate() {
+                if w == 0.0 || !keep(i) {
+                    continue;
+                }
+                count += 1;
+                let basis = [1.0, u, u * u];
+                for a in 0..3 {
+                    r[a] += w * basis[a] * y;
+                    for b in 0..3 {
+                        m[a][b] += w * basis[a] * basis[b];
+                    }
+                }
+            }
+            if count > 3 { solve3(&m, &r) } else { None }
+        };
+        let at = |c: [f64; 3], u: f64| c[0] + c[1] * u + c[2] * u * u;
+        let Some(c) = fit(&|_| true) else {
+            return pts.iter().map(|p| p.1).collect();
+        };
+        let mut dev: Vec<f64> = pts
+            .iter()
+            .filter(|p| p.2 > 0.0)
+            .map(|p| (p.1 - at(c, p.0)).abs())
+            .collect();
+        dev.sort_by(f64::total_cmp);
+        let scale = 1.4826 * dev[dev.len() / 2];
+        let c = fit(&|i| (pts[i].1 - at(c, pts[i].0)).abs() <= 3.0 * scale + 1e-9).unwrap_or(c);
+        pts.iter().map(|p| at(c, p.0)).collect()
+    }
+
+    /// Bins the pixels (line, distance from the edge, fraction) of the lines `kept`.
+    fn bin_blur_evidence(&mut self, pixels: &[(usize, f64, f64)], kept: &[bool]) {
+        let half = self.blur_bins.len() / 2;
+        self.blur_bins.iter_mut().for_each(|b| *b = [0.0; 4]);
+        for &(i, x, f) in pixels {
+            if !kept[i] {
+                continue;
+            }
+            let weight = self.lines[i].weight;
+            let b = (x / BLUR_BIN_PX).floor() as isize + half as isize;
+            let Some(bin) = usize::try_from(b)
+                .ok()
+                .and_then(|b| self.blur_bins.get_mut(b))
+            else {
+                continue;
+            };
+            bin[0] += weight;
+            bin[1] += weight * f;
+            bin[2] += weight * f * f;
+            bin[3] += 1.0;
+        }
     }
 
     /// The sharpest blur of the grid whose step misfits the binned profiles by at most
@@ -1250,6 +1388,30 @@ fn position(
         })
         .sum();
     end as f64 - s
+}
+
+/// The solution of the 3 × 3 system `m`·x = `r` by Cramer's rule; none where `m` is
+/// singular (to rounding).
+fn solve3(m: &[[f64; 3]; 3], r: &[f64; 3]) -> Option<[f64; 3]> {
+    let det = |a: &[[f64; 3]; 3]| {
+        a[0][0] * (a[1][1] * a[2][2] - a[1][2] * a[2][1])
+            - a[0][1] * (a[1][0] * a[2][2] - a[1][2] * a[2][0])
+            + a[0][2] * (a[1][0] * a[2][1] - a[1][1] * a[2][0])
+    };
+    let d = det(m);
+    let scale = m.iter().flatten().fold(0.0f64, |s, v| s.max(v.abs()));
+    if !d.is_finite() || d.abs() <= 1e-12 * scale.powi(3) {
+        return None;
+    }
+    let mut x = [0.0; 3];
+    for (k, xk) in x.iter_mut().enumerate() {
+        let mut a = *m;
+        for (row, &v) in a.iter_mut().zip(r) {
+            row[k] = v;
+        }
+        *xk = det(&a) / d;
+    }
+    Some(x)
 }
 
 /// The pixels of a line `n` pixels long within `reach` px of `near`.
@@ -1894,6 +2056,92 @@ mod tests {
             assert!(
                 var < 1.8 * bound,
                 "edge at {edge}: variance {:.2}× the bound",
+                var / bound
+            );
+        }
+    }
+
+    #[test]
+    fn the_3_by_3_solve_inverts_a_known_system_and_declines_a_singular_one() {
+        let m = [[4.0, 1.0, 2.0], [1.0, 3.0, 0.5], [2.0, 0.5, 5.0]];
+        let x = [0.3, -1.2, 2.5];
+        let r: Vec<f64> = m
+            .iter()
+            .map(|row| row.iter().zip(&x).map(|(a, b)| a * b).sum())
+            .collect();
+        let got = solve3(&m, &[r[0], r[1], r[2]]).expect("a regular system");
+        for (g, w) in got.iter().zip(&x) {
+            assert!((g - w).abs() < 1e-12, "{got:?}");
+        }
+        let singular = [[1.0, 2.0, 3.0], [2.0, 4.0, 6.0], [0.0, 1.0, 1.0]];
+        assert_eq!(solve3(&singular, &[1.0, 2.0, 3.0]), None);
+    }
+
+    #[test]
+    fn a_clutter_step_beside_a_sharp_edge_is_not_read_as_blur() {
+        // Low light on a perfectly sharp edge (background 23, beam 62, noise σ 3, 20
+        // lines), the edge inside a pixel and moving ±0.29 px; on the second scene a
+        // brighter patch of background (41) whose slanting edge meets the beam's a
+        // pixel from it on some lines, as clutter does at a user's ROI. Binned about each
+        // line's own mean position (errors of 0.05–0.1 px a line over 32 frames) the
+        // blur read σ 0.1 on the plain edge (2.0× the bound) and, with the patch's lines
+        // in, σ 0.5 (5.6×, gain 0.91): the reach took in the static pixel, which never
+        // learned its own level. The bound is σ²/ΣC² over the lines' steps C.
+        for patch in [false, true] {
+            let noise = crate::rng::Stream::new(3, 0x5e);
+            let truth =
+                |k: u64| 19.37 + 0.29 * (k as f64 * 0.06).sin() + 0.01 * (k as f64 * 2.1).sin();
+            let background = |x: usize, y: usize| {
+                if patch && x as f64 >= 24.0 + (18.0 - y as f64) * 0.5 {
+                    41.0
+                } else {
+                    23.0
+                }
+            };
+            let frame = |k: u64| {
+                let n = noise.child(k);
+                (0..40 * 40)
+                    .map(|i| {
+                        let (x, y) = (i % 40, i / 40);
+                        let cover = blurred_overlap(y as f64, y as f64 + 1.0, truth(k), 1e9, 0.0);
+                        let b = background(x, y);
+                        (b + (62.0 - b) * cover + 3.0 * n.normal(i as u64)) as f32
+                    })
+                    .collect::<Vec<f32>>()
+            };
+            let mut r = read(&frame(0), &map(19.37), 4);
+            let (read, moved): (Vec<f64>, Vec<f64>) = (0..1500u64)
+                .map(|k| (r.read(&gray(&frame(k))).0.offset, truth(k) - truth(0)))
+                .skip(100)
+                .unzip();
+            let n = read.len() as f64;
+            let mean = |v: &[f64]| v.iter().sum::<f64>() / n;
+            let (mr, mm) = (mean(&read), mean(&moved));
+            let gain = read
+                .iter()
+                .zip(&moved)
+                .map(|(r, m)| (r - mr) * (m - mm))
+                .sum::<f64>()
+                / moved.iter().map(|m| (m - mm).powi(2)).sum::<f64>();
+            let var = read
+                .iter()
+                .zip(&moved)
+                .map(|(r, m)| ((r - mr) - gain * (m - mm)).powi(2))
+                .sum::<f64>()
+                / n;
+            let bound = 9.0
+                / (10..30)
+                    .map(|x| (62.0 - background(x, 18)).powi(2))
+                    .sum::<f64>();
+            assert_eq!(r.blur, 0.0, "patch {patch}: read as blurred");
+            // 1.005 and 1.014 measured.
+            assert!((gain - 1.0).abs() < 0.03, "patch {patch}: gain {gain:.3}");
+            // 1.26× and 1.79× measured (the patch's lines hold its step beside the edge);
+            // the estimate's own s.e. is 4 % (1400 frames).
+            let limit = if patch { 2.2 } else { 1.5 };
+            assert!(
+                var < limit * bound,
+                "patch {patch}: variance {:.2}× the bound",
                 var / bound
             );
         }
