@@ -202,9 +202,10 @@ struct BlurEvidence {
     read: f64,
     fitted: f64,
     fit_err: f64,
-    /// The window's first pixel (crop index) and its pixels' values.
+    /// The window's first pixel (crop index) and its pixels' values (made fractions of
+    /// the step at the refit, with the line's levels then).
     start: usize,
-    f: Vec<f64>,
+    values: Vec<f64>,
 }
 
 /// Frames of a line's levels a pixel's own plateau mean is weighed against: its levels
@@ -381,6 +382,12 @@ const OUTLIER_NEAR_PX: f64 = 1.5;
 /// Rounds of leaving lines out: each refit's blur is sharper, and shows lines the wider
 /// one hid.
 const OUTLIER_ROUNDS: usize = 3;
+
+/// The fraction of a step blurred by σ `sigma` that a pixel whose centre lies `x` px
+/// past the edge holds.
+fn step_fraction(x: f64, sigma: f64) -> f64 {
+    blurred_overlap(x - 0.5, x + 0.5, 0.0, f64::MAX, sigma)
+}
 
 fn blur_of(i: usize) -> f64 {
     0.05 * i as f64
@@ -935,7 +942,7 @@ impl EdgeReading {
                 fitted: fit.offset + fit.slope * u,
                 fit_err: fit.std_err,
                 start: line.start,
-                f: (line.start..line.start + len)
+                values: (line.start..line.start + len)
                     .map(|c| px(c) as f64)
                     .collect(),
             });
@@ -970,8 +977,6 @@ impl EdgeReading {
             }
             (fit_var + line_var / weights.max(f64::MIN_POSITIVE)).sqrt()
         };
-        let mut kept = vec![true; self.lines.len()];
-        self.smear = smear(&self.lines, &kept);
         // Each pixel: its line, its distance from where its line's edge was, and its value
         // as a fraction of the step between the line's levels (means over these frames).
         let pixels_about = |lines: &[Line], line_pos: &[f64]| -> Vec<(usize, f64, f64)> {
@@ -981,55 +986,63 @@ impl EdgeReading {
                     let at = line_pos[e.line] + e.fitted + across_off as f64;
                     let line = &lines[e.line];
                     let (low, span) = (line.low, line.high - line.low);
-                    e.f.iter().enumerate().map(move |(k, &v)| {
+                    e.values.iter().enumerate().map(move |(k, &v)| {
                         (e.line, (e.start + k) as f64 + 0.5 - at, (v - low) / span)
                     })
                 })
                 .collect()
         };
-        let mut pixels = pixels_about(&self.lines, &self.smooth_positions(&about, &kept));
-        self.bin_blur_evidence(&pixels, &kept);
-        self.blur = self.fitted_blur(BLUR_NOISES);
         // A line whose pixels miss the fitted step by far more than the others' do holds
         // something static beside the edge (clutter's edge a pixel from it, which one
-        // frame cannot tell from blur): its weighted misfit a pixel is the noise's
-        // variance on every other line, whatever its contrast. Such lines are left out
-        // of the blur and it is fitted again: with them in, a sharp edge read σ 0.5, the
-        // reach took in the static pixel, which then never learned its own level.
-        for _ in 0..OUTLIER_ROUNDS {
-            let sigma = self.blur.hypot(self.smear);
-            let mut misfits = vec![(0.0, 0u32); self.lines.len()];
-            for &(i, x, f) in pixels
-                .iter()
-                .filter(|p| kept[p.0] && p.1.abs() < OUTLIER_NEAR_PX)
-            {
-                let m = blurred_overlap(x - 0.5, x + 0.5, 0.0, f64::MAX, sigma);
-                misfits[i].0 += self.lines[i].weight * (f - m).powi(2);
-                misfits[i].1 += 1;
-            }
-            let per_pixel: Vec<Option<f64>> = misfits
-                .iter()
-                .map(|&(sum, n)| (n > 0).then(|| sum / f64::from(n)))
-                .collect();
-            let mut sorted: Vec<f64> = per_pixel.iter().flatten().copied().collect();
-            sorted.sort_by(f64::total_cmp);
-            let Some(&median) = sorted.get(sorted.len() / 2) else {
-                break;
+        // frame cannot tell from blur). Such lines are left out of the blur and it is
+        // fitted again: with them in, a sharp edge read σ 0.5, the reach took in the static
+        // pixel, which then never learned its own level.
+        let mut kept = vec![true; self.lines.len()];
+        for round in 0..=OUTLIER_ROUNDS {
+            self.smear = smear(&self.lines, &kept);
+            let pixels = pixels_about(&self.lines, &self.smooth_positions(&about, &kept));
+            self.bin_blur_evidence(&pixels, &kept);
+            self.blur = self.fitted_blur(BLUR_NOISES);
+            let outliers = if round < OUTLIER_ROUNDS {
+                self.misfitting_lines(&pixels, &kept)
+            } else {
+                Vec::new()
             };
-            let outliers: Vec<usize> = (0..kept.len())
-                .filter(|&i| per_pixel[i].is_some_and(|m| m > OUTLIER_MISFITS * median))
-                .collect();
             if outliers.is_empty() {
                 break;
             }
             for i in outliers {
                 kept[i] = false;
             }
-            self.smear = smear(&self.lines, &kept);
-            pixels = pixels_about(&self.lines, &self.smooth_positions(&about, &kept));
-            self.bin_blur_evidence(&pixels, &kept);
-            self.blur = self.fitted_blur(BLUR_NOISES);
         }
+    }
+
+    /// The lines `kept` whose `pixels` (line, distance from the edge, fraction) within
+    /// [`OUTLIER_NEAR_PX`] of it misfit the fitted blurred step by more than
+    /// [`OUTLIER_MISFITS`] times the lines' median: a line's weighted misfit a pixel is the
+    /// noise's variance on every other line, whatever its contrast.
+    fn misfitting_lines(&self, pixels: &[(usize, f64, f64)], kept: &[bool]) -> Vec<usize> {
+        let sigma = self.blur.hypot(self.smear);
+        let mut misfits = vec![(0.0, 0u32); self.lines.len()];
+        for &(i, x, f) in pixels
+            .iter()
+            .filter(|p| kept[p.0] && p.1.abs() < OUTLIER_NEAR_PX)
+        {
+            misfits[i].0 += self.lines[i].weight * (f - step_fraction(x, sigma)).powi(2);
+            misfits[i].1 += 1;
+        }
+        let per_pixel: Vec<Option<f64>> = misfits
+            .iter()
+            .map(|&(sum, n)| (n > 0).then(|| sum / f64::from(n)))
+            .collect();
+        let mut sorted: Vec<f64> = per_pixel.iter().flatten().copied().collect();
+        sorted.sort_by(f64::total_cmp);
+        let Some(&median) = sorted.get(sorted.len() / 2) else {
+            return Vec::new();
+        };
+        (0..per_pixel.len())
+            .filter(|&i| per_pixel[i].is_some_and(|m| m > OUTLIER_MISFITS * median))
+            .collect()
     }
 
     /// The mean positions `about` the fits of the lines `kept` (sums of readings less the
@@ -1118,7 +1131,7 @@ impl EdgeReading {
         let half = self.blur_bins.len() / 2;
         let model = |b: usize, sigma: f64| {
             let x = (b as f64 - half as f64 + 0.5) * BLUR_BIN_PX;
-            blurred_overlap(x - 0.5, x + 0.5, 0.0, f64::MAX, sigma.hypot(self.smear))
+            step_fraction(x, sigma.hypot(self.smear))
         };
         let misfit = |sigma: f64| -> f64 {
             self.blur_bins
@@ -2134,11 +2147,12 @@ mod tests {
                     .map(|x| (62.0 - background(x, 18)).powi(2))
                     .sum::<f64>();
             assert_eq!(r.blur, 0.0, "patch {patch}: read as blurred");
-            // 1.005 and 1.014 measured.
-            assert!((gain - 1.0).abs() < 0.03, "patch {patch}: gain {gain:.3}");
+            // 1.005 and 1.014 measured; the gain's own s.e. is 0.3 % (0.025 px of noise
+            // on 0.2 px rms of motion, 1400 frames).
+            assert!((gain - 1.0).abs() < 0.02, "patch {patch}: gain {gain:.3}");
             // 1.26× and 1.79× measured (the patch's lines hold its step beside the edge);
             // the estimate's own s.e. is 4 % (1400 frames).
-            let limit = if patch { 2.2 } else { 1.5 };
+            let limit = if patch { 2.0 } else { 1.5 };
             assert!(
                 var < limit * bound,
                 "patch {patch}: variance {:.2}× the bound",
