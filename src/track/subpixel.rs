@@ -111,7 +111,13 @@ struct Line {
     first_start: usize,
     first_pixels: Vec<f32>,
     first_about: f64,
-    /// Weight in the fit: contrast².
+    /// Weight in the fit: contrast², the first frame's until the blur is refitted (see
+    /// [`EdgeReading::add_blur_evidence`]), then with the levels learned so far. The first
+    /// frame's levels alone put a faint step's weights anywhere in 0.6–2.1× their mean
+    /// (σ 3 on 24 levels, three pixels a side), and the fit's variance 10 % above the
+    /// plain mean's. (The refit is left on the first frame's: with the learned ones, the
+    /// clutter test's patch tipped the sharp step's misfit from 1.5 to 2.3 of noise's
+    /// spreads beyond σ 0.25's, past the [`BLUR_NOISES`] that reads a blur.)
     weight: f64,
     /// The sum of the line's residuals about the frames' fits, and how many: see
     /// [`Line::offset_from_first`].
@@ -347,6 +353,9 @@ const STATIC_STEP_NOISES: f64 = 10.0;
 const STATIC_STEP_MISFIT: f64 = 0.004;
 /// Floor of the robust scale of the lines' residuals, px.
 const SCALE_FLOOR: f64 = 0.005;
+/// Frames the typical robust scale of a reading's lines is averaged over (see
+/// [`Follow`]).
+const SCALE_MEMORY_FRAMES: f64 = 20.0;
 /// How far beyond its reach and three times its fit's error an edge may be from the
 /// frame's first fit in the second pass: half the lens blur σ (so that a pixel taken for
 /// plateau holds at most Φ(−3.5) of a blurred step), nothing for a sharp edge, whose
@@ -816,6 +825,9 @@ impl EdgeReading {
                 continue;
             }
             line.add_levels(self.level_lo, self.level_hi, len, crop_across, &px);
+            if self.blur_frames >= BLUR_FRAMES {
+                line.weight = (line.high - line.low).powi(2);
+            }
             let first_pixels = &line.first_pixels;
             let first_start = line.first_start;
             line.first = position(
@@ -850,7 +862,7 @@ impl EdgeReading {
         };
         if read.len() > MIN_LINES {
             let first_pass = pass(&read);
-            let (f1, robust) = robust_fit(&first_pass, SLOPE_PRIOR_PX2);
+            let (f1, robust) = robust_fit(&first_pass, SLOPE_PRIOR_PX2, self.follow.typical_scale);
             let margin = reach + REREAD_SLACK_SIGMAS * self.blur + 3.0 * f1.std_err;
             // Each line about the fit of the others: a fit that held this line's own
             // noise would choose its pixels by that noise, and read it again.
@@ -1187,6 +1199,10 @@ pub(super) struct Follow {
     /// scatters is the lines' noise, not the edge; in low light, where a line's reading
     /// scatters by 0.3 px, widening by it read twice the noise.)
     pub(super) miss: f64,
+    /// The lines' robust scale about the fits, an exponential average over about
+    /// [`SCALE_MEMORY_FRAMES`] frames (0 before the first fit): the least scale a frame's
+    /// robust weights are taken at (see [`robust_fit`]).
+    typical_scale: f64,
     /// The last two frames' fits (offset, slope), the latest first.
     recent: [(f64, f64); 2],
     last: Option<Located>,
@@ -1216,6 +1232,7 @@ impl Follow {
             base,
             centre,
             miss,
+            typical_scale: 0.0,
             recent: [(0.0, 0.0); 2],
             last: None,
             roi_w,
@@ -1250,7 +1267,7 @@ impl Follow {
     /// that the edge is in the ROI.
     pub(super) fn fit(&self, points: &[(f64, f64, f64)]) -> Fit {
         if points.len() >= MIN_LINES {
-            return robust_line(points, SLOPE_PRIOR_PX2);
+            return robust_fit(points, SLOPE_PRIOR_PX2, self.typical_scale).0;
         }
         let (extent, _) = self.extents();
         let (offset, slope) = self.last.map_or((0.0, 0.0), |l| (l.offset, l.slope));
@@ -1270,6 +1287,11 @@ impl Follow {
         if fit.used > 0 {
             let e = fit.offset - self.predicted().0;
             self.miss = 0.9 * self.miss + 0.1 * e * e;
+            self.typical_scale = if self.typical_scale > 0.0 {
+                self.typical_scale + (fit.scale - self.typical_scale) / SCALE_MEMORY_FRAMES
+            } else {
+                fit.scale
+            };
         }
         self.recent = [(fit.offset, fit.slope), self.recent[0]];
         let located = Located {
@@ -1811,7 +1833,7 @@ fn weighted_line(points: &[(f64, f64, f64)], robust: &[f64], prior: f64) -> (f64
 /// Tukey's biweight (c = 4.685 robust scales, the scale 1.4826 × the median absolute
 /// residual, at least [`SCALE_FLOOR`]), from the plain weighted fit.
 pub(super) fn robust_line(points: &[(f64, f64, f64)], prior: f64) -> Fit {
-    robust_fit(points, prior).0
+    robust_fit(points, prior, 0.0).0
 }
 
 /// Each point's line without it: the weighted fit of the others, with the robust
@@ -1856,8 +1878,13 @@ fn leave_one_out(
         .collect()
 }
 
-/// [`robust_line`] and the robust weights it ended with.
-fn robust_fit(points: &[(f64, f64, f64)], prior: f64) -> (Fit, Vec<f64>) {
+/// [`robust_line`] and the robust weights it ended with, the weights taken at a scale of
+/// at least `typical` px (the scale reported is the frame's own). One frame's median
+/// absolute residual over 15–20 lines scatters by a quarter about its mean, and where
+/// it falls low the biweight turns down lines that only read noise: on a faint sharp
+/// step (σ 3 on 24 levels, 19 lines) the fit's variance was 8 % above the plain mean's,
+/// 4 % at a scale of at least the typical one.
+fn robust_fit(points: &[(f64, f64, f64)], prior: f64, typical: f64) -> (Fit, Vec<f64>) {
     let mut robust = vec![1.0; points.len()];
     let (mut offset, mut slope) = weighted_line(points, &robust, prior);
     let mut scale = SCALE_FLOOR;
@@ -1868,7 +1895,7 @@ fn robust_fit(points: &[(f64, f64, f64)], prior: f64) -> (Fit, Vec<f64>) {
             .collect();
         res.sort_by(f64::total_cmp);
         scale = (1.4826 * res[res.len() / 2]).max(SCALE_FLOOR);
-        let k = 4.685 * scale;
+        let k = 4.685 * scale.max(typical);
         for (r, &(u, c, _)) in robust.iter_mut().zip(points) {
             let t = (c - offset - slope * u) / k;
             *r = if t.abs() < 1.0 {
@@ -2007,7 +2034,8 @@ mod tests {
         // levels under noise σ 3, 20 lines, the edge moving ±0.3 px slowly and ±0.05 px
         // at a third of the frame rate, near a pixel's edge and inside a pixel. The bound
         // is the edge pixel's own noise, σ²/(lines·C²); a neighbour read where the edge
-        // nears a pixel's boundary and the robust fit cost 20–60 % more (1.6× measured).
+        // nears a pixel's boundary, the levels' noise and the robust fit cost 35–50 % more
+        // (each line reads 1.1–1.3× its own bound, their plain mean 1.25–1.45×).
         // The blur was fitted about the first frame's straight line, whose error the
         // fits keep: at 19.37 it read σ 0.3, and the variance was 4.5× the bound.
         for edge in [19.05, 19.37] {
@@ -2065,9 +2093,21 @@ mod tests {
                     }
                 }
             }
-            // 1.57–1.64× measured; the estimate's own s.e. is 4 % (1400 frames).
+            // Every line weighed by its learned contrast (24 levels): the first frame's
+            // three pixels a side put the weights anywhere in 0.6–2.1× 24².
+            for l in &r.lines {
+                assert!(
+                    (l.weight / (24.0 * 24.0) - 1.0).abs() < 0.05,
+                    "line {}: weight {:.0}",
+                    l.along,
+                    l.weight
+                );
+            }
+            // 1.50× and 1.35× measured (1.64× and 1.57× with the first frame's weights
+            // and the biweight at each frame's own scale); the estimate's own s.e. is 4 %
+            // (1400 frames).
             assert!(
-                var < 1.8 * bound,
+                var < 1.65 * bound,
                 "edge at {edge}: variance {:.2}× the bound",
                 var / bound
             );
@@ -2352,6 +2392,59 @@ mod tests {
         }
         let rms = (err / 200.0).sqrt();
         assert!(rms < 0.05, "rms {rms}");
+    }
+
+    #[test]
+    fn weights_taken_at_the_typical_scale_cost_little_on_noise_and_still_ignore_outliers() {
+        // 19 lines reading noise σ 0.137 px (a faint step's lines), 4000 frames, paired:
+        // the biweight at each frame's own median absolute residual turns down lines that
+        // only read noise where that median falls low, at no less than the typical scale
+        // it costs the biweight's own 5 %.
+        let noise = crate::rng::Stream::new(7, 0x51);
+        let sigma = 0.137;
+        let (mut plain, mut own, mut typical) = (0.0, 0.0, 0.0);
+        let mut excess = Vec::new();
+        let frames = 4000;
+        for k in 0..frames {
+            let n = noise.child(k);
+            let points: Vec<(f64, f64, f64)> = (0..19)
+                .map(|i| (i as f64 - 9.0, sigma * n.normal(i), 1.0))
+                .collect();
+            let at_own = robust_fit(&points, SLOPE_PRIOR_PX2, 0.0).0.offset.powi(2);
+            let at_typical = robust_fit(&points, SLOPE_PRIOR_PX2, sigma).0.offset.powi(2);
+            plain += weighted_line(&points, &[1.0; 19], SLOPE_PRIOR_PX2)
+                .0
+                .powi(2);
+            own += at_own;
+            typical += at_typical;
+            excess.push(at_own - at_typical);
+        }
+        // The difference's standard error, in the plain fit's variance.
+        let n = frames as f64;
+        let mean = excess.iter().sum::<f64>() / n;
+        let se = (excess.iter().map(|d| (d - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt()
+            / n.sqrt()
+            / (plain / n);
+        let (own, typical) = (own / plain, typical / plain);
+        // 1.070 and 1.031 measured; the biweight's efficiency at a known scale is 95 %.
+        assert!(
+            typical < 1.055,
+            "at the typical scale: {typical:.3}× the plain fit's variance"
+        );
+        assert!(
+            own - typical > 3.0 * se,
+            "own scale {own:.3}×, typical {typical:.3}× (s.e. {se:.4})"
+        );
+        // Lines 1.5 px off (an occluder's edge) still count for nothing.
+        let mut points: Vec<(f64, f64, f64)> = (0..19)
+            .map(|i| (i as f64 - 9.0, sigma * noise.child(frames).normal(i), 1.0))
+            .collect();
+        for i in [2, 7, 15] {
+            points[i].1 += 1.5;
+        }
+        let (fit, robust) = robust_fit(&points, SLOPE_PRIOR_PX2, sigma);
+        assert!([2, 7, 15].iter().all(|&i| robust[i] == 0.0), "{robust:?}");
+        assert_eq!(fit.used, 16);
     }
 
     #[test]
