@@ -20,7 +20,7 @@
 
 use super::particle_filter::{EdgeView, FilterParams};
 use super::subpixel::{
-    Across, FirstEdge, Follow, Located, Unreadable, fewest_lines, map_at, robust_line,
+    Across, FirstEdge, Follow, Located, Unreadable, fewest_lines, map_at, robust_line, solve3,
 };
 
 /// The narrowest ridge read here: a parabola's half-width of 2 px, a ridge some 3.5 px
@@ -236,33 +236,6 @@ fn locate(
 /// Fits of [`locate`]'s parabola, each about the last one's vertex.
 const PARABOLA_PASSES: usize = 4;
 
-/// Solves the 3 × 3 system m·x = b by Gaussian elimination with partial pivoting; `None`
-/// when it is singular.
-fn solve3(mut m: [[f64; 3]; 3], mut b: [f64; 3]) -> Option<[f64; 3]> {
-    for col in 0..3 {
-        let pivot = (col..3).max_by(|&i, &j| m[i][col].abs().total_cmp(&m[j][col].abs()))?;
-        if m[pivot][col].abs() < 1e-12 {
-            return None;
-        }
-        m.swap(col, pivot);
-        b.swap(col, pivot);
-        let (pivot_row, pivot_b) = (m[col], b[col]);
-        for (row, rhs) in m.iter_mut().zip(b.iter_mut()).skip(col + 1) {
-            let f = row[col] / pivot_row[col];
-            for (v, p) in row.iter_mut().zip(pivot_row).skip(col) {
-                *v -= f * p;
-            }
-            *rhs -= f * pivot_b;
-        }
-    }
-    let mut x = [0.0; 3];
-    for r in (0..3).rev() {
-        let s: f64 = (r + 1..3).map(|c| m[r][c] * x[c]).sum();
-        x[r] = (b[r] - s) / m[r][r];
-    }
-    Some(x)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -323,23 +296,5 @@ mod tests {
         let flat = vec![0.1f32; 22 * 82];
         let r = RidgeReading::new(&view(&flat), 20, 80, &FilterParams::default(), None);
         assert!(matches!(r, Err(Unreadable::NoEdge)), "{r:?}");
-    }
-
-    #[test]
-    fn solve3_inverts_a_known_system() {
-        let m = [[4.0, 1.0, 2.0], [1.0, 3.0, 0.0], [2.0, 0.0, 5.0]];
-        let x = [1.0, -2.0, 0.5];
-        let b = [0, 1, 2].map(|r| (0..3).map(|c| m[r][c] * x[c]).sum::<f64>());
-        let got = solve3(m, b).expect("regular");
-        for (g, w) in got.iter().zip(x) {
-            assert!((g - w).abs() < 1e-12);
-        }
-        assert!(
-            solve3(
-                [[1.0, 2.0, 3.0], [2.0, 4.0, 6.0], [0.0, 0.0, 1.0]],
-                [1.0; 3]
-            )
-            .is_none()
-        );
     }
 }

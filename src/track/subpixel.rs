@@ -1095,7 +1095,7 @@ impl EdgeReading {
                     }
                 }
             }
-            if count > 3 { solve3(&m, &r) } else { None }
+            if count > 3 { solve3(m, r) } else { None }
         };
         let at = |c: [f64; 3], u: f64| c[0] + c[1] * u + c[2] * u * u;
         let Some(c) = fit(&|_| true) else {
@@ -1425,26 +1425,29 @@ fn position(
     end as f64 - s
 }
 
-/// The solution of the 3 × 3 system `m`·x = `r` by Cramer's rule; none where `m` is
-/// singular (to rounding).
-fn solve3(m: &[[f64; 3]; 3], r: &[f64; 3]) -> Option<[f64; 3]> {
-    let det = |a: &[[f64; 3]; 3]| {
-        a[0][0] * (a[1][1] * a[2][2] - a[1][2] * a[2][1])
-            - a[0][1] * (a[1][0] * a[2][2] - a[1][2] * a[2][0])
-            + a[0][2] * (a[1][0] * a[2][1] - a[1][1] * a[2][0])
-    };
-    let d = det(m);
-    let scale = m.iter().flatten().fold(0.0f64, |s, v| s.max(v.abs()));
-    if !d.is_finite() || d.abs() <= 1e-12 * scale.powi(3) {
-        return None;
+/// Solves the 3 × 3 system m·x = b by Gaussian elimination with partial pivoting; `None`
+/// when it is singular.
+pub(super) fn solve3(mut m: [[f64; 3]; 3], mut b: [f64; 3]) -> Option<[f64; 3]> {
+    for col in 0..3 {
+        let pivot = (col..3).max_by(|&i, &j| m[i][col].abs().total_cmp(&m[j][col].abs()))?;
+        if m[pivot][col].abs() < 1e-12 {
+            return None;
+        }
+        m.swap(col, pivot);
+        b.swap(col, pivot);
+        let (pivot_row, pivot_b) = (m[col], b[col]);
+        for (row, rhs) in m.iter_mut().zip(b.iter_mut()).skip(col + 1) {
+            let f = row[col] / pivot_row[col];
+            for (v, p) in row.iter_mut().zip(pivot_row).skip(col) {
+                *v -= f * p;
+            }
+            *rhs -= f * pivot_b;
+        }
     }
     let mut x = [0.0; 3];
-    for (k, xk) in x.iter_mut().enumerate() {
-        let mut a = *m;
-        for (row, &v) in a.iter_mut().zip(r) {
-            row[k] = v;
-        }
-        *xk = det(&a) / d;
+    for r in (0..3).rev() {
+        let s: f64 = (r + 1..3).map(|c| m[r][c] * x[c]).sum();
+        x[r] = (b[r] - s) / m[r][r];
     }
     Some(x)
 }
@@ -2094,15 +2097,24 @@ mod tests {
                 }
             }
             // Every line weighed by its learned contrast (24 levels): the first frame's
-            // three pixels a side put the weights anywhere in 0.6–2.1× 24².
+            // three pixels a side put the weights anywhere in 0.6–2.1× 24²; learned, they
+            // are within 1.2–1.7 % of it (the levels' noise alone, 0.5 %).
             for l in &r.lines {
                 assert!(
-                    (l.weight / (24.0 * 24.0) - 1.0).abs() < 0.05,
+                    (l.weight / (24.0 * 24.0) - 1.0).abs() < 0.03,
                     "line {}: weight {:.0}",
                     l.along,
                     l.weight
                 );
             }
+            // The biweight's typical scale is the lines' scatter about the fit: σ/C =
+            // 0.125 px a line, up to 1.4× that where a neighbour pixel is read, less the
+            // fit's 2 degrees of freedom of 19 (0.150 and 0.112 px measured).
+            let typical = r.follow.typical_scale;
+            assert!(
+                (0.1..0.18).contains(&typical),
+                "edge at {edge}: typical scale {typical:.3} px"
+            );
             // 1.50× and 1.35× measured (1.64× and 1.57× with the first frame's weights
             // and the biweight at each frame's own scale); the estimate's own s.e. is 4 %
             // (1400 frames).
@@ -2122,12 +2134,12 @@ mod tests {
             .iter()
             .map(|row| row.iter().zip(&x).map(|(a, b)| a * b).sum())
             .collect();
-        let got = solve3(&m, &[r[0], r[1], r[2]]).expect("a regular system");
+        let got = solve3(m, [r[0], r[1], r[2]]).expect("a regular system");
         for (g, w) in got.iter().zip(&x) {
             assert!((g - w).abs() < 1e-12, "{got:?}");
         }
         let singular = [[1.0, 2.0, 3.0], [2.0, 4.0, 6.0], [0.0, 1.0, 1.0]];
-        assert_eq!(solve3(&singular, &[1.0, 2.0, 3.0]), None);
+        assert_eq!(solve3(singular, [1.0, 2.0, 3.0]), None);
     }
 
     #[test]
@@ -2190,9 +2202,9 @@ mod tests {
             // 1.005 and 1.014 measured; the gain's own s.e. is 0.3 % (0.025 px of noise
             // on 0.2 px rms of motion, 1400 frames).
             assert!((gain - 1.0).abs() < 0.02, "patch {patch}: gain {gain:.3}");
-            // 1.26× and 1.79× measured (the patch's lines hold its step beside the edge);
+            // 1.21× and 1.80× measured (the patch's lines hold its step beside the edge);
             // the estimate's own s.e. is 4 % (1400 frames).
-            let limit = if patch { 2.0 } else { 1.5 };
+            let limit = if patch { 2.0 } else { 1.35 };
             assert!(
                 var < limit * bound,
                 "patch {patch}: variance {:.2}× the bound",
