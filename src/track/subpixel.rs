@@ -446,10 +446,6 @@ impl EdgeReading {
             }
         }
         others.sort_unstable();
-        let before = others.iter().filter(|&&o| o < ridge).max();
-        let after = others.iter().filter(|&&o| o > ridge).min();
-        let (lo, level_lo) = side(before.map(|&o| (ridge - o).saturating_sub(2)));
-        let (hi, level_hi) = side(after.map(|&o| (o - ridge).saturating_sub(2)));
         let at = |a: usize, c: usize| map_at(map, across, a, c);
         // The ridge line by line: each line's map maximum within 3 px of the profile's
         // ridge nearest it (see [`nearest_maximum`]), a robust straight line through those
@@ -494,6 +490,26 @@ impl EdgeReading {
         sorted.sort_by(f32::total_cmp);
         let median = sorted[sorted.len() / 2];
         let floor = sorted[0].min(profile.iter().copied().fold(f32::MAX, f32::min));
+        // The room each side is from the nearer of the profile's ridge and the lines'
+        // median centre (of the lines that see the edge, see `build`): a learned map's
+        // ridge can stand 2 px into the beam from its step (`hed-student`, a bright bar
+        // 5 px above the beam), and rooms taken from it put the level pixels on the bar's
+        // moving edge (three ROIs of the distractor scene at seed 0 read TRAC 0.90–0.98
+        // where `builtin` read 0.99). Not the extreme centre: behind an occluder a few
+        // lines' steps are the occluder's, and a window narrowed to them let a bar ROI's
+        // lines pass for the beam's (its TRAC 0.001, kept, and mode 3's MAC 0.85).
+        let sees = |a: usize| peaks[a] - floor >= 0.5 * (median - floor);
+        let mut centres: Vec<usize> = (0..n_along)
+            .filter(|&a| sees(a))
+            .map(|a| ridges[a])
+            .collect();
+        centres.sort_unstable();
+        let centre = centres.get(centres.len() / 2).copied().unwrap_or(ridge);
+        let (nearest, farthest) = (centre.min(ridge), centre.max(ridge));
+        let before = others.iter().filter(|&&o| o < ridge).max();
+        let after = others.iter().filter(|&&o| o > ridge).min();
+        let (lo, level_lo) = side(before.map(|&o| nearest.saturating_sub(o + 2)));
+        let (hi, level_hi) = side(after.map(|&o| o.saturating_sub(farthest + 2)));
 
         let (crop_across, along_off, across_off) = match across {
             Across::Y => (gray.height, gray.roi_x, gray.roi_y),
@@ -527,12 +543,12 @@ impl EdgeReading {
             let len = lo + hi + 1;
             let mut lines = Vec::new();
             let (mut clipped_lines, mut faint_lines) = (0, 0);
-            for a in 0..n_along {
+            for (a, &line_ridge) in ridges.iter().enumerate() {
                 // A line whose ridge is much weaker than the median one does not see the edge.
-                if peaks[a] - floor < 0.5 * (median - floor) {
+                if !sees(a) {
                     continue;
                 }
-                let Some(centre) = (ridges[a] + across_off).checked_add_signed(shift) else {
+                let Some(centre) = (line_ridge + across_off).checked_add_signed(shift) else {
                     continue;
                 };
                 let Some(start) = centre.checked_sub(lo + level_lo) else {
@@ -2469,6 +2485,48 @@ mod tests {
         let fit = robust_line(&points, 0.0);
         assert!((fit.offset - 0.1).abs() < 1e-9 && (fit.slope - 0.01).abs() < 1e-9);
         assert_eq!(fit.used, 18);
+    }
+
+    #[test]
+    fn a_map_ridge_off_the_step_does_not_put_the_levels_on_a_moving_bar() {
+        // A beam's sharp edge (200 below a background of 40) at 19.37, and a bright bar
+        // (250) whose bottom edge is 5 px above it, moving 0.5 px at a frequency of its
+        // own; the map's ridge 2 px into the beam, as a learned map's can stand there.
+        // With the rooms taken from the map's ridge, the lines' low levels, beside the
+        // step, took in the bar, and every line was refused as faint. (A window stays
+        // 2 px short of another step, room for that step's motion within the pixel it
+        // was seen in: moving 0.8 px, this bar reaches a level pixel in some frames, and
+        // the reading's error is 0.003 px rms.)
+        let start = 19.37;
+        let frame = |shift: f64, bar: f64| -> Vec<f32> {
+            let (w, h) = (40usize, 40usize);
+            let bottom = start - 5.0 + bar;
+            let mut v = vec![0f32; w * h];
+            for y in 0..h {
+                let (y0, y1) = (y as f64, y as f64 + 1.0);
+                let beam = blurred_overlap(y0, y1, start + shift, 1e9, 0.0);
+                let over = blurred_overlap(y0, y1, bottom - 3.0, bottom, 0.0);
+                for x in 0..w {
+                    v[y * w + x] = (40.0 + 160.0 * beam + 210.0 * over) as f32;
+                }
+            }
+            v
+        };
+        let mut r = read(&frame(0.0, 0.0), &map(start + 2.0), 4);
+        let (mut sxy, mut sxx, mut err) = (0.0, 0.0, 0.0);
+        for k in 0..140 {
+            let t = std::f64::consts::TAU * k as f64;
+            let (shift, bar) = (0.2 * (t / 40.0).sin(), 0.5 * (t / 7.0).sin());
+            let (loc, _) = r.read(&gray(&frame(shift, bar)));
+            sxy += shift * loc.offset;
+            sxx += shift * shift;
+            err += (loc.offset - shift).powi(2);
+        }
+        let (gain, rms) = (sxy / sxx, (err / 140.0).sqrt());
+        assert!(
+            (gain - 1.0).abs() < 1e-3 && rms < 1e-3,
+            "gain {gain}, rms {rms}"
+        );
     }
 
     #[test]
