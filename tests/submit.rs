@@ -3,6 +3,7 @@
 //! none missing), the printed results against the truth, and each exit status.
 
 use std::io::{BufRead, BufReader};
+use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
@@ -53,6 +54,16 @@ impl Drop for Server {
 fn submit(args: &[&str]) -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_hedpf"));
     c.arg("submit").args(args).env_remove("HEDPF_API_KEY");
+    // The Ctrl-C this test sends must end the upload even where the test runs with
+    // SIGINT ignored (a background job of a shell without job control), which a child
+    // inherits: there the interrupted upload ran to the end and the test failed.
+    // SAFETY: signal(2) is async-signal-safe, and nothing else runs between fork and exec.
+    unsafe {
+        c.pre_exec(|| {
+            libc::signal(libc::SIGINT, libc::SIG_DFL);
+            Ok(())
+        });
+    }
     c
 }
 
