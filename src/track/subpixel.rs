@@ -2339,12 +2339,12 @@ mod tests {
     }
 
     /// The reading's gain and its rms error, from a ±`amp` px sinusoid of the edge over
-    /// 120 frames of `frame(shift)`.
-    fn gain_of(mut r: EdgeReading, amp: f64, frame: impl Fn(f64) -> Vec<f32>) -> (f64, f64) {
+    /// 120 frames of `frame(shift, k)`, `k` the frame's index.
+    fn gain_of(mut r: EdgeReading, amp: f64, frame: impl Fn(f64, usize) -> Vec<f32>) -> (f64, f64) {
         let (mut sxy, mut sxx, mut err) = (0.0, 0.0, 0.0);
         for k in 0..120 {
             let shift = amp * (std::f64::consts::TAU * k as f64 / 40.0).sin();
-            let g = frame(shift);
+            let g = frame(shift, k);
             let (loc, _) = r.read(&gray(&g));
             sxy += shift * loc.offset;
             sxx += shift * shift;
@@ -2360,7 +2360,7 @@ mod tests {
         // window's far level 160 below the beam. Read with the far level the motion
         // comes out at 90/160 of itself.
         let (start, psf) = (19.37, 0.0);
-        let frame = |shift: f64| -> Vec<f32> {
+        let frame = |shift: f64, _: usize| -> Vec<f32> {
             let (w, h) = (40usize, 40usize);
             let mut v = vec![0f32; w * h];
             for y in 0..h {
@@ -2372,7 +2372,7 @@ mod tests {
             }
             v
         };
-        let g = frame(0.0);
+        let g = frame(0.0, 0);
         let m = map(start);
         let r = read(&g, &m, 4);
         assert!(
@@ -2498,8 +2498,9 @@ mod tests {
         // was seen in: moving 0.8 px, this bar reaches a level pixel in some frames, and
         // the reading's error is 0.003 px rms.)
         let start = 19.37;
-        let frame = |shift: f64, bar: f64| -> Vec<f32> {
+        let frame = |shift: f64, k: usize| -> Vec<f32> {
             let (w, h) = (40usize, 40usize);
+            let bar = 0.5 * (std::f64::consts::TAU * k as f64 / 7.0).sin();
             let bottom = start - 5.0 + bar;
             let mut v = vec![0f32; w * h];
             for y in 0..h {
@@ -2512,19 +2513,12 @@ mod tests {
             }
             v
         };
-        let mut r = read(&frame(0.0, 0.0), &map(start + 2.0), 4);
-        let (mut sxy, mut sxx, mut err) = (0.0, 0.0, 0.0);
-        for k in 0..140 {
-            let t = std::f64::consts::TAU * k as f64;
-            let (shift, bar) = (0.2 * (t / 40.0).sin(), 0.5 * (t / 7.0).sin());
-            let (loc, _) = r.read(&gray(&frame(shift, bar)));
-            sxy += shift * loc.offset;
-            sxx += shift * shift;
-            err += (loc.offset - shift).powi(2);
-        }
-        let (gain, rms) = (sxy / sxx, (err / 140.0).sqrt());
+        let r = read(&frame(0.0, 0), &map(start + 2.0), 4);
+        // Noise-free: exact but for f32 pixels (measured gain 1 + 7e-9, rms 3e-8 px); a
+        // bar reaching a level pixel reads 1e-3 px and more.
+        let (gain, rms) = gain_of(r, 0.2, frame);
         assert!(
-            (gain - 1.0).abs() < 1e-3 && rms < 1e-3,
+            (gain - 1.0).abs() < 1e-5 && rms < 1e-5,
             "gain {gain}, rms {rms}"
         );
     }
