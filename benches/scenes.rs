@@ -9,8 +9,9 @@
 //! `cargo bench --bench scenes` (`HEDPF_BENCH_SCENES=occluders,hot` for some scenes, by
 //! substring; `HEDPF_BENCH_METHODS=hed-pf` for some methods; `HEDPF_BENCH_EDGE_MODEL`
 //! for another edge model than `builtin`; `HEDPF_BENCH_SEED=N` for a scene the tests
-//! have not seen: other clutter, occluders, hot spot and noise; `HEDPF_BENCH_SCENES=square`
-//! for the square alone).
+//! have not seen: other clutter, occluders, hot spot and noise; `HEDPF_BENCH_SHIFT=0.5`
+//! for the beam moved down by that many pixels, its top edge from a pixel boundary to a
+//! pixel's centre; `HEDPF_BENCH_SCENES=square` for the square alone).
 
 #[path = "../tests/common/scenes.rs"]
 mod scenes;
@@ -80,6 +81,9 @@ fn main() {
     let seed: Option<u64> = std::env::var("HEDPF_BENCH_SEED")
         .ok()
         .map(|v| v.parse().expect("HEDPF_BENCH_SEED is an integer"));
+    let shift: f64 = std::env::var("HEDPF_BENCH_SHIFT").map_or(0.0, |v| {
+        v.parse().expect("HEDPF_BENCH_SHIFT is a number of pixels")
+    });
     let square = wanted("HEDPF_BENCH_SCENES", "square") && wanted("HEDPF_BENCH_METHODS", "hed-pf");
     for (name, mut beam) in scenes::scenes(1200) {
         if !wanted("HEDPF_BENCH_SCENES", name) {
@@ -88,6 +92,7 @@ fn main() {
         if let Some(seed) = seed {
             beam.seed = seed;
         }
+        beam.center_y += shift;
         for method in ["hed-pf", "pme", "template"] {
             if !wanted("HEDPF_BENCH_METHODS", method) {
                 continue;

@@ -208,6 +208,8 @@ struct BlurEvidence {
     read: f64,
     fitted: f64,
     fit_err: f64,
+    /// The frame's fit at the ROI's centre (px).
+    offset: f64,
     /// The window's first pixel (crop index) and its pixels' values (made fractions of
     /// the step at the refit, with the line's levels then).
     start: usize,
@@ -406,6 +408,48 @@ fn blur_of(i: usize) -> f64 {
 /// half a pixel (the pixel that holds a sharp edge) and three times the blur.
 fn reach_of(blur: f64) -> f64 {
     0.5 + 3.0 * blur
+}
+
+/// The lines' smoothed positions about the fits (`smoothed`, of the lines `kept`, whose
+/// readings about the fits are `about`: sums, sums of squares, counts) shrunk toward their
+/// weighted mean by how much of their spread is the edge's own shape rather than their
+/// error: a straight edge's lines all lie on the fits, and the scatter of their estimated
+/// positions, binned about, flattened the profile as the fits' error did (see
+/// [`EdgeReading::add_blur_evidence`]). The smoothed positions' error is taken as the
+/// quadratic's: 3 / lines of the lines' mean error variance.
+fn shrunk_along(
+    lines: &[Line],
+    about: &[(f64, f64, u32)],
+    kept: &[bool],
+    smoothed: &[f64],
+) -> Vec<f64> {
+    let (mut w, mut wp, mut wpp, mut werr, mut count) = (0.0, 0.0, 0.0, 0.0, 0.0);
+    for (((l, &(sum, sum2, n)), &k), &p) in lines.iter().zip(about).zip(kept).zip(smoothed) {
+        if !k || n < 2 || !p.is_finite() {
+            continue;
+        }
+        let n = f64::from(n);
+        w += l.weight;
+        wp += l.weight * p;
+        wpp += l.weight * p * p;
+        werr += l.weight * (sum2 - sum * sum / n) / (n - 1.0) / n;
+        count += 1.0;
+    }
+    if w <= 0.0 || count < 4.0 {
+        return smoothed.to_vec();
+    }
+    let mean = wp / w;
+    let var = (wpp / w - mean * mean).max(0.0);
+    let err = 3.0 / count * werr / w;
+    let factor = if var > 0.0 {
+        ((var - err) / var).max(0.0)
+    } else {
+        1.0
+    };
+    smoothed
+        .iter()
+        .map(|p| mean + factor * (p - mean))
+        .collect()
 }
 
 impl EdgeReading {
@@ -950,9 +994,12 @@ impl EdgeReading {
     /// fit (its error is fixed, and the slope prior leaves it in the fits: 0.1–0.2 px at an
     /// ROI's ends on a faint sharp step, which read σ 0.3), nor each line's own mean
     /// (0.05–0.1 px off on some lines over 32 frames, more than their scatter says: a
-    /// sharp edge of 39 levels read σ 0.1–0.25). The blur is then fitted to the bins (see
-    /// [`Self::fitted_blur`]), and again without the lines that misfit it far more than
-    /// the others.
+    /// sharp edge of 39 levels read σ 0.1–0.25). Both parts are shrunk toward their means
+    /// by the share of their spread that is their error (see [`shrunk_along`] and below):
+    /// binned about positions that mostly scatter by error, the pixels near the edge
+    /// regress to the mean and a sharp step looks blurred. The blur is then fitted to the
+    /// bins (see [`Self::fitted_blur`]), and again without the lines that misfit it far
+    /// more than the others.
     fn add_blur_evidence(
         &mut self,
         gray: &GrayView<'_>,
@@ -969,6 +1016,7 @@ impl EdgeReading {
                 read: c,
                 fitted: fit.offset + fit.slope * u,
                 fit_err: fit.std_err,
+                offset: fit.offset,
                 start: line.start,
                 values: (line.start..line.start + len)
                     .map(|c| px(c) as f64)
@@ -989,21 +1037,73 @@ impl EdgeReading {
             *a = (a.0 + r, a.1 + r * r, a.2 + 1);
             fit_var += e.fit_err * e.fit_err / evidence.len() as f64;
         }
-        // The positions' error: the frame's fit's, and that of the line's mean position
-        // (its readings' scatter over their count), weighed as the bins weigh the lines;
-        // over the lines kept. (The smoothed positions' error is less than the mean's: the
-        // blur is seen through no less smear than the positions hold.)
+        // The frames' fits vary by the edge's motion and by their own error. Where the
+        // motion is no larger than that error (a slowly moving edge, low light), a pixel's
+        // distance from a fit is mostly the fit's error, and the pixels binned a little
+        // way from the edge lie, on average, nearer to it than their bin says: the
+        // regression to the mean of a measurement with error. Their mean profile is then
+        // flatter than the step's, by far more than the error's smear explains, and
+        // fitted as blur: with the low-light cantilever's edge moved to a pixel's centre
+        // (scene seed 3), 13 of its 16 perfectly sharp edges read σ 0.15–0.4, and each line
+        // then read three pixels' noise instead of one. So each frame's fit at a line is
+        // taken as its best linear estimate of the edge there: the line's mean fit over the
+        // frames, plus the fit's departure from it shrunk by motion / (motion + error),
+        // which leaves the error's smear shrunk by the same factor. (A fast edge is
+        // unchanged: the factor is 1.)
+        let mut fitted = vec![(0.0, 0.0, 0u32); self.lines.len()];
+        for e in &evidence {
+            let f = &mut fitted[e.line];
+            *f = (f.0 + e.fitted, f.1 + e.fitted * e.fitted, f.2 + 1);
+        }
+        // The edge's motion: the variance of the frames' fits at the centre less their
+        // error. A line's fits vary by it, and by the fits' error there (the offset's and,
+        // away from the centre, the slope's).
+        let frames = f64::from(self.blur_frames);
+        let offsets = evidence.iter().map(|e| e.offset);
+        let mean_offset = offsets.clone().sum::<f64>() / evidence.len().max(1) as f64;
+        let offset_var =
+            offsets.map(|o| (o - mean_offset).powi(2)).sum::<f64>() / evidence.len().max(1) as f64;
+        let motion = (offset_var * frames / (frames - 1.0).max(1.0) - fit_var).max(0.0);
+        // Per line: its mean fit, the factor its departures are shrunk by, and the
+        // variance of the error left in the shrunk fits.
+        let shrunk: Vec<(f64, f64, f64)> = fitted
+            .iter()
+            .map(|&(sum, sum2, n)| {
+                if n < 2 {
+                    return (sum / f64::from(n.max(1)), 1.0, fit_var);
+                }
+                let n = f64::from(n);
+                let mean = sum / n;
+                let var = ((sum2 - sum * sum / n) / (n - 1.0)).max(0.0);
+                if var <= motion {
+                    (mean, 1.0, 0.0)
+                } else {
+                    let factor = motion / var;
+                    (mean, factor, factor * (var - motion))
+                }
+            })
+            .collect();
+        // The positions' error: the frame's fit's (shrunk, as above), and that of the
+        // line's mean position (its readings' scatter over their count), weighed as the
+        // bins weigh the lines; over the lines kept. (The smoothed positions' error is
+        // less than the mean's: the blur is seen through no less smear than the positions
+        // hold.)
         let smear = |lines: &[Line], kept: &[bool]| {
             let (mut line_var, mut weights) = (0.0, 0.0);
-            for ((l, &(sum, sum2, n)), _) in lines.iter().zip(&about).zip(kept).filter(|(_, k)| **k)
+            for (((l, &(sum, sum2, n)), _), s) in lines
+                .iter()
+                .zip(&about)
+                .zip(kept)
+                .zip(&shrunk)
+                .filter(|((_, k), _)| **k)
             {
                 if n > 1 {
                     let n = f64::from(n);
-                    line_var += l.weight * (sum2 - sum * sum / n) / (n - 1.0) / n;
+                    line_var += l.weight * ((sum2 - sum * sum / n) / (n - 1.0) / n + s.2);
                     weights += l.weight;
                 }
             }
-            (fit_var + line_var / weights.max(f64::MIN_POSITIVE)).sqrt()
+            (line_var / weights.max(f64::MIN_POSITIVE)).sqrt()
         };
         // Each pixel: its line, its distance from where its line's edge was, and its value
         // as a fraction of the step between the line's levels (means over these frames).
@@ -1011,7 +1111,9 @@ impl EdgeReading {
             evidence
                 .iter()
                 .flat_map(|e| {
-                    let at = line_pos[e.line] + e.fitted + across_off as f64;
+                    let (mean, factor, _) = shrunk[e.line];
+                    let at =
+                        line_pos[e.line] + mean + factor * (e.fitted - mean) + across_off as f64;
                     let line = &lines[e.line];
                     let (low, span) = (line.low, line.high - line.low);
                     e.values.iter().enumerate().map(move |(k, &v)| {
@@ -1028,7 +1130,13 @@ impl EdgeReading {
         let mut kept = vec![true; self.lines.len()];
         for round in 0..=OUTLIER_ROUNDS {
             self.smear = smear(&self.lines, &kept);
-            let pixels = pixels_about(&self.lines, &self.smooth_positions(&about, &kept));
+            let line_pos = shrunk_along(
+                &self.lines,
+                &about,
+                &kept,
+                &self.smooth_positions(&about, &kept),
+            );
+            let pixels = pixels_about(&self.lines, &line_pos);
             self.bin_blur_evidence(&pixels, &kept);
             self.blur = self.fitted_blur(BLUR_NOISES);
             let outliers = if round < OUTLIER_ROUNDS {
@@ -1161,10 +1269,19 @@ impl EdgeReading {
             let x = (b as f64 - half as f64 + 0.5) * BLUR_BIN_PX;
             step_fraction(x, sigma.hypot(self.smear))
         };
+        // Within the sharp step's ramp, far from where it meets the plateaus, a blur
+        // barely shows (its slope 0.9 of the step's at σ 0.3), and the bins there are
+        // flattened by the positions' error more than its smear says where the edge barely
+        // moves (their distances are then mostly that error): those bins are left out.
+        // (With the shrunk positions alone, 2 of 8 such edges in the unit test still read
+        // σ 0.25–0.3.)
+        let ramp = 0.5 - 3.0 * self.smear;
+        let counts = |b: usize| ((b as f64 - half as f64 + 0.5) * BLUR_BIN_PX).abs() >= ramp;
         let misfit = |sigma: f64| -> f64 {
             self.blur_bins
                 .iter()
                 .enumerate()
+                .filter(|&(b, _)| counts(b))
                 .map(|(b, [w, wf, wff, _])| {
                     let m = model(b, sigma);
                     wff - 2.0 * m * wf + m * m * w
@@ -1189,6 +1306,7 @@ impl EdgeReading {
         let noise = (scatter / f64::max(pixels, 1.0)).max(0.0);
         let spread = |sigma: f64| -> f64 {
             let sum: f64 = (0..self.blur_bins.len())
+                .filter(|&b| counts(b))
                 .map(|b| self.blur_bins[b][0] * (model(b, sigma) - model(b, best)).powi(2))
                 .sum();
             2.0 * (noise * sum).sqrt()
@@ -2047,6 +2165,38 @@ mod tests {
         EdgeReading::new(&gray(g), &view, 20, 20, &params, None).expect("an edge")
     }
 
+    /// A faint, perfectly sharp step (24 gray levels on 40 under noise σ 3 from stream
+    /// `seed`, 20 lines of a 40 × 40 crop) at `truth(k)` in frame k, read from its first
+    /// frame at `edge` over `frames` frames: the reading, and the variance of its error
+    /// after the first 100 frames over the bound σ²/(lines·C²).
+    fn faint_step(
+        edge: f64,
+        seed: u64,
+        frames: u64,
+        truth: impl Fn(u64) -> f64,
+    ) -> (EdgeReading, f64) {
+        let noise = crate::rng::Stream::new(seed, 0x5e);
+        let frame = |k: u64| {
+            let n = noise.child(k);
+            (0..40 * 40)
+                .map(|i| {
+                    let y = (i / 40) as f64;
+                    let cover = blurred_overlap(y, y + 1.0, truth(k), 1e9, 0.0);
+                    (40.0 + 24.0 * cover + 3.0 * n.normal(i as u64)) as f32
+                })
+                .collect::<Vec<f32>>()
+        };
+        let mut r = read(&frame(0), &map(edge), 4);
+        let errors: Vec<f64> = (0..frames)
+            .map(|k| r.read(&gray(&frame(k))).0.offset - (truth(k) - truth(0)))
+            .skip(100)
+            .collect();
+        let n = errors.len() as f64;
+        let mean = errors.iter().sum::<f64>() / n;
+        let var = errors.iter().map(|e| (e - mean).powi(2)).sum::<f64>() / n;
+        (r, var / (9.0 / (20.0 * 24.0 * 24.0)))
+    }
+
     #[test]
     fn a_faint_sharp_step_is_read_sharp_and_near_its_bound() {
         // Low light on a perfectly sharp edge with nothing beside it: a step of 24 gray
@@ -2058,28 +2208,9 @@ mod tests {
         // The blur was fitted about the first frame's straight line, whose error the
         // fits keep: at 19.37 it read σ 0.3, and the variance was 4.5× the bound.
         for edge in [19.05, 19.37] {
-            let noise = crate::rng::Stream::new(3, 0x5e);
             let truth =
                 |k: u64| edge + 0.3 * (k as f64 * 0.04).sin() + 0.05 * (k as f64 * 2.1).sin();
-            let frame = |k: u64| {
-                let n = noise.child(k);
-                (0..40 * 40)
-                    .map(|i| {
-                        let y = (i / 40) as f64;
-                        let cover = blurred_overlap(y, y + 1.0, truth(k), 1e9, 0.0);
-                        (40.0 + 24.0 * cover + 3.0 * n.normal(i as u64)) as f32
-                    })
-                    .collect::<Vec<f32>>()
-            };
-            let mut r = read(&frame(0), &map(edge), 4);
-            let errors: Vec<f64> = (0..1500u64)
-                .map(|k| r.read(&gray(&frame(k))).0.offset - (truth(k) - truth(0)))
-                .skip(100)
-                .collect();
-            let n = errors.len() as f64;
-            let mean = errors.iter().sum::<f64>() / n;
-            let var = errors.iter().map(|e| (e - mean).powi(2)).sum::<f64>() / n;
-            let bound = 9.0 / (20.0 * 24.0 * 24.0);
+            let (r, var) = faint_step(edge, 3, 1500, truth);
             assert_eq!(r.blur, 0.0, "edge at {edge}: read as blurred");
             // At 19.37 the edge never leaves pixel 19 (19.02–19.72), whose centre stays
             // within 0.23 px of it: a line takes that pixel for plateau only where the
@@ -2134,10 +2265,35 @@ mod tests {
             // 1.50× and 1.35× measured (1.64× and 1.57× with the first frame's weights
             // and the biweight at each frame's own scale); the estimate's own s.e. is 4 %
             // (1400 frames).
+            assert!(var < 1.65, "edge at {edge}: variance {var:.2}× the bound");
+        }
+    }
+
+    #[test]
+    fn a_barely_moving_sharp_edge_at_a_pixel_s_centre_is_not_read_as_blurred() {
+        // Low light on a sharp edge near a pixel's centre that moves ±0.025 px, less than the
+        // fits' own error (σ/C over √20 lines: 0.028 px). Binned about the fits, the
+        // pixels a little way from the edge lie nearer to it than their bins say (the
+        // fits' error, not the edge, sets most of their distance), so the profile looks
+        // flatter than a step: fitted so, it read as blurred, and each line read three
+        // pixels' noise instead of one.
+        for (edge, seed) in [
+            (19.5, 3),
+            (19.5, 4),
+            (19.45, 5),
+            (19.5, 7),
+            (19.3, 9),
+            (19.5, 10),
+        ] {
+            let truth =
+                |k: u64| edge + 0.015 * (k as f64 * 0.05).sin() + 0.01 * (k as f64 * 2.1).sin();
+            let (r, var) = faint_step(edge, seed, 600, truth);
+            assert_eq!(r.blur, 0.0, "edge at {edge}, noise {seed}: read as blurred");
+            // 0.93–1.19× measured; 2.9–4.2× before, each read as σ 0.2–0.35 (three pixels
+            // a line).
             assert!(
-                var < 1.65 * bound,
-                "edge at {edge}: variance {:.2}× the bound",
-                var / bound
+                var < 1.4,
+                "edge at {edge}, noise {seed}: variance {var:.2}× the bound"
             );
         }
     }
