@@ -410,6 +410,23 @@ fn reach_of(blur: f64) -> f64 {
     0.5 + 3.0 * blur
 }
 
+/// The unbiased variance of `n` ≥ 2 values from their sum and sum of squares (never
+/// negative).
+fn sample_variance(sum: f64, sum2: f64, n: u32) -> f64 {
+    let n = f64::from(n);
+    ((sum2 - sum * sum / n) / (n - 1.0)).max(0.0)
+}
+
+/// A line's frame fits over the blur's evidence, as they are binned about (see
+/// [`EdgeReading::add_blur_evidence`]): their mean, the factor their departures from it
+/// are shrunk by, and the variance of the error left in the shrunk fits (px²).
+#[derive(Debug, Clone, Copy)]
+struct Shrunk {
+    mean: f64,
+    factor: f64,
+    error: f64,
+}
+
 /// The lines' smoothed positions about the fits (`smoothed`, of the lines `kept`, whose
 /// readings about the fits are `about`: sums, sums of squares, counts) shrunk toward their
 /// weighted mean by how much of their spread is the edge's own shape rather than their
@@ -428,11 +445,10 @@ fn shrunk_along(
         if !k || n < 2 || !p.is_finite() {
             continue;
         }
-        let n = f64::from(n);
         w += l.weight;
         wp += l.weight * p;
         wpp += l.weight * p * p;
-        werr += l.weight * (sum2 - sum * sum / n) / (n - 1.0) / n;
+        werr += l.weight * sample_variance(sum, sum2, n) / f64::from(n);
         count += 1.0;
     }
     if w <= 0.0 || count < 4.0 {
@@ -1066,20 +1082,31 @@ impl EdgeReading {
         let motion = (offset_var * frames / (frames - 1.0).max(1.0) - fit_var).max(0.0);
         // Per line: its mean fit, the factor its departures are shrunk by, and the
         // variance of the error left in the shrunk fits.
-        let shrunk: Vec<(f64, f64, f64)> = fitted
+        let shrunk: Vec<Shrunk> = fitted
             .iter()
             .map(|&(sum, sum2, n)| {
+                let mean = sum / f64::from(n.max(1));
                 if n < 2 {
-                    return (sum / f64::from(n.max(1)), 1.0, fit_var);
+                    return Shrunk {
+                        mean,
+                        factor: 1.0,
+                        error: fit_var,
+                    };
                 }
-                let n = f64::from(n);
-                let mean = sum / n;
-                let var = ((sum2 - sum * sum / n) / (n - 1.0)).max(0.0);
+                let var = sample_variance(sum, sum2, n);
                 if var <= motion {
-                    (mean, 1.0, 0.0)
+                    Shrunk {
+                        mean,
+                        factor: 1.0,
+                        error: 0.0,
+                    }
                 } else {
                     let factor = motion / var;
-                    (mean, factor, factor * (var - motion))
+                    Shrunk {
+                        mean,
+                        factor,
+                        error: factor * (var - motion),
+                    }
                 }
             })
             .collect();
@@ -1098,8 +1125,7 @@ impl EdgeReading {
                 .filter(|((_, k), _)| **k)
             {
                 if n > 1 {
-                    let n = f64::from(n);
-                    line_var += l.weight * ((sum2 - sum * sum / n) / (n - 1.0) / n + s.2);
+                    line_var += l.weight * (sample_variance(sum, sum2, n) / f64::from(n) + s.error);
                     weights += l.weight;
                 }
             }
@@ -1111,7 +1137,7 @@ impl EdgeReading {
             evidence
                 .iter()
                 .flat_map(|e| {
-                    let (mean, factor, _) = shrunk[e.line];
+                    let Shrunk { mean, factor, .. } = shrunk[e.line];
                     let at =
                         line_pos[e.line] + mean + factor * (e.fitted - mean) + across_off as f64;
                     let line = &lines[e.line];
@@ -2290,7 +2316,8 @@ mod tests {
             let (r, var) = faint_step(edge, seed, 600, truth);
             assert_eq!(r.blur, 0.0, "edge at {edge}, noise {seed}: read as blurred");
             // 0.93–1.19× measured; 2.9–4.2× before, each read as σ 0.2–0.35 (three pixels
-            // a line).
+            // a line). The estimate's own s.e. is 6 % (500 frames): 1.4 is three of them
+            // above the largest.
             assert!(
                 var < 1.4,
                 "edge at {edge}, noise {seed}: variance {var:.2}× the bound"
