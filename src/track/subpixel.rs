@@ -960,14 +960,33 @@ impl EdgeReading {
             }
             // Pixels clear of the edge where the fit puts it, by the transition's reach
             // (the blur refitted this frame, if it was) and three times the fit's error,
-            // add to their own plateau means. Where the fit puts it is the first frame's
-            // straight line moved by the fit, not the line's first reading moved by it:
-            // that reading is taken with the levels learned so far, so a pixel that holds
-            // the edge, once put on a plateau by a first reading a few tenths of a pixel
-            // off (one frame's noise in low light), moved that reading further, and the
-            // pixel stayed there (on a faint sharp step, lines whose first reading was
-            // 0.5 px off, and gains of 1.33).
+            // add to their own plateau means. Where the fit puts it is the straight line
+            // through the lines' first readings (read again with the levels learned so
+            // far, and each line's offset from it) moved by the fit. Not each line's own
+            // first reading moved by it: a pixel that holds the edge, once put on a
+            // plateau by a first reading a few tenths of a pixel off (one frame's noise
+            // in low light), moved that reading further, and the pixel stayed there (on a
+            // faint sharp step, lines whose first reading was 0.5 px off, and gains of
+            // 1.33); the line through them has that noise over √lines. Nor the first
+            // frame's line, read with the first frame's levels: static clutter behind a
+            // beam, reaching a pixel beyond its edge, moved that line 0.3 px off the edge
+            // (the clutter's pixel read as part of the step), which then put the edge's
+            // own pixel on the beam's plateau in the frames where the edge neared its far
+            // side, and the pixel's level fell toward its mixed value (gain 1.12 on the
+            // unit test's patch; 1.03 about the line read again).
             let clear = reach_of(self.blur) + 3.0 * fit.std_err + 0.05;
+            let firsts: Vec<(f64, f64, f64)> = self
+                .lines
+                .iter()
+                .map(|l| {
+                    (
+                        l.along - self.follow.centre,
+                        l.first + l.offset_from_first(),
+                        l.weight,
+                    )
+                })
+                .collect();
+            let base = robust_line(&firsts, 0.0);
             for &(i, u, c) in &read {
                 let line = &mut self.lines[i];
                 let residual = c - line.first - fit.offset - fit.slope * u;
@@ -975,7 +994,8 @@ impl EdgeReading {
                     line.residuals.0 += residual;
                     line.residuals.1 += 1;
                 }
-                let at = self.follow.edge_at(fit.offset, fit.slope, u) + across_off as f64;
+                let at =
+                    base.offset + fit.offset + (base.slope + fit.slope) * u + across_off as f64;
                 let px = line_pixels(gray, across, line.along_px);
                 let from = line.start.saturating_sub(self.level_lo);
                 let to = line.start + len + self.level_hi;
@@ -1148,6 +1168,11 @@ impl EdgeReading {
                 })
                 .collect()
         };
+        // Each pixel's index across (crop pixels), in the order `pixels_about` gives them.
+        let crops: Vec<usize> = evidence
+            .iter()
+            .flat_map(|e| (0..e.values.len()).map(move |k| e.start + k))
+            .collect();
         // A line whose pixels miss the fitted step by far more than the others' do holds
         // something static beside the edge (clutter's edge a pixel from it, which one
         // frame cannot tell from blur). Such lines are left out of the blur and it is
@@ -1165,6 +1190,9 @@ impl EdgeReading {
             let pixels = pixels_about(&self.lines, &line_pos);
             self.bin_blur_evidence(&pixels, &kept);
             self.blur = self.fitted_blur(BLUR_NOISES);
+            if let Some(blur) = self.moving_blur(&pixels, &crops, &kept, BLUR_NOISES) {
+                self.blur = blur;
+            }
             let outliers = if round < OUTLIER_ROUNDS {
                 self.misfitting_lines(&pixels, &kept)
             } else {
@@ -1288,13 +1316,17 @@ impl EdgeReading {
     /// The sharpest blur of the grid whose step misfits the binned profiles by at most
     /// `noises` of noise's standard deviations more than the best blur's (0: the best).
     /// A blur's step is compared with the bins as seen through the positions' error too
-    /// ([`Self::smear`]).
+    /// ([`Self::smear`]). Each side of the edge is read apart, and the sharper reading
+    /// taken: a lens blurs both sides alike, while static structure beside the edge
+    /// (clutter behind a beam, a pixel from its edge) lies on one side, and what it adds
+    /// to the profile there reads as blur. Where it spans too many lines to be left out
+    /// as misfits, the side with it read σ 0.7 and the other 0 (low light, scene seed 2's
+    /// `top_13` with the beam's edge at a pixel's centre: together σ 0.35, and 11 of its
+    /// 15 lines read 0.86 of their motion, see [`Self::moving_blur`]).
     fn fitted_blur(&self, noises: f64) -> f64 {
         let half = self.blur_bins.len() / 2;
-        let model = |b: usize, sigma: f64| {
-            let x = (b as f64 - half as f64 + 0.5) * BLUR_BIN_PX;
-            step_fraction(x, sigma.hypot(self.smear))
-        };
+        let at = |b: usize| (b as f64 - half as f64 + 0.5) * BLUR_BIN_PX;
+        let model = |b: usize, sigma: f64| step_fraction(at(b), sigma.hypot(self.smear));
         // Within the sharp step's ramp, far from where it meets the plateaus, a blur
         // barely shows (its slope 0.9 of the step's at σ 0.3), and the bins there are
         // flattened by the positions' error more than its smear says where the edge barely
@@ -1302,26 +1334,8 @@ impl EdgeReading {
         // (With the shrunk positions alone, 2 of 8 such edges in the unit test still read
         // σ 0.25–0.3.)
         let ramp = 0.5 - 3.0 * self.smear;
-        let counts = |b: usize| ((b as f64 - half as f64 + 0.5) * BLUR_BIN_PX).abs() >= ramp;
-        let misfit = |sigma: f64| -> f64 {
-            self.blur_bins
-                .iter()
-                .enumerate()
-                .filter(|&(b, _)| counts(b))
-                .map(|(b, [w, wf, wff, _])| {
-                    let m = model(b, sigma);
-                    wff - 2.0 * m * wf + m * m * w
-                })
-                .sum()
-        };
-        let misfits: Vec<f64> = (0..BLUR_STEPS).map(|i| misfit(blur_of(i))).collect();
-        let b = (0..BLUR_STEPS)
-            .min_by(|&i, &j| misfits[i].total_cmp(&misfits[j]))
-            .expect("a non-empty grid");
-        let (best, least) = (blur_of(b), misfits[b]);
-        // The pixels' noise, weight·(f − bin mean)² a pixel (gray levels²), and the
-        // standard deviation noise gives a blur's misfit less the best one's:
-        // 2·√(noise·Σ weight·(its model − the best's)²) over the bins.
+        let counts = |b: usize| at(b).abs() >= ramp;
+        // The pixels' noise, weight·(f − bin mean)² a pixel (gray levels²).
         let (scatter, pixels) = self
             .blur_bins
             .iter()
@@ -1330,17 +1344,127 @@ impl EdgeReading {
                 (s + wff - wf * wf / w, n + count)
             });
         let noise = (scatter / f64::max(pixels, 1.0)).max(0.0);
-        let spread = |sigma: f64| -> f64 {
-            let sum: f64 = (0..self.blur_bins.len())
-                .filter(|&b| counts(b))
-                .map(|b| self.blur_bins[b][0] * (model(b, sigma) - model(b, best)).powi(2))
-                .sum();
-            2.0 * (noise * sum).sqrt()
+        // The blur read on the bins that count and `keep`.
+        let read = |keep: &dyn Fn(usize) -> bool| -> f64 {
+            let bins = |b: usize| counts(b) && keep(b);
+            let misfit = |sigma: f64| -> f64 {
+                self.blur_bins
+                    .iter()
+                    .enumerate()
+                    .filter(|&(b, _)| bins(b))
+                    .map(|(b, [w, wf, wff, _])| {
+                        let m = model(b, sigma);
+                        wff - 2.0 * m * wf + m * m * w
+                    })
+                    .sum()
+            };
+            let misfits: Vec<f64> = (0..BLUR_STEPS).map(|i| misfit(blur_of(i))).collect();
+            let b = (0..BLUR_STEPS)
+                .min_by(|&i, &j| misfits[i].total_cmp(&misfits[j]))
+                .expect("a non-empty grid");
+            let (best, least) = (blur_of(b), misfits[b]);
+            // The standard deviation noise gives a blur's misfit less the best one's:
+            // 2·√(noise·Σ weight·(its model − the best's)²) over the bins.
+            let spread = |sigma: f64| -> f64 {
+                let sum: f64 = (0..self.blur_bins.len())
+                    .filter(|&b| bins(b))
+                    .map(|b| self.blur_bins[b][0] * (model(b, sigma) - model(b, best)).powi(2))
+                    .sum();
+                2.0 * (noise * sum).sqrt()
+            };
+            (0..BLUR_STEPS)
+                .find(|&i| misfits[i] - least <= noises * spread(blur_of(i)))
+                .map(blur_of)
+                .expect("the best blur fits as well as itself")
         };
-        (0..BLUR_STEPS)
-            .find(|&i| misfits[i] - least <= noises * spread(blur_of(i)))
-            .map(blur_of)
-            .expect("the best blur fits as well as itself")
+        // A side is read where it holds bins beyond the ramp near the edge (a window
+        // narrowed beside another edge may hold none).
+        let seen = |after: bool| {
+            (0..self.blur_bins.len()).any(|b| {
+                counts(b)
+                    && (at(b) > 0.0) == after
+                    && self.blur_bins[b][0] > 0.0
+                    && at(b).abs() < OUTLIER_NEAR_PX
+            })
+        };
+        if seen(false) && seen(true) {
+            read(&|b| at(b) < 0.0).min(read(&|b| at(b) > 0.0))
+        } else {
+            read(&|_| true)
+        }
+    }
+
+    /// The blur read on each pixel's changes alone, where they rule out the binned one
+    /// (`self.blur`, see [`Self::fitted_blur`]): each pixel of each line (`pixels`: line,
+    /// distance from the edge, fraction; `crops`: its index across) is compared with a
+    /// blurred step over the frames about its own mean, so that a static level beside
+    /// the edge fits every blur alike, and only how the pixel's value follows the edge
+    /// tells one blur from another. `None` where the binned blur fits them within
+    /// `noises` of noise's spreads of the best (an edge that barely moves, whose pixels
+    /// hardly change, leaves the binned blur as it is), or is no wider. A patch of
+    /// clutter behind a beam, reaching a pixel beyond its edge on 11 of an ROI's 15 lines,
+    /// read σ 0.35 on both sides with the edge on a pixel boundary, and the lines 0.86
+    /// of their motion (low light, scene seed 2's `top_13`): the patch's pixel then lay
+    /// within the reach in every frame, never learned its own level, and the level
+    /// behind the edge was taken as the background's beyond it.
+    fn moving_blur(
+        &self,
+        pixels: &[(usize, f64, f64)],
+        crops: &[usize],
+        kept: &[bool],
+        noises: f64,
+    ) -> Option<f64> {
+        // Each (line, pixel across) a group, and each group's line.
+        let mut group_of = std::collections::HashMap::new();
+        let mut line_of = Vec::new();
+        let groups: Vec<usize> = pixels
+            .iter()
+            .zip(crops)
+            .map(|(p, &c)| {
+                *group_of.entry((p.0, c)).or_insert_with(|| {
+                    line_of.push(p.0);
+                    line_of.len() - 1
+                })
+            })
+            .collect();
+        // Σ over the groups of weight·(Σ r² − (Σ r)²/n), r = `value` of each pixel.
+        let demeaned = |value: &dyn Fn(usize) -> f64| -> f64 {
+            let mut sums = vec![(0.0, 0.0, 0u32); line_of.len()];
+            for (k, p) in pixels.iter().enumerate() {
+                if kept[p.0] {
+                    let r = value(k);
+                    let s = &mut sums[groups[k]];
+                    *s = (s.0 + r, s.1 + r * r, s.2 + 1);
+                }
+            }
+            sums.iter()
+                .zip(&line_of)
+                .filter(|(s, _)| s.2 > 1)
+                .map(|(&(sum, sum2, n), &l)| {
+                    self.lines[l].weight * (sum2 - sum * sum / f64::from(n))
+                })
+                .sum()
+        };
+        let model = |k: usize, sigma: f64| step_fraction(pixels[k].1, sigma.hypot(self.smear));
+        let misfits: Vec<f64> = (0..BLUR_STEPS)
+            .map(|i| demeaned(&|k| pixels[k].2 - model(k, blur_of(i))))
+            .collect();
+        let b = (0..BLUR_STEPS)
+            .min_by(|&i, &j| misfits[i].total_cmp(&misfits[j]))
+            .expect("a non-empty grid");
+        let (best, least) = (blur_of(b), misfits[b]);
+        // The noise a pixel, from the best blur's misfit over its degrees of freedom.
+        let used = pixels.iter().filter(|p| kept[p.0]).count();
+        let noise = least / used.saturating_sub(line_of.len()).max(1) as f64;
+        let spread = |sigma: f64| -> f64 {
+            2.0 * (noise * demeaned(&|k| model(k, sigma) - model(k, best))).sqrt()
+        };
+        let fits = |i: usize| misfits[i] - least <= noises * spread(blur_of(i));
+        let sharpest = (0..BLUR_STEPS)
+            .find(|&i| fits(i))
+            .expect("the best blur fits as well as itself");
+        let binned = ((self.blur / blur_of(1)).round() as usize).min(BLUR_STEPS - 1);
+        (sharpest < binned && !fits(binned)).then(|| blur_of(sharpest))
     }
 }
 
@@ -2344,24 +2468,30 @@ mod tests {
     #[test]
     fn a_clutter_step_beside_a_sharp_edge_is_not_read_as_blur() {
         // Low light on a perfectly sharp edge (background 23, beam 62, noise σ 3, 20
-        // lines), the edge inside a pixel and moving ±0.29 px; on the second scene a
-        // brighter patch of background (41) whose slanting edge meets the beam's a
-        // pixel from it on some lines, as clutter does at a user's ROI. Binned about each
-        // line's own mean position (errors of 0.05–0.1 px a line over 32 frames) the
-        // blur read σ 0.1 on the plain edge (2.0× the bound) and, with the patch's lines
-        // in, σ 0.5 (5.6×, gain 0.91): the reach took in the static pixel, which never
-        // learned its own level. The bound is σ²/ΣC² over the lines' steps C.
-        for patch in [false, true] {
+        // lines) inside a pixel, moving ±0.29 px; then with clutter a user's ROI meets.
+        // A brighter patch of background (41) whose slanting edge meets the beam's a
+        // pixel from it on some lines: binned about each line's own mean position (errors
+        // of 0.05–0.1 px a line over 32 frames) the blur read σ 0.1 on the plain edge
+        // (2.0× the bound) and, with the patch's lines in, σ 0.5 (5.6×, gain 0.91): the
+        // reach took in the static pixel, which never learned its own level. A patch
+        // (35) behind the beam on 17 of the 20 lines, reaching a pixel above the edge's
+        // pixel: too many lines to leave out as misfits, it read σ 0.8, gain 0.74 and
+        // 4.2× the bound (read sharp, with the plateaus taken about the first frame's
+        // line, gain 1.12). The bound is σ²/ΣC² over the lines' steps C at the edge (the
+        // background's level at `row`).
+        let slanted = |x: usize, y: usize| x as f64 >= 24.0 + (18.0 - y as f64) * 0.5;
+        let behind = |x: usize, y: usize| x >= 13 && y >= 18;
+        type Case<'a> = (&'a str, &'a dyn Fn(usize, usize) -> bool, f64, usize);
+        let cases: [Case<'_>; 3] = [
+            ("plain", &|_, _| false, 23.0, 18),
+            ("slanted patch", &slanted, 41.0, 18),
+            ("patch behind", &behind, 35.0, 19),
+        ];
+        for (name, patch, level, row) in cases {
             let noise = crate::rng::Stream::new(3, 0x5e);
             let truth =
                 |k: u64| 19.37 + 0.29 * (k as f64 * 0.06).sin() + 0.01 * (k as f64 * 2.1).sin();
-            let background = |x: usize, y: usize| {
-                if patch && x as f64 >= 24.0 + (18.0 - y as f64) * 0.5 {
-                    41.0
-                } else {
-                    23.0
-                }
-            };
+            let background = |x: usize, y: usize| if patch(x, y) { level } else { 23.0 };
             let frame = |k: u64| {
                 let n = noise.child(k);
                 (0..40 * 40)
@@ -2395,18 +2525,26 @@ mod tests {
                 / n;
             let bound = 9.0
                 / (10..30)
-                    .map(|x| (62.0 - background(x, 18)).powi(2))
+                    .map(|x| (62.0 - background(x, row)).powi(2))
                     .sum::<f64>();
-            assert_eq!(r.blur, 0.0, "patch {patch}: read as blurred");
-            // 1.005 and 1.014 measured; the gain's own s.e. is 0.3 % (0.025 px of noise
-            // on 0.2 px rms of motion, 1400 frames).
-            assert!((gain - 1.0).abs() < 0.02, "patch {patch}: gain {gain:.3}");
-            // 1.21× and 1.80× measured (the patch's lines hold its step beside the edge);
-            // the estimate's own s.e. is 4 % (1400 frames).
-            let limit = if patch { 2.0 } else { 1.35 };
+            assert_eq!(r.blur, 0.0, "{name}: read as blurred");
+            // 1.006, 1.006 and 1.031 measured; the gain's own s.e. is 0.3 % (0.025 px of
+            // noise on 0.2 px rms of motion, 1400 frames). Behind the patch the edge's own
+            // pixel, which the edge never leaves, was put on the beam's plateau in up to
+            // 18 frames of 1500 (the first, before the levels were learned), and they pull
+            // its level toward its mixed values.
+            let tolerance = if name == "patch behind" { 0.05 } else { 0.02 };
+            assert!((gain - 1.0).abs() < tolerance, "{name}: gain {gain:.3}");
+            // 1.21×, 1.72× and 1.91× measured (the patches' lines hold their step beside
+            // the edge); the estimate's own s.e. is 4 % (1400 frames).
+            let limit = match name {
+                "plain" => 1.35,
+                "slanted patch" => 2.0,
+                _ => 2.2,
+            };
             assert!(
                 var < limit * bound,
-                "patch {patch}: variance {:.2}× the bound",
+                "{name}: variance {:.2}× the bound",
                 var / bound
             );
         }
