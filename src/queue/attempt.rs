@@ -113,7 +113,31 @@ impl Queue {
                 return (Outcome::Invalid { code, detail }, before);
             }
         };
-        let prepared = match self.prepare(&spec, false).await {
+        let lease_ms = (self.config.lease_secs * 1000.0) as i64;
+        let renew_every = Duration::from_secs_f64(self.config.lease_secs / 4.0);
+        // The checks and the reads before the run can outlast a lease on a loaded node
+        // (three workers' first jobs on two cores, a 3 s lease: each ran out before its
+        // run began, and every job was run twice): the lease is renewed meanwhile.
+        let preparing = self.prepare(&spec, false);
+        let mut preparing = std::pin::pin!(preparing);
+        let prepared = loop {
+            tokio::select! {
+                prepared = &mut preparing => break prepared,
+                _ = tokio::time::sleep(renew_every) => {}
+            }
+            match self
+                .store
+                .heartbeat(&row.id, worker, lease_ms, &before)
+                .await
+            {
+                // A cancel is seen at the run's first heartbeat.
+                Ok(Lease::Held { .. }) => {}
+                Ok(Lease::Lost) => return (Outcome::Lost, before),
+                // The lease runs on; the next renewal tries again.
+                Err(e) => tracing::warn!(job = %row.id, "heartbeat: {e}"),
+            }
+        };
+        let prepared = match prepared {
             Ok(p) => p,
             Err(Refusal::Spec(e)) => {
                 let detail = e.to_string();
@@ -165,8 +189,6 @@ impl Queue {
                 .map(|finished| finished.documents)
         });
 
-        let lease_ms = (self.config.lease_secs * 1000.0) as i64;
-        let renew_every = Duration::from_secs_f64(self.config.lease_secs / 4.0);
         let grace = Duration::from_secs_f64(self.config.shutdown_grace_secs);
         let mut last_written: Option<(Progress, Instant)> = None;
         let mut ticker = tokio::time::interval(PROGRESS_INTERVAL);
