@@ -1359,21 +1359,17 @@ impl EdgeReading {
                     .sum()
             };
             let misfits: Vec<f64> = (0..BLUR_STEPS).map(|i| misfit(blur_of(i))).collect();
-            let b = (0..BLUR_STEPS)
-                .min_by(|&i, &j| misfits[i].total_cmp(&misfits[j]))
-                .expect("a non-empty grid");
-            let (best, least) = (blur_of(b), misfits[b]);
             // The standard deviation noise gives a blur's misfit less the best one's:
             // 2·√(noise·Σ weight·(its model − the best's)²) over the bins.
-            let spread = |sigma: f64| -> f64 {
+            let fits = blur_fits(&misfits, noises, |sigma, best, _| {
                 let sum: f64 = (0..self.blur_bins.len())
                     .filter(|&b| bins(b))
                     .map(|b| self.blur_bins[b][0] * (model(b, sigma) - model(b, best)).powi(2))
                     .sum();
                 2.0 * (noise * sum).sqrt()
-            };
+            });
             (0..BLUR_STEPS)
-                .find(|&i| misfits[i] - least <= noises * spread(blur_of(i)))
+                .find(|&i| fits(i))
                 .map(blur_of)
                 .expect("the best blur fits as well as itself")
         };
@@ -1449,23 +1445,37 @@ impl EdgeReading {
         let misfits: Vec<f64> = (0..BLUR_STEPS)
             .map(|i| demeaned(&|k| pixels[k].2 - model(k, blur_of(i))))
             .collect();
-        let b = (0..BLUR_STEPS)
-            .min_by(|&i, &j| misfits[i].total_cmp(&misfits[j]))
-            .expect("a non-empty grid");
-        let (best, least) = (blur_of(b), misfits[b]);
         // The noise a pixel, from the best blur's misfit over its degrees of freedom.
-        let used = pixels.iter().filter(|p| kept[p.0]).count();
-        let noise = least / used.saturating_sub(line_of.len()).max(1) as f64;
-        let spread = |sigma: f64| -> f64 {
-            2.0 * (noise * demeaned(&|k| model(k, sigma) - model(k, best))).sqrt()
-        };
-        let fits = |i: usize| misfits[i] - least <= noises * spread(blur_of(i));
+        let dof = pixels
+            .iter()
+            .filter(|p| kept[p.0])
+            .count()
+            .saturating_sub(line_of.len())
+            .max(1) as f64;
+        let fits = blur_fits(&misfits, noises, |sigma, best, least| {
+            2.0 * (least / dof * demeaned(&|k| model(k, sigma) - model(k, best))).sqrt()
+        });
         let sharpest = (0..BLUR_STEPS)
             .find(|&i| fits(i))
             .expect("the best blur fits as well as itself");
         let binned = ((self.blur / blur_of(1)).round() as usize).min(BLUR_STEPS - 1);
         (sharpest < binned && !fits(binned)).then(|| blur_of(sharpest))
     }
+}
+
+/// Whether the blur of grid index `i` fits the `misfits` (one per blur of the grid) within
+/// `noises` of noise's standard deviations of the best one's, `spread(σ, best σ, least
+/// misfit)` being the standard deviation noise gives a blur's misfit less the best's.
+fn blur_fits<'a>(
+    misfits: &'a [f64],
+    noises: f64,
+    spread: impl Fn(f64, f64, f64) -> f64 + 'a,
+) -> impl Fn(usize) -> bool + 'a {
+    let b = (0..misfits.len())
+        .min_by(|&i, &j| misfits[i].total_cmp(&misfits[j]))
+        .expect("a non-empty grid");
+    let (best, least) = (blur_of(b), misfits[b]);
+    move |i| misfits[i] - least <= noises * spread(blur_of(i), best, least)
 }
 
 /// What a reading carries from frame to frame about the straight line its lines are fitted
@@ -2532,8 +2542,9 @@ mod tests {
             // noise on 0.2 px rms of motion, 1400 frames). Behind the patch the edge's own
             // pixel, which the edge never leaves, was put on the beam's plateau in up to
             // 18 frames of 1500 (the first, before the levels were learned), and they pull
-            // its level toward its mixed values.
-            let tolerance = if name == "patch behind" { 0.05 } else { 0.02 };
+            // its level toward its mixed values: 0.04 is three of the gain's s.e. above
+            // that.
+            let tolerance = if name == "patch behind" { 0.04 } else { 0.02 };
             assert!((gain - 1.0).abs() < tolerance, "{name}: gain {gain:.3}");
             // 1.21×, 1.72× and 1.91× measured (the patches' lines hold their step beside
             // the edge); the estimate's own s.e. is 4 % (1400 frames).
