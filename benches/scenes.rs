@@ -11,7 +11,11 @@
 //! for another edge model than `builtin`; `HEDPF_BENCH_SEED=N` for a scene the tests
 //! have not seen: other clutter, occluders, hot spot and noise; `HEDPF_BENCH_SHIFT=0.5`
 //! for the beam moved down by that many pixels, its top edge from a pixel boundary to a
-//! pixel's centre; `HEDPF_BENCH_SCENES=square` for the square alone).
+//! pixel's centre; `HEDPF_BENCH_ROI_HEIGHT=20` for taller ROIs; `HEDPF_BENCH_DISTRACTOR_HZ`
+//! for the distractor at another frequency than 31 Hz; `HEDPF_BENCH_FREQ_SCALE=1.2` for
+//! every mode's frequency scaled by that factor; `HEDPF_BENCH_PHASE=1.0` for that many
+//! radians added to mode k's phase k times; `HEDPF_BENCH_SCENES=square` for the square
+//! alone).
 
 #[path = "../tests/common/scenes.rs"]
 mod scenes;
@@ -84,6 +88,19 @@ fn main() {
     let shift: f64 = std::env::var("HEDPF_BENCH_SHIFT").map_or(0.0, |v| {
         v.parse().expect("HEDPF_BENCH_SHIFT is a number of pixels")
     });
+    let roi_height: Option<u32> = std::env::var("HEDPF_BENCH_ROI_HEIGHT").ok().map(|v| {
+        v.parse()
+            .expect("HEDPF_BENCH_ROI_HEIGHT is a number of pixels")
+    });
+    let distractor_hz: Option<f64> = std::env::var("HEDPF_BENCH_DISTRACTOR_HZ")
+        .ok()
+        .map(|v| v.parse().expect("HEDPF_BENCH_DISTRACTOR_HZ is a frequency"));
+    let freq_scale: f64 = std::env::var("HEDPF_BENCH_FREQ_SCALE").map_or(1.0, |v| {
+        v.parse().expect("HEDPF_BENCH_FREQ_SCALE is a factor")
+    });
+    let phase: f64 = std::env::var("HEDPF_BENCH_PHASE").map_or(0.0, |v| {
+        v.parse().expect("HEDPF_BENCH_PHASE is a number of radians")
+    });
     let square = wanted("HEDPF_BENCH_SCENES", "square") && wanted("HEDPF_BENCH_METHODS", "hed-pf");
     for (name, mut beam) in scenes::scenes(1200) {
         if !wanted("HEDPF_BENCH_SCENES", name) {
@@ -93,6 +110,16 @@ fn main() {
             beam.seed = seed;
         }
         beam.center_y += shift;
+        if let Some(h) = roi_height {
+            beam.roi_height = h;
+        }
+        for (k, m) in beam.modes.iter_mut().enumerate() {
+            m.frequency_hz *= freq_scale;
+            m.phase_rad += phase * k as f64;
+        }
+        if let (Some(f), Some(d)) = (distractor_hz, beam.hazards.distractor.as_mut()) {
+            d.frequency_hz = f;
+        }
         for method in ["hed-pf", "pme", "template"] {
             if !wanted("HEDPF_BENCH_METHODS", method) {
                 continue;
@@ -106,6 +133,22 @@ fn main() {
             eprintln!("{name}, {method}: {:.1} s", clock.elapsed().as_secs_f64());
             eprintln!("  TRAC per ROI {:.4?}; MAC {:.4?}", s.tracs, s.macs);
             eprintln!("  peaks: {}", s.peaks.join("; "));
+            let gains: Vec<String> = s
+                .mode_gains
+                .iter()
+                .map(|g| {
+                    let g: Vec<String> = g.iter().map(|g| format!("{g:.3}")).collect();
+                    g.join("/")
+                })
+                .collect();
+            eprintln!("  gain per ROI at modes 1/2/3/4: {}", gains.join(" "));
+            for (k, r) in s.shape_residuals.iter().enumerate() {
+                let r: Vec<String> = r
+                    .iter()
+                    .map(|v| v.map_or("-".into(), |v| format!("{:+.1}", 100.0 * v)))
+                    .collect();
+                eprintln!("  shape residual %, found mode {}: {}", k + 1, r.join(" "));
+            }
             if !s.rejected.is_empty() {
                 eprintln!("  rejected: {}", s.rejected.join("; "));
             }

@@ -122,6 +122,13 @@ struct Line {
     /// The sum of the line's residuals about the frames' fits, and how many: see
     /// [`Line::offset_from_first`].
     residuals: (f64, u32),
+    /// The line's displacements d against the frames' fits F at it, for its gain (see
+    /// [`EdgeReading::judge_gains`]): frames, Σd, ΣF, Σd², ΣF², ΣdF.
+    gain_sums: [f64; 6],
+    /// Its gain against the other lines' where it disagrees with theirs (see
+    /// [`EdgeReading::judge_gains`]), 1 where it agrees, 0 where it is left out of the
+    /// fits: the fits take its displacement over this, weighted by its square.
+    gain: f64,
 }
 
 /// What the reading found in one frame.
@@ -394,6 +401,20 @@ const OUTLIER_NEAR_PX: f64 = 1.5;
 /// one hid.
 const OUTLIER_ROUNDS: usize = 3;
 
+/// A line's gain is judged once it has this many frames and its standard error is at
+/// most [`GAIN_MAX_SE`]; it disagrees with the others' when it lies further than
+/// [`GAIN_TOLERANCE`] and [`GAIN_SES`] of its standard errors from their trend along the
+/// edge, and is then read at its own gain if at least [`GAIN_MAJORITY`] of the judged
+/// lines agree (see [`EdgeReading::judge_gains`]).
+const GAIN_MIN_FRAMES: f64 = 50.0;
+const GAIN_MAX_SE: f64 = 0.02;
+const GAIN_TOLERANCE: f64 = 0.08;
+const GAIN_SES: f64 = 4.0;
+const GAIN_MAJORITY: f64 = 2.0 / 3.0;
+/// A disagreeing line's gain against the others' is divided out within this range, and
+/// the line left out beyond it.
+const GAIN_RANGE: (f64, f64) = (0.2, 3.0);
+
 /// The fraction of a step blurred by σ `sigma` that a pixel whose centre lies `x` px
 /// past the edge holds.
 fn step_fraction(x: f64, sigma: f64) -> f64 {
@@ -652,6 +673,8 @@ impl EdgeReading {
                     first_about: 0.0,
                     weight: (high - low) * (high - low),
                     residuals: (0.0, 0),
+                    gain_sums: [0.0; 6],
+                    gain: 1.0,
                 };
                 line.first = position(&line, line.start, len, 0.0, f64::INFINITY, |c| {
                     px(along_px, c)
@@ -936,13 +959,38 @@ impl EdgeReading {
                 })
                 .collect()
         };
+        // The lines the fits weigh, each displacement over its line's gain against the
+        // others' (see [`Self::judge_gains`]), and its weight by the gain's square: its
+        // step as the moving edge sees it.
+        let agreeing = |read: &[(usize, f64, f64)], points: Vec<(f64, f64, f64)>| {
+            points
+                .into_iter()
+                .zip(read)
+                .filter(|(_, r)| self.lines[r.0].gain > 0.0)
+                .map(|((u, d, w), r)| {
+                    let g = self.lines[r.0].gain;
+                    (u, d / g, w * g * g)
+                })
+                .collect::<Vec<_>>()
+        };
         if read.len() > MIN_LINES {
-            let first_pass = pass(&read);
+            let first_pass = agreeing(&read, pass(&read));
             let (f1, robust) = robust_fit(&first_pass, SLOPE_PRIOR_PX2, self.follow.typical_scale);
             let margin = reach + REREAD_SLACK_SIGMAS * self.blur + 3.0 * f1.std_err;
             // Each line about the fit of the others: a fit that held this line's own
-            // noise would choose its pixels by that noise, and read it again.
-            let others = leave_one_out(&first_pass, &robust, &f1, SLOPE_PRIOR_PX2);
+            // noise would choose its pixels by that noise, and read it again. A line
+            // left out of the fits is read about the fit of all.
+            let mut others = leave_one_out(&first_pass, &robust, &f1, SLOPE_PRIOR_PX2).into_iter();
+            let others: Vec<(f64, f64)> = read
+                .iter()
+                .map(|r| {
+                    if self.lines[r.0].gain == 0.0 {
+                        (f1.offset, f1.slope)
+                    } else {
+                        others.next().unwrap_or((f1.offset, f1.slope))
+                    }
+                })
+                .collect();
             for ((i, u, c), (offset, slope)) in read.iter_mut().zip(others) {
                 let line = &self.lines[*i];
                 let px = line_pixels(gray, across, line.along_px);
@@ -953,8 +1001,23 @@ impl EdgeReading {
         }
         // Too few lines this frame (a passing occluder, a clipped highlight): the last
         // reading is held.
-        let fit = self.follow.fit(&pass(&read));
+        let points = agreeing(&read, pass(&read));
+        let fit = self.follow.fit(&points);
         if fit.used > 0 {
+            // Each line's displacement against the fit's, for its gain.
+            for &(i, _, c) in &read {
+                let line = &mut self.lines[i];
+                let d = c - line.first - line.offset_from_first();
+                let f = fit.offset;
+                for (sum, v) in line
+                    .gain_sums
+                    .iter_mut()
+                    .zip([1.0, d, f, d * d, f * f, d * f])
+                {
+                    *sum += v;
+                }
+            }
+            self.judge_gains();
             if self.blur_frames < BLUR_FRAMES {
                 self.add_blur_evidence(gray, &read, fit, len, across_off);
             }
@@ -1019,6 +1082,101 @@ impl EdgeReading {
             }
         }
         self.follow.conclude(fit)
+    }
+
+    /// Marks the lines whose gain disagrees with the others'. A line whose edge's pixel
+    /// shows, beside the edge, a static level other than its neighbours' (clutter behind
+    /// the beam whose border falls inside that pixel, a wire's shadow) reads the motion
+    /// at that step's share of the line's: one of a user's ROIs read 0.33 of it on three
+    /// of its lines and 0.74 on a fourth, and 0.74 as a whole, where the others read
+    /// 0.96. Nothing in one frame tells such a line from a true one; over the frames its
+    /// displacements d against the fits F are a regression d = g·F with g ≠ 1. Each
+    /// line's g is fitted, F the fit's offset, with its standard error; once judged (see
+    /// [`GAIN_MAX_SE`]), a line whose g lies beyond the tolerance from the judged lines'
+    /// trend along the edge is read at its gain against that trend: the fits take its
+    /// displacement over that gain and weigh it by the gain's square (its step as the
+    /// moving edge sees it), so that neither its bias nor, where the gain is small, its
+    /// noise enters (left out instead, low light's lines read more noise than they had
+    /// bias). That needs the others to be a clear majority: where the lines split more
+    /// evenly (9 of one ROI's 15 lines read 0.58 of the motion behind one clutter disc,
+    /// the rest 1.0), which side is true is not known, and every line is read as it is.
+    fn judge_gains(&mut self) {
+        let judged: Vec<(usize, f64, f64)> = self
+            .lines
+            .iter()
+            .enumerate()
+            .filter_map(|(i, l)| {
+                let [n, sd, sf, sdd, sff, sdf] = l.gain_sums;
+                if n < GAIN_MIN_FRAMES {
+                    return None;
+                }
+                let var_f = sff / n - (sf / n).powi(2);
+                if var_f <= 0.0 {
+                    return None;
+                }
+                let cov = sdf / n - sd * sf / (n * n);
+                let var_d = sdd / n - (sd / n).powi(2);
+                let g = cov / var_f;
+                let se = ((var_d - g * cov).max(0.0) / (n * var_f)).sqrt();
+                (se <= GAIN_MAX_SE).then_some((i, g, se))
+            })
+            .collect();
+        if judged.len() <= MIN_LINES {
+            return;
+        }
+        // The gains' trend along the edge, by repeated medians (Siegel's line): true lines'
+        // gains against the fit's offset follow the motion's own slope along the edge,
+        // and the trend stands while up to half the lines depart from it.
+        let median = |mut v: Vec<f64>| -> f64 {
+            v.sort_by(f64::total_cmp);
+            let n = v.len();
+            if n % 2 == 1 {
+                v[n / 2]
+            } else {
+                (v[n / 2 - 1] + v[n / 2]) / 2.0
+            }
+        };
+        let along = |i: usize| self.lines[i].along;
+        let slope = median(
+            judged
+                .iter()
+                .map(|&(i, g, _)| {
+                    median(
+                        judged
+                            .iter()
+                            .filter(|&&(j, _, _)| j != i)
+                            .map(|&(j, h, _)| (h - g) / (along(j) - along(i)))
+                            .collect(),
+                    )
+                })
+                .collect(),
+        );
+        let offset = median(
+            judged
+                .iter()
+                .map(|&(i, g, _)| g - slope * along(i))
+                .collect(),
+        );
+        let agrees = |i: usize, g: f64, se: f64| {
+            (g - offset - slope * along(i)).abs() <= GAIN_TOLERANCE.max(GAIN_SES * se)
+        };
+        let agreeing: Vec<bool> = judged.iter().map(|&(i, g, se)| agrees(i, g, se)).collect();
+        let count = agreeing.iter().filter(|&&a| a).count();
+        let clear = count as f64 >= GAIN_MAJORITY * judged.len() as f64 && count > MIN_LINES;
+        let expected: Vec<f64> = judged
+            .iter()
+            .map(|&(i, _, _)| offset + slope * along(i))
+            .collect();
+        for ((&(i, g, _), &a), &expected) in judged.iter().zip(&agreeing).zip(&expected) {
+            let relative = g / expected;
+            self.lines[i].gain = if !clear || a || expected <= 0.0 {
+                1.0
+            } else if (GAIN_RANGE.0..=GAIN_RANGE.1).contains(&relative) {
+                relative
+            } else {
+                0.0
+            };
+        }
     }
 
     /// Keeps one frame's lines as evidence on the lens blur: each line's pixels, its

@@ -104,6 +104,13 @@ pub struct Score {
     pub rejected: Vec<String>,
     /// Per found peak: frequency, snr and support count.
     pub peaks: Vec<String>,
+    /// Per true mode found, each ROI's ODS entry less the true shape's, the ODS scaled
+    /// by least squares onto the true shape, as a fraction of the shape's largest entry
+    /// (`None` for an ROI left out): where a MAC's shortfall comes from.
+    pub shape_residuals: Vec<Vec<Option<f64>>>,
+    /// Per ROI, per true mode: the measured series' tone at the mode's frequency over the
+    /// true series', both fitted by least squares with every mode's tone and a mean.
+    pub mode_gains: Vec<Vec<f64>>,
 }
 
 impl Score {
@@ -234,8 +241,24 @@ pub fn score_on(
         .mac
         .as_ref()
         .expect("reference shapes give MAC");
+    let truth = beam.truth();
+    let true_shapes = beam.roi_shapes(&truth);
+    let freqs: Vec<f64> = beam.modes.iter().map(|m| m.frequency_hz).collect();
+    let mode_gains = d
+        .series
+        .iter()
+        .zip(&truth.rois)
+        .map(|(s, t)| {
+            let (a, b) = (
+                tones(&s.dy, &freqs, truth.fps),
+                tones(&t.dy, &freqs, truth.fps),
+            );
+            a.iter().zip(&b).map(|(a, b)| a / b.max(1e-12)).collect()
+        })
+        .collect();
     let mut errors = Vec::new();
     let mut macs = Vec::new();
+    let mut shape_residuals = Vec::new();
     for (k, m) in beam.modes.iter().enumerate() {
         let hit = peaks
             .iter()
@@ -245,6 +268,9 @@ pub fn score_on(
             .min_by(|a, b| a.1.abs().total_cmp(&b.1.abs()));
         errors.push(hit.map(|(_, e)| e));
         macs.push(hit.map_or(0.0, |(i, _)| mac.values[i][k]));
+        if let Some((i, _)) = hit {
+            shape_residuals.push(residuals(&results.report.modes[i].ods, &true_shapes[k]));
+        }
     }
     let spurious = peaks
         .iter()
@@ -280,6 +306,8 @@ pub fn score_on(
             .map(|l| format!("{} ({})", l.roi, l.reasons.join(", ")))
             .collect(),
         non_finite,
+        shape_residuals,
+        mode_gains,
         rejected: results
             .frequencies
             .rejected
@@ -308,4 +336,70 @@ pub fn score_on(
             })
             .collect(),
     }
+}
+
+/// `ods` less `truth`, `ods` scaled by least squares onto `truth`, as fractions of
+/// `truth`'s largest entry.
+fn residuals(ods: &[Option<f64>], truth: &[f64]) -> Vec<Option<f64>> {
+    let (mut os, mut oo) = (0.0, 0.0);
+    for (o, t) in ods.iter().zip(truth) {
+        if let Some(o) = o {
+            os += o * t;
+            oo += o * o;
+        }
+    }
+    let scale = if oo > 0.0 { os / oo } else { 0.0 };
+    let peak = truth
+        .iter()
+        .fold(0.0f64, |m, t| m.max(t.abs()))
+        .max(f64::MIN_POSITIVE);
+    ods.iter()
+        .zip(truth)
+        .map(|(o, t)| o.map(|o| (o * scale - t) / peak))
+        .collect()
+}
+
+/// The amplitudes of `series`' tones at `freqs`, fitted jointly with a mean by least
+/// squares.
+fn tones(series: &[f64], freqs: &[f64], fps: f64) -> Vec<f64> {
+    let n = 1 + 2 * freqs.len();
+    let basis = |i: usize| -> Vec<f64> {
+        let t = i as f64 / fps;
+        let mut b = vec![1.0];
+        for f in freqs {
+            let w = std::f64::consts::TAU * f * t;
+            b.push(w.cos());
+            b.push(w.sin());
+        }
+        b
+    };
+    let mut a = vec![vec![0.0; n + 1]; n];
+    for (i, y) in series.iter().enumerate() {
+        let b = basis(i);
+        for r in 0..n {
+            for c in 0..n {
+                a[r][c] += b[r] * b[c];
+            }
+            a[r][n] += b[r] * y;
+        }
+    }
+    for col in 0..n {
+        let p = (col..n)
+            .max_by(|&i, &j| a[i][col].abs().total_cmp(&a[j][col].abs()))
+            .expect("rows");
+        a.swap(col, p);
+        let pivot = a[col].clone();
+        for (r, row) in a.iter_mut().enumerate() {
+            if r != col {
+                let f = row[col] / pivot[col];
+                for (v, p) in row.iter_mut().zip(&pivot).skip(col) {
+                    *v -= f * p;
+                }
+            }
+        }
+    }
+    let x: Vec<f64> = (0..n).map(|r| a[r][n] / a[r][r]).collect();
+    (0..freqs.len())
+        .map(|k| x[1 + 2 * k].hypot(x[2 + 2 * k]))
+        .collect()
 }
