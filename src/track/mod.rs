@@ -257,3 +257,14 @@ impl Tracker {
         }
     }
 }
+
+/// The median of finite values; `None` when there are none.
+fn median(v: &[f64]) -> Option<f64> {
+    let mut s: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
+    if s.is_empty() {
+        return None;
+    }
+    s.sort_by(f64::total_cmp);
+    let n = s.len();
+    Some((s[(n - 1) / 2] + s[n / 2]) / 2.0)
+}

@@ -12,6 +12,7 @@ use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
 use super::Direction;
+use super::median;
 use super::subpixel::{MIN_CONTRAST, MIN_LINES, Setup, Unreadable};
 use super::{GrayView, Measurement};
 
@@ -411,17 +412,6 @@ impl Meter {
         };
         a
     }
-}
-
-/// The median of finite values; `None` when there are none.
-fn median(v: &[f64]) -> Option<f64> {
-    let mut s: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
-    if s.is_empty() {
-        return None;
-    }
-    s.sort_by(f64::total_cmp);
-    let n = s.len();
-    Some((s[(n - 1) / 2] + s[n / 2]) / 2.0)
 }
 
 /// White noise's σ from a series: 1.4826 × median |x\[i+1\] − 2x\[i\] + x\[i−1\]| / √6.

@@ -36,6 +36,7 @@
 
 use super::Direction;
 use super::GrayView;
+use super::median;
 use super::particle_filter::{EdgeView, FilterParams};
 use crate::raster::blurred_overlap;
 
@@ -1127,21 +1128,13 @@ impl EdgeReading {
         // The gains' trend along the edge, by repeated medians (Siegel's line): true lines'
         // gains against the fit's offset follow the motion's own slope along the edge,
         // and the trend stands while up to half the lines depart from it.
-        let median = |mut v: Vec<f64>| -> f64 {
-            v.sort_by(f64::total_cmp);
-            let n = v.len();
-            if n % 2 == 1 {
-                v[n / 2]
-            } else {
-                (v[n / 2 - 1] + v[n / 2]) / 2.0
-            }
-        };
+        let middle = |v: Vec<f64>| median(&v).unwrap_or(0.0);
         let along = |i: usize| self.lines[i].along;
-        let slope = median(
+        let slope = middle(
             judged
                 .iter()
                 .map(|&(i, g, _)| {
-                    median(
+                    middle(
                         judged
                             .iter()
                             .filter(|&&(j, _, _)| j != i)
@@ -1151,7 +1144,7 @@ impl EdgeReading {
                 })
                 .collect(),
         );
-        let offset = median(
+        let offset = middle(
             judged
                 .iter()
                 .map(|&(i, g, _)| g - slope * along(i))
@@ -2875,6 +2868,60 @@ mod tests {
             (gain - 1.0).abs() < 1e-3 && rms < 1e-3,
             "gain {gain}, rms {rms}"
         );
+    }
+
+    #[test]
+    fn lines_whose_edge_pixel_holds_clutter_are_read_at_their_own_gain_when_few() {
+        // A sharp edge (200 below, 40 above) at 19.37 moving 0.3 px, noise σ 4; on `bad`
+        // of the ROI's 20 lines clutter of 120 lies behind the beam from row 19 on, so the
+        // edge's own pixel shows 120 beside the edge: those lines see a step of 80 where
+        // their levels say 160, and read half their motion.
+        let (start, amp) = (19.37, 0.3);
+        let noise = crate::rng::Stream::new(7, 0x6a);
+        let frame = |bad: usize, k: usize, shift: f64| -> Vec<f32> {
+            let n = noise.child(k as u64);
+            (0..40 * 40)
+                .map(|i| {
+                    let (x, y) = (i % 40, (i / 40) as f64);
+                    let cover = blurred_overlap(y, y + 1.0, start + shift, 1e9, 0.0);
+                    let behind = if y >= 19.0 && (12..12 + bad).contains(&x) {
+                        120.0
+                    } else {
+                        40.0
+                    };
+                    (behind + (200.0 - behind) * cover + 4.0 * n.normal(i as u64)) as f32
+                })
+                .collect()
+        };
+        // The reading's gain over its first 40 frames, before any line's gain is known to
+        // ±0.02, and over frames 200–300.
+        let gains = |bad: usize| -> (f64, f64) {
+            let mut r = read(&frame(bad, 0, 0.0), &map(start), 4);
+            let mut sums = [(0.0, 0.0); 2];
+            for k in 0..300 {
+                let shift = amp * (std::f64::consts::TAU * k as f64 / 40.0).sin();
+                let (loc, _) = r.read(&gray(&frame(bad, k, shift)));
+                let part = match k {
+                    0..40 => 0,
+                    200.. => 1,
+                    _ => continue,
+                };
+                sums[part].0 += shift * loc.offset;
+                sums[part].1 += shift * shift;
+            }
+            (sums[0].0 / sums[0].1, sums[1].0 / sums[1].1)
+        };
+        // One frame's fit holds about 0.007 px of noise (σ/160 over 16–20 lines), so over
+        // 100 frames of 0.21 px rms a gain reads to ±0.0035, over 40 to ±0.005.
+        // 4 lines of 20: (16 + 4 / 2) / 20 = 0.9 as read at first (the biweight turns
+        // down part of their weight), then the motion itself.
+        let (early, late) = gains(4);
+        assert!(early < 0.97, "early gain {early}");
+        assert!((late - 1.0).abs() < 0.015, "late gain {late}");
+        // 10 of 20: which half is true is not known, and all are read as they are.
+        let (early, late) = gains(10);
+        assert!((early - 0.75).abs() < 0.02, "early gain {early}");
+        assert!((late - 0.75).abs() < 0.02, "late gain {late}");
     }
 
     #[test]

@@ -109,7 +109,8 @@ pub struct Score {
     /// (`None` for an ROI left out): where a MAC's shortfall comes from.
     pub shape_residuals: Vec<Vec<Option<f64>>>,
     /// Per ROI, per true mode: the measured series' tone at the mode's frequency over the
-    /// true series', both fitted by least squares with every mode's tone and a mean.
+    /// true series', both fitted together with every mode's tone and a mean
+    /// ([`modal::fit::tones`]).
     pub mode_gains: Vec<Vec<f64>>,
 }
 
@@ -249,11 +250,12 @@ pub fn score_on(
         .iter()
         .zip(&truth.rois)
         .map(|(s, t)| {
-            let (a, b) = (
-                tones(&s.dy, &freqs, truth.fps),
-                tones(&t.dy, &freqs, truth.fps),
-            );
-            a.iter().zip(&b).map(|(a, b)| a / b.max(1e-12)).collect()
+            let tones = |v: &[f64]| modal::fit::tones(v, &freqs, truth.fps, false);
+            let (a, b) = (tones(&s.dy), tones(&t.dy));
+            a.iter()
+                .zip(&b)
+                .map(|(a, b)| a.norm() / b.norm().max(1e-12))
+                .collect()
         })
         .collect();
     let mut errors = Vec::new();
@@ -356,50 +358,5 @@ fn residuals(ods: &[Option<f64>], truth: &[f64]) -> Vec<Option<f64>> {
     ods.iter()
         .zip(truth)
         .map(|(o, t)| o.map(|o| (o * scale - t) / peak))
-        .collect()
-}
-
-/// The amplitudes of `series`' tones at `freqs`, fitted jointly with a mean by least
-/// squares.
-fn tones(series: &[f64], freqs: &[f64], fps: f64) -> Vec<f64> {
-    let n = 1 + 2 * freqs.len();
-    let basis = |i: usize| -> Vec<f64> {
-        let t = i as f64 / fps;
-        let mut b = vec![1.0];
-        for f in freqs {
-            let w = std::f64::consts::TAU * f * t;
-            b.push(w.cos());
-            b.push(w.sin());
-        }
-        b
-    };
-    let mut a = vec![vec![0.0; n + 1]; n];
-    for (i, y) in series.iter().enumerate() {
-        let b = basis(i);
-        for r in 0..n {
-            for c in 0..n {
-                a[r][c] += b[r] * b[c];
-            }
-            a[r][n] += b[r] * y;
-        }
-    }
-    for col in 0..n {
-        let p = (col..n)
-            .max_by(|&i, &j| a[i][col].abs().total_cmp(&a[j][col].abs()))
-            .expect("rows");
-        a.swap(col, p);
-        let pivot = a[col].clone();
-        for (r, row) in a.iter_mut().enumerate() {
-            if r != col {
-                let f = row[col] / pivot[col];
-                for (v, p) in row.iter_mut().zip(&pivot).skip(col) {
-                    *v -= f * p;
-                }
-            }
-        }
-    }
-    let x: Vec<f64> = (0..n).map(|r| a[r][n] / a[r][r]).collect();
-    (0..freqs.len())
-        .map(|k| x[1 + 2 * k].hypot(x[2 + 2 * k]))
         .collect()
 }
