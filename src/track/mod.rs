@@ -260,11 +260,60 @@ impl Tracker {
 
 /// The median of finite values; `None` when there are none.
 fn median(v: &[f64]) -> Option<f64> {
-    let mut s: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
-    if s.is_empty() {
+    median_in(&mut v.to_vec())
+}
+
+/// [`median`] of a buffer the caller lends and gets back reordered, without its
+/// non-finite values: no allocation, and a selection instead of a sort (the per-frame
+/// repeated medians of the lines' gains).
+fn median_in(v: &mut Vec<f64>) -> Option<f64> {
+    v.retain(|x| x.is_finite());
+    let n = v.len();
+    if n == 0 {
         return None;
     }
-    s.sort_by(f64::total_cmp);
-    let n = s.len();
-    Some((s[(n - 1) / 2] + s[n / 2]) / 2.0)
+    let (below, &mut upper, _) = v.select_nth_unstable_by(n / 2, f64::total_cmp);
+    let lower = if n.is_multiple_of(2) {
+        below
+            .iter()
+            .copied()
+            .max_by(f64::total_cmp)
+            .unwrap_or(upper)
+    } else {
+        upper
+    };
+    Some((lower + upper) / 2.0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::Stream;
+
+    /// The selection agrees with a sort's middle, odd and even counts, ties and
+    /// non-finite values among seeded draws.
+    #[test]
+    fn the_selected_median_is_the_sorted_middle() {
+        let stream = Stream::new(7, 0);
+        let mut counter = 0;
+        for len in 0..40 {
+            let mut v: Vec<f64> = (0..len)
+                .map(|_| {
+                    counter += 1;
+                    match stream.bits(counter) % 10 {
+                        0 => f64::NAN,
+                        1 => f64::INFINITY,
+                        2 => 0.5,
+                        _ => stream.normal(counter),
+                    }
+                })
+                .collect();
+            let mut sorted: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
+            sorted.sort_by(f64::total_cmp);
+            let n = sorted.len();
+            let expected = (n > 0).then(|| (sorted[(n - 1) / 2] + sorted[n / 2]) / 2.0);
+            assert_eq!(median(&v), expected, "{len} values");
+            assert_eq!(median_in(&mut v), expected, "{len} values, in place");
+        }
+    }
 }

@@ -36,7 +36,7 @@
 
 use super::Direction;
 use super::GrayView;
-use super::median;
+use super::median_in;
 use super::particle_filter::{EdgeView, FilterParams};
 use crate::raster::blurred_overlap;
 
@@ -1128,28 +1128,23 @@ impl EdgeReading {
         // The gains' trend along the edge, by repeated medians (Siegel's line): true lines'
         // gains against the fit's offset follow the motion's own slope along the edge,
         // and the trend stands while up to half the lines depart from it.
-        let middle = |v: Vec<f64>| median(&v).unwrap_or(0.0);
+        // Every frame, O(lines²): two buffers, and selections instead of sorts.
         let along = |i: usize| self.lines[i].along;
-        let slope = middle(
-            judged
-                .iter()
-                .map(|&(i, g, _)| {
-                    middle(
-                        judged
-                            .iter()
-                            .filter(|&&(j, _, _)| j != i)
-                            .map(|&(j, h, _)| (h - g) / (along(j) - along(i)))
-                            .collect(),
-                    )
-                })
-                .collect(),
-        );
-        let offset = middle(
-            judged
-                .iter()
-                .map(|&(i, g, _)| g - slope * along(i))
-                .collect(),
-        );
+        let (mut pairs, mut medians) = (Vec::with_capacity(judged.len()), Vec::new());
+        for &(i, g, _) in &judged {
+            pairs.clear();
+            pairs.extend(
+                judged
+                    .iter()
+                    .filter(|&&(j, _, _)| j != i)
+                    .map(|&(j, h, _)| (h - g) / (along(j) - along(i))),
+            );
+            medians.push(median_in(&mut pairs).unwrap_or(0.0));
+        }
+        let slope = median_in(&mut medians).unwrap_or(0.0);
+        medians.clear();
+        medians.extend(judged.iter().map(|&(i, g, _)| g - slope * along(i)));
+        let offset = median_in(&mut medians).unwrap_or(0.0);
         let agrees = |i: usize, g: f64, se: f64| {
             (g - offset - slope * along(i)).abs() <= GAIN_TOLERANCE.max(GAIN_SES * se)
         };
