@@ -118,7 +118,7 @@ struct Line {
     /// (σ 3 on 24 levels, three pixels a side), and the fit's variance 10 % above the
     /// plain mean's. (The refit is left on the first frame's: with the learned ones, the
     /// clutter test's patch tipped the sharp step's misfit from 1.5 to 2.3 of noise's
-    /// spreads beyond σ 0.25's, past the [`BLUR_NOISES`] that reads a blur.)
+    /// spreads beyond σ 0.25's, past the two that then read a blur; see [`BLUR_NOISES`].)
     weight: f64,
     /// The sum of the line's residuals about the frames' fits, and how many: see
     /// [`Line::offset_from_first`].
@@ -384,10 +384,20 @@ const BLUR_FRAMES: u32 = 32;
 /// spread is that of a blur of 0.006 px).
 const BLUR_BIN_PX: f64 = 0.02;
 /// The sharpest blur whose profile misfits the lines' by at most this many of noise's
-/// standard deviations more than the best blur's sets the reach. The best alone read
-/// σ 0.05–0.2 px on half of low light's perfectly sharp edges, by misfits within noise of
-/// the sharp step's, and each 0.1 px of it widens a line's read pixels by 0.6 px.
-const BLUR_NOISES: f64 = 2.0;
+/// standard deviations more than the best blur's sets the reach. The best alone read σ
+/// 0.05–0.2 px on half of low light's perfectly sharp edges, by misfits within noise of the
+/// sharp step's, and each 0.1 px of it widens a line's read pixels by 0.6 px. Within two, 4
+/// of the 160 low-light ROIs over scene seeds 0–9 read σ 0.10–0.30 on a sharp edge (seed
+/// 6's `top_14`: bright clutter behind the beam, a step of 19 levels; its lines read
+/// 1.3–1.5 times the noise they read at σ 0), and the weakest mode's MAC lost 0.003–0.023
+/// (seeds 3, 6 and 7); within three (and [`MOVING_BLUR_NOISES`] as it was), behind the lens
+/// (σ 0.5) the beam's worst MAC moved by −0.0003 … +0.0004 over those seeds.
+const BLUR_NOISES: f64 = 3.0;
+/// How many of noise's spreads the pixels' changes must rule the binned blur out by
+/// for their own sharpest fitting blur to be taken (see [`EdgeReading::moving_blur`]).
+/// Not [`BLUR_NOISES`]: a wider margin here keeps a binned blur that static clutter
+/// made (low light, scene seed 2: worst MAC 0.9896 → 0.9803 at three).
+const MOVING_BLUR_NOISES: f64 = 2.0;
 
 /// A line whose pixels within [`OUTLIER_NEAR_PX`] of the edge misfit the fitted blurred
 /// step, weighted, by more than this many times the lines' median is left out of the
@@ -1336,7 +1346,7 @@ impl EdgeReading {
             let pixels = pixels_about(&self.lines, &line_pos);
             self.bin_blur_evidence(&pixels, &kept);
             self.blur = self.fitted_blur(BLUR_NOISES);
-            if let Some(blur) = self.moving_blur(&pixels, &crops, &kept, BLUR_NOISES) {
+            if let Some(blur) = self.moving_blur(&pixels, &crops, &kept, MOVING_BLUR_NOISES) {
                 self.blur = blur;
             }
             let outliers = if round < OUTLIER_ROUNDS {
@@ -2713,8 +2723,11 @@ mod tests {
         // moving ±0.3 px over the frames the blur is fitted on. On a sharp edge the
         // binned profiles still fit a little blur best (the fits' own error smears them:
         // σ 0.05–0.15 on each of these seeds); the rule must never read it wider than the
-        // best fit, and sharper in all. A lens σ 0.5 px must be found to a grid step.
-        for (psf, range) in [(0.0, 0.0..=1.5), (0.5, 0.45..=0.55)] {
+        // best fit, and sharper in all. A lens σ 0.5 px must be found to a grid step
+        // above and two below: the sharpest blur within three of noise's spreads read
+        // 0.40 here, and a reach of 0.5 + 3·0.4 px leaves Φ(−3.4) = 3e-4
+        // of a σ 0.5 transition beyond it.
+        for (psf, range) in [(0.0, 0.0..=1.5), (0.5, 0.40..=0.55)] {
             let (mut chosen, mut best) = (0.0, 0.0);
             for seed in 0..8 {
                 let noise = crate::rng::Stream::new(seed, 0x5e);
