@@ -15,7 +15,9 @@
 //! for the distractor at another frequency than 31 Hz; `HEDPF_BENCH_FREQ_SCALE=1.2` for
 //! every mode's frequency scaled by that factor; `HEDPF_BENCH_PHASE=1.0` for that many
 //! radians added to mode k's phase k times; `HEDPF_BENCH_SCENES=square` for the square
-//! alone).
+//! alone; `HEDPF_BENCH_BOUND=1` for each ROI's error against the bound of its pixels
+//! ([`scenes::bounds`]), and the weakest mode's MAC with the errors shrunk to it and with
+//! white errors at it: what no reading could better).
 
 #[path = "../tests/common/scenes.rs"]
 mod scenes;
@@ -148,6 +150,66 @@ fn main() {
                     .map(|v| v.map_or("-".into(), |v| format!("{:+.1}", 100.0 * v)))
                     .collect();
                 eprintln!("  shape residual %, found mode {}: {}", k + 1, r.join(" "));
+            }
+            if std::env::var("HEDPF_BENCH_BOUND").is_ok() {
+                let bounds = scenes::bounds(&beam);
+                let r: Vec<String> = s
+                    .error_var
+                    .iter()
+                    .zip(&bounds)
+                    .map(|(e, b)| format!("{:.3}@{:.3}", (e / b).sqrt(), b.sqrt()))
+                    .collect();
+                eprintln!("  error rms / bound's @ bound px: {}", r.join(" "));
+                // The same errors shrunk to each ROI's bound, and white errors at the
+                // bound (20 seeded draws): what the worst MAC would be.
+                let truth = beam.truth();
+                let worst = |dy: &[Vec<f64>]| {
+                    scenes::macs_with(&beam, &s.displacements, dy)
+                        .into_iter()
+                        .fold(f64::INFINITY, f64::min)
+                };
+                let shrunk: Vec<Vec<f64>> = s
+                    .displacements
+                    .series
+                    .iter()
+                    .zip(&truth.rois)
+                    .zip(s.error_var.iter().zip(&bounds))
+                    .map(|((m, t), (e, b))| {
+                        let k = (b / e).sqrt();
+                        m.dy.iter()
+                            .zip(&t.dy)
+                            .map(|(m, t)| t + k * (m - t))
+                            .collect()
+                    })
+                    .collect();
+                let mut ideal: Vec<f64> = (0..20u64)
+                    .map(|draw| {
+                        let noise = hedpf::rng::Stream::new(draw, 0xb0d);
+                        let dy: Vec<Vec<f64>> = truth
+                            .rois
+                            .iter()
+                            .zip(&bounds)
+                            .enumerate()
+                            .map(|(r, (t, b))| {
+                                let n = noise.child(r as u64);
+                                t.dy.iter()
+                                    .enumerate()
+                                    .map(|(i, t)| t + b.sqrt() * n.normal(i as u64))
+                                    .collect()
+                            })
+                            .collect();
+                        worst(&dy)
+                    })
+                    .collect();
+                ideal.sort_by(f64::total_cmp);
+                eprintln!(
+                    "  worst MAC, errors shrunk to the bound {:.4}; white errors at the bound: median {:.4}, {} of 20 below 0.98, range {:.4}..{:.4}",
+                    worst(&shrunk),
+                    (ideal[9] + ideal[10]) / 2.0,
+                    ideal.iter().filter(|m| **m < 0.98).count(),
+                    ideal[0],
+                    ideal[19]
+                );
             }
             if !s.rejected.is_empty() {
                 eprintln!("  rejected: {}", s.rejected.join("; "));

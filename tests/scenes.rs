@@ -10,6 +10,7 @@ use common::scenes::{self, Score};
 use hedpf::cli::{Hazard, with_hazards};
 use hedpf::edges::OnnxEdgeModel;
 use hedpf::models::builtin_manifest_path;
+use hedpf::synth::Scene;
 
 fn builtin() -> OnnxEdgeModel {
     hedpf::models::load(&builtin_manifest_path(), 2).expect("the built-in model loads")
@@ -150,5 +151,49 @@ fn every_scene_finds_the_four_modes() {
                 );
             }
         }
+    }
+}
+
+/// The bound `cargo bench --bench scenes` reads each ROI's error against
+/// ([`scenes::bounds`], `HEDPF_BENCH_BOUND=1`). On a still, perfectly sharp edge at a
+/// pixel's centre it is σ²/ΣC², C each column's step (the edge's pixel alone changes as
+/// it moves); on a pixel boundary twice that: a move down changes only the pixel below,
+/// a move up only the pixel above, and a reading at gain 1 both ways reads both.
+#[test]
+fn the_reading_bound_is_the_edge_pixel_s_noise_and_doubles_on_a_pixel_boundary() {
+    let still = |shift: f64| {
+        let beam = scenes::user_beam(2);
+        hedpf::synth::Cantilever {
+            modes: Vec::new(),
+            clutter: 0,
+            center_y: beam.center_y + shift,
+            ..beam
+        }
+    };
+    let (boundary, centre) = (still(0.0), still(0.5));
+    let top = centre.center_y - centre.thickness_px / 2.0;
+    assert_eq!(top.fract(), 0.5, "the top edge at a pixel's centre");
+    let (at_boundary, at_centre) = (scenes::bounds(&boundary), scenes::bounds(&centre));
+    // σ²/ΣC² from the steps themselves: each column's level a pixel below the edge's
+    // pixel less a pixel above it (the background's shading moves that by 0.2 %).
+    let light = centre.light(0, 0.0);
+    let w = centre.width as usize;
+    let row = top.floor() as usize;
+    let var = centre.noise_sigma.powi(2) + 1.0 / 12.0;
+    for ((r, b), c) in centre.truth().rois.iter().zip(&at_boundary).zip(&at_centre) {
+        let steps: f64 = (r.x as usize..(r.x + r.width) as usize)
+            .map(|x| (light[(row + 1) * w + x] - light[(row - 1) * w + x]).powi(2))
+            .sum();
+        assert!(
+            (c / (var / steps) - 1.0).abs() < 1e-2,
+            "{}: {c:.3e} at the centre, σ²/ΣC² {:.3e}",
+            r.name,
+            var / steps
+        );
+        assert!(
+            (b / c - 2.0).abs() < 2e-2,
+            "{}: {b:.3e} on the boundary, {c:.3e} at the centre",
+            r.name
+        );
     }
 }

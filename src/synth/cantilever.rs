@@ -298,6 +298,66 @@ impl Cantilever {
             .collect()
     }
 
+    /// Frame `index`'s light before the noise and the 8-bit quantisation, row-major, with
+    /// the beam (not its background, nor the distractor) moved down by `beam_shift_px`:
+    /// what a bound on an ROI's reading is computed from (the change of each pixel's
+    /// light with the beam's position).
+    pub fn light(&self, index: usize, beam_shift_px: f64) -> Vec<f64> {
+        const SUB: usize = 8;
+        let t = index as f64 / self.fps;
+        let (w, h) = (self.width as usize, self.height as usize);
+        let bg = self.background();
+        let (beam_x0, beam_x1) = (self.clamp_x, self.clamp_x + self.length_px);
+        // Per column: how much of each row the beam covers, averaged over SUB sub-columns
+        // (each with the beam's top and bottom at its centre), times how much of the
+        // column's width the beam spans. Column-major.
+        let mut cover = vec![0.0; w * h];
+        for (x, rows) in cover.chunks_mut(h).enumerate() {
+            let along = overlap(x as f64, x as f64 + 1.0, beam_x0, beam_x1);
+            if along <= 0.0 {
+                continue;
+            }
+            let weight = along / SUB as f64;
+            for s in 0..SUB {
+                let xs = x as f64 + (s as f64 + 0.5) / SUB as f64;
+                let c = self.center_y + beam_shift_px + self.deflection(xs, t);
+                let (top, bottom) = (c - self.thickness_px / 2.0, c + self.thickness_px / 2.0);
+                add_blurred_column(rows, top, bottom, self.psf_px, weight);
+            }
+        }
+        // The distractor's cover, the same way, column-major.
+        let mut distractor = Vec::new();
+        if let Some(d) = self.hazards.distractor {
+            distractor = vec![0.0; w * h];
+            let bottom = self.center_y - self.thickness_px / 2.0 - d.gap_px
+                + d.amplitude_px * (std::f64::consts::TAU * d.frequency_hz * t).sin();
+            for (x, rows) in distractor.chunks_mut(h).enumerate() {
+                let along = overlap(x as f64, x as f64 + 1.0, d.x0_px, d.x1_px);
+                if along > 0.0 {
+                    add_blurred_column(rows, bottom - d.thickness_px, bottom, self.psf_px, along);
+                }
+            }
+        }
+        let hot: Vec<f64> = (0..w)
+            .map(|x| self.hazards.light_at(x as f64 + 0.5))
+            .collect();
+        let level = self.hazards.distractor.map_or(0.0, |d| d.level);
+        let mut light = Vec::with_capacity(w * h);
+        for y in 0..h {
+            for x in 0..w {
+                let cover = cover[x * h + y];
+                let mut v = bg.behind[y * w + x] * (1.0 - cover) + self.beam_level * hot[x] * cover;
+                if let Some(&d) = distractor.get(x * h + y) {
+                    v = v * (1.0 - d) + level * d;
+                }
+                let (share, occluder) = bg.front[y * w + x];
+                v = (v * (1.0 - share) + occluder * share) * self.lighting(x as u32);
+                light.push(self.brightness * v);
+            }
+        }
+        light
+    }
+
     /// The static background, from the cache when the scene has not changed.
     fn background(&self) -> std::sync::Arc<Background> {
         use std::hash::{Hash, Hasher};
@@ -431,62 +491,13 @@ impl Scene for Cantilever {
     }
 
     fn render(&self, index: usize) -> GrayFrame {
-        const SUB: usize = 8;
-        let t = index as f64 / self.fps;
-        let (w, h) = (self.width as usize, self.height as usize);
-        let bg = self.background();
         let noise = Stream::new(self.seed, 0xca).child(index as u64);
-        let (beam_x0, beam_x1) = (self.clamp_x, self.clamp_x + self.length_px);
-        // Per column: how much of each row the beam covers, averaged over SUB sub-columns
-        // (each with the beam's top and bottom at its centre), times how much of the
-        // column's width the beam spans. Column-major.
-        let mut cover = vec![0.0; w * h];
-        for (x, rows) in cover.chunks_mut(h).enumerate() {
-            let along = overlap(x as f64, x as f64 + 1.0, beam_x0, beam_x1);
-            if along <= 0.0 {
-                continue;
-            }
-            let weight = along / SUB as f64;
-            for s in 0..SUB {
-                let xs = x as f64 + (s as f64 + 0.5) / SUB as f64;
-                let c = self.center_y + self.deflection(xs, t);
-                let (top, bottom) = (c - self.thickness_px / 2.0, c + self.thickness_px / 2.0);
-                add_blurred_column(rows, top, bottom, self.psf_px, weight);
-            }
-        }
-        // The distractor's cover, the same way, column-major.
-        let mut distractor = Vec::new();
-        if let Some(d) = self.hazards.distractor {
-            distractor = vec![0.0; w * h];
-            let bottom = self.center_y - self.thickness_px / 2.0 - d.gap_px
-                + d.amplitude_px * (std::f64::consts::TAU * d.frequency_hz * t).sin();
-            for (x, rows) in distractor.chunks_mut(h).enumerate() {
-                let along = overlap(x as f64, x as f64 + 1.0, d.x0_px, d.x1_px);
-                if along > 0.0 {
-                    add_blurred_column(rows, bottom - d.thickness_px, bottom, self.psf_px, along);
-                }
-            }
-        }
-        let hot: Vec<f64> = (0..w)
-            .map(|x| self.hazards.light_at(x as f64 + 0.5))
+        let pixels = self
+            .light(index, 0.0)
+            .iter()
+            .enumerate()
+            .map(|(n, v)| quantise(v + self.noise_sigma * noise.normal(n as u64)))
             .collect();
-        let level = self.hazards.distractor.map_or(0.0, |d| d.level);
-        let mut pixels = Vec::with_capacity(w * h);
-        for y in 0..h {
-            for x in 0..w {
-                let cover = cover[x * h + y];
-                let mut v = bg.behind[y * w + x] * (1.0 - cover) + self.beam_level * hot[x] * cover;
-                if let Some(&d) = distractor.get(x * h + y) {
-                    v = v * (1.0 - d) + level * d;
-                }
-                let (share, occluder) = bg.front[y * w + x];
-                v = (v * (1.0 - share) + occluder * share) * self.lighting(x as u32);
-                let n = (y * w + x) as u64;
-                pixels.push(quantise(
-                    self.brightness * v + self.noise_sigma * noise.normal(n),
-                ));
-            }
-        }
         GrayFrame {
             width: self.width,
             height: self.height,

@@ -112,6 +112,10 @@ pub struct Score {
     /// true series', both fitted together with every mode's tone and a mean
     /// ([`modal::fit::tones`]).
     pub mode_gains: Vec<Vec<f64>>,
+    /// Per ROI: the variance of its dy's error about the truth, its mean taken out, px².
+    pub error_var: Vec<f64>,
+    /// The job's displacements.
+    pub displacements: hedpf::track::series::Displacements,
 }
 
 impl Score {
@@ -258,6 +262,16 @@ pub fn score_on(
                 .collect()
         })
         .collect();
+    let error_var = d
+        .series
+        .iter()
+        .zip(&truth.rois)
+        .map(|(s, t)| {
+            let e: Vec<f64> = s.dy.iter().zip(&t.dy).map(|(a, b)| a - b).collect();
+            let mean = e.iter().sum::<f64>() / e.len().max(1) as f64;
+            e.iter().map(|e| (e - mean).powi(2)).sum::<f64>() / e.len().max(1) as f64
+        })
+        .collect();
     let mut errors = Vec::new();
     let mut macs = Vec::new();
     let mut shape_residuals = Vec::new();
@@ -310,6 +324,8 @@ pub fn score_on(
         non_finite,
         shape_residuals,
         mode_gains,
+        error_var,
+        displacements: d.clone(),
         rejected: results
             .frequencies
             .rejected
@@ -358,5 +374,87 @@ fn residuals(ods: &[Option<f64>], truth: &[f64]) -> Vec<Option<f64>> {
     ods.iter()
         .zip(truth)
         .map(|(o, t)| o.map(|o| (o * scale - t) / peak))
+        .collect()
+}
+
+/// Per ROI of `beam`'s truth: the least variance of any reading of its edge's position
+/// that follows the motion at a gain of 1 on either side, px², averaged over the frames.
+/// Each frame's is the two-point bound from the change of the ROI's pixels as the beam
+/// moves `H` down and up (noise σ, and a quantisation's 1/12, per pixel): where both
+/// moves change the same pixels alike it is the Cramér–Rao bound σ²/Σ(∂I/∂y)², and
+/// where they change different pixels (the edge on a pixel boundary) up to twice that.
+pub fn bounds(beam: &Cantilever) -> Vec<f64> {
+    const H: f64 = 0.01;
+    let truth = beam.truth();
+    let w = beam.width as usize;
+    let var = beam.noise_sigma.powi(2) + 1.0 / 12.0;
+    let mut sums = vec![0.0; truth.rois.len()];
+    for i in 0..beam.frames {
+        // Clipped as the camera clips: a saturated pixel tells nothing.
+        let light = |shift: f64| -> Vec<f64> {
+            let mut v = beam.light(i, shift);
+            v.iter_mut().for_each(|v| *v = v.clamp(0.0, 255.0));
+            v
+        };
+        let (now, down, up) = (light(0.0), light(H), light(-H));
+        for (r, sum) in truth.rois.iter().zip(&mut sums) {
+            let (mut a, mut b, mut c) = (0.0, 0.0, 0.0);
+            for y in r.y as usize..(r.y + r.height) as usize {
+                for x in r.x as usize..(r.x + r.width) as usize {
+                    let k = y * w + x;
+                    let (p, m) = ((down[k] - now[k]) / H, (now[k] - up[k]) / H);
+                    a += p * p;
+                    b += m * m;
+                    c += p * m;
+                }
+            }
+            let det = a * b - c * c;
+            *sum += if det > 1e-9 * a * b {
+                var * (a + b - 2.0 * c) / det
+            } else {
+                var * 2.0 / (a + b).max(f64::MIN_POSITIVE)
+            };
+        }
+    }
+    sums.iter().map(|s| s / beam.frames.max(1) as f64).collect()
+}
+
+/// Per true mode of `beam`: the MAC of the resonance found within 0.05 % of it (0 when
+/// none) when `beam`'s job reads `dy` per ROI, every other series as in `d`.
+pub fn macs_with(
+    beam: &Cantilever,
+    d: &hedpf::track::series::Displacements,
+    dy: &[Vec<f64>],
+) -> Vec<f64> {
+    let job = job(beam, "hed-pf", 5000);
+    let mut d = d.clone();
+    for (s, dy) in d.series.iter_mut().zip(dy) {
+        s.dy = dy.clone();
+    }
+    let results = modal::analyse(&job.modal, &d);
+    let mac = results
+        .report
+        .mac
+        .as_ref()
+        .expect("reference shapes give MAC");
+    beam.modes
+        .iter()
+        .enumerate()
+        .map(|(k, m)| {
+            results
+                .frequencies
+                .peaks
+                .iter()
+                .enumerate()
+                .map(|(i, p)| {
+                    (
+                        i,
+                        ((p.frequency_hz - m.frequency_hz) / m.frequency_hz).abs(),
+                    )
+                })
+                .filter(|(_, e)| *e < 5e-4)
+                .min_by(|a, b| a.1.total_cmp(&b.1))
+                .map_or(0.0, |(i, _)| mac.values[i][k])
+        })
         .collect()
 }
