@@ -16,8 +16,8 @@
 //! every mode's frequency scaled by that factor; `HEDPF_BENCH_PHASE=1.0` for that many
 //! radians added to mode k's phase k times; `HEDPF_BENCH_SCENES=square` for the square
 //! alone; `HEDPF_BENCH_BOUND=1` for each ROI's error against the bound of its pixels
-//! ([`scenes::bounds`]), and the weakest mode's MAC with the errors shrunk to it and with
-//! white errors at it: what no reading could better).
+//! ([`scenes::bounds`]), and the worst MAC with the errors shrunk to it and with white
+//! errors at it: what no reading could better).
 
 #[path = "../tests/common/scenes.rs"]
 mod scenes;
@@ -163,8 +163,9 @@ fn main() {
                 // The same errors shrunk to each ROI's bound, and white errors at the
                 // bound (20 seeded draws): what the worst MAC would be.
                 let truth = beam.truth();
+                let job = scenes::job(&beam, method, 5000);
                 let worst = |dy: &[Vec<f64>]| {
-                    scenes::macs_with(&beam, &s.displacements, dy)
+                    scenes::macs_with(&beam, &job, &s.displacements, dy)
                         .into_iter()
                         .fold(f64::INFINITY, f64::min)
                 };

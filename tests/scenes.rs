@@ -175,7 +175,8 @@ fn the_reading_bound_is_the_edge_pixel_s_noise_and_doubles_on_a_pixel_boundary()
     assert_eq!(top.fract(), 0.5, "the top edge at a pixel's centre");
     let (at_boundary, at_centre) = (scenes::bounds(&boundary), scenes::bounds(&centre));
     // σ²/ΣC² from the steps themselves: each column's level a pixel below the edge's
-    // pixel less a pixel above it (the background's shading moves that by 0.2 %).
+    // pixel less a pixel above it (the background's shading moves that, and the steps
+    // either side of a boundary, by 0.2 %).
     let light = centre.light(0, 0.0);
     let w = centre.width as usize;
     let row = top.floor() as usize;
@@ -185,13 +186,13 @@ fn the_reading_bound_is_the_edge_pixel_s_noise_and_doubles_on_a_pixel_boundary()
             .map(|x| (light[(row + 1) * w + x] - light[(row - 1) * w + x]).powi(2))
             .sum();
         assert!(
-            (c / (var / steps) - 1.0).abs() < 1e-2,
+            (c / (var / steps) - 1.0).abs() < 5e-3,
             "{}: {c:.3e} at the centre, σ²/ΣC² {:.3e}",
             r.name,
             var / steps
         );
         assert!(
-            (b / c - 2.0).abs() < 2e-2,
+            (b / c - 2.0).abs() < 1e-2,
             "{}: {b:.3e} on the boundary, {c:.3e} at the centre",
             r.name
         );

@@ -112,7 +112,8 @@ pub struct Score {
     /// true series', both fitted together with every mode's tone and a mean
     /// ([`modal::fit::tones`]).
     pub mode_gains: Vec<Vec<f64>>,
-    /// Per ROI: the variance of its dy's error about the truth, its mean taken out, px².
+    /// Per ROI: the variance of its dy's error about the truth, its mean taken out, px²
+    /// (the report's MSE beside its TRAC, [`modal::trac::mse`]).
     pub error_var: Vec<f64>,
     /// The job's displacements.
     pub displacements: hedpf::track::series::Displacements,
@@ -235,17 +236,7 @@ pub fn score_on(
             .iter()
             .flatten()
             .any(|t| !finite(&[t.trac, t.mse]));
-    let peaks: Vec<f64> = results
-        .frequencies
-        .peaks
-        .iter()
-        .map(|p| p.frequency_hz)
-        .collect();
-    let mac = results
-        .report
-        .mac
-        .as_ref()
-        .expect("reference shapes give MAC");
+    let (peaks, mac) = peaks_and_mac(&results);
     let truth = beam.truth();
     let true_shapes = beam.roi_shapes(&truth);
     let freqs: Vec<f64> = beam.modes.iter().map(|m| m.frequency_hz).collect();
@@ -262,26 +253,11 @@ pub fn score_on(
                 .collect()
         })
         .collect();
-    let error_var = d
-        .series
-        .iter()
-        .zip(&truth.rois)
-        .map(|(s, t)| {
-            let e: Vec<f64> = s.dy.iter().zip(&t.dy).map(|(a, b)| a - b).collect();
-            let mean = e.iter().sum::<f64>() / e.len().max(1) as f64;
-            e.iter().map(|e| (e - mean).powi(2)).sum::<f64>() / e.len().max(1) as f64
-        })
-        .collect();
     let mut errors = Vec::new();
     let mut macs = Vec::new();
     let mut shape_residuals = Vec::new();
     for (k, m) in beam.modes.iter().enumerate() {
-        let hit = peaks
-            .iter()
-            .enumerate()
-            .map(|(i, f)| (i, (f - m.frequency_hz) / m.frequency_hz))
-            .filter(|(_, e)| e.abs() < 5e-4)
-            .min_by(|a, b| a.1.abs().total_cmp(&b.1.abs()));
+        let hit = nearest_peak(&peaks, m.frequency_hz);
         errors.push(hit.map(|(_, e)| e));
         macs.push(hit.map_or(0.0, |(i, _)| mac.values[i][k]));
         if let Some((i, _)) = hit {
@@ -297,14 +273,16 @@ pub fn score_on(
                 .all(|m| (f - m.frequency_hz).abs() / m.frequency_hz > 5e-3)
         })
         .collect();
-    let tracs: Vec<f64> = results
+    let entries = results
         .report
         .trac
         .as_ref()
-        .expect("reference series give TRAC")
+        .expect("reference series give TRAC");
+    let tracs: Vec<f64> = entries
         .iter()
         .map(|t| if t.trac.is_finite() { t.trac } else { 0.0 })
         .collect();
+    let error_var = entries.iter().map(|t| t.mse).collect();
     let mut sorted = tracs.clone();
     sorted.sort_by(f64::total_cmp);
     let n = sorted.len();
@@ -325,7 +303,7 @@ pub fn score_on(
         shape_residuals,
         mode_gains,
         error_var,
-        displacements: d.clone(),
+        displacements: d,
         rejected: results
             .frequencies
             .rejected
@@ -419,42 +397,49 @@ pub fn bounds(beam: &Cantilever) -> Vec<f64> {
     sums.iter().map(|s| s / beam.frames.max(1) as f64).collect()
 }
 
-/// Per true mode of `beam`: the MAC of the resonance found within 0.05 % of it (0 when
-/// none) when `beam`'s job reads `dy` per ROI, every other series as in `d`.
-pub fn macs_with(
-    beam: &Cantilever,
-    d: &hedpf::track::series::Displacements,
-    dy: &[Vec<f64>],
-) -> Vec<f64> {
-    let job = job(beam, "hed-pf", 5000);
-    let mut d = d.clone();
-    for (s, dy) in d.series.iter_mut().zip(dy) {
-        s.dy = dy.clone();
-    }
-    let results = modal::analyse(&job.modal, &d);
+/// The resonances found, by frequency, and their MAC with the reference shapes.
+fn peaks_and_mac(results: &modal::ModalResults) -> (Vec<f64>, &modal::MacReport) {
+    let peaks = results
+        .frequencies
+        .peaks
+        .iter()
+        .map(|p| p.frequency_hz)
+        .collect();
     let mac = results
         .report
         .mac
         .as_ref()
         .expect("reference shapes give MAC");
+    (peaks, mac)
+}
+
+/// The found peak nearest `frequency_hz` within 0.05 % of it: its index and relative error.
+fn nearest_peak(peaks: &[f64], frequency_hz: f64) -> Option<(usize, f64)> {
+    peaks
+        .iter()
+        .enumerate()
+        .map(|(i, f)| (i, (f - frequency_hz) / frequency_hz))
+        .filter(|(_, e)| e.abs() < 5e-4)
+        .min_by(|a, b| a.1.abs().total_cmp(&b.1.abs()))
+}
+
+/// Per true mode of `beam`: the MAC of the resonance found within 0.05 % of it (0 when
+/// none) when `job` (on `beam`) reads `dy` per ROI, every other series as in `d`.
+pub fn macs_with(
+    beam: &Cantilever,
+    job: &Job,
+    d: &hedpf::track::series::Displacements,
+    dy: &[Vec<f64>],
+) -> Vec<f64> {
+    let mut d = d.clone();
+    for (s, dy) in d.series.iter_mut().zip(dy) {
+        s.dy = dy.clone();
+    }
+    let results = modal::analyse(&job.modal, &d);
+    let (peaks, mac) = peaks_and_mac(&results);
     beam.modes
         .iter()
         .enumerate()
-        .map(|(k, m)| {
-            results
-                .frequencies
-                .peaks
-                .iter()
-                .enumerate()
-                .map(|(i, p)| {
-                    (
-                        i,
-                        ((p.frequency_hz - m.frequency_hz) / m.frequency_hz).abs(),
-                    )
-                })
-                .filter(|(_, e)| *e < 5e-4)
-                .min_by(|a, b| a.1.total_cmp(&b.1))
-                .map_or(0.0, |(i, _)| mac.values[i][k])
-        })
+        .map(|(k, m)| nearest_peak(&peaks, m.frequency_hz).map_or(0.0, |(i, _)| mac.values[i][k]))
         .collect()
 }
