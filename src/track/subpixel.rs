@@ -2984,7 +2984,10 @@ mod tests {
         // The ROI's last 10 lines behind clutter that halves their step: both halves
         // read 0.75 of the motion at first. (With the clutter in the ROI's middle,
         // columns 12–21, the two lines left of it read 1.07 of the others' gain and the
-        // settled reading 1.02–1.04 of the motion, which this does not explain.)
+        // settled reading 1.02–1.04 of the motion: the clutter's lines' first readings,
+        // 0.18 px off, tilt the line the plateaus are judged about, which puts the edge
+        // 0.2 px off on those two, and their edge's pixel is taken for the beam's plateau
+        // in frames where it still holds the edge. Not the gains' judge.)
         // A beam of 200 on 40, clutter of 120: were the clutter's lines true, the others
         // would read twice the motion, a moving step of 320 levels where 8 bits allow
         // at most 215 (255 − 40) beside their levels' 160. So the clutter's lines are
